@@ -1,0 +1,90 @@
+"""GeoJSON (RFC 7946): the route as a LineString plus one Point per waypoint.
+
+Positions are ``[lon, lat, alt]`` with at most 7 decimals (1.1 cm, the resolution of MAVLink's
+integer coordinates) and the altitude in metres above home. There is no ``crs`` member: RFC
+7946 fixes WGS84.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from saferoute.errors import InputError
+from saferoute.export._common import ALTITUDE_FRAME, atomic_write, role
+from saferoute.geo import LatLon
+from saferoute.mission import Mission
+
+DECIMALS = 7
+
+
+def _position(p: LatLon, alt_m: float) -> list[float]:
+    return [round(p.lon, DECIMALS), round(p.lat, DECIMALS), round(alt_m, 2)]
+
+
+def to_dict(mission: Mission) -> dict[str, Any]:
+    """The FeatureCollection of ``mission`` as a JSON-able dict.
+
+    Feature 0 is the route (properties: ``name``, ``altitude_m``, ``altitude_frame``,
+    ``speed_mps`` [m/s], ``receipt``); features 1.. are the waypoints in order (properties:
+    ``index``, ``role`` takeoff/waypoint/goal, ``altitude_m``, ``altitude_frame``).
+    """
+    alt = mission.altitude_m
+    route = {
+        "type": "Feature",
+        "geometry": {
+            "type": "LineString",
+            "coordinates": [_position(p, alt) for p in mission.waypoints],
+        },
+        "properties": {
+            "kind": "route",
+            "name": mission.name,
+            "altitude_m": alt,
+            "altitude_frame": ALTITUDE_FRAME,
+            "speed_mps": mission.speed_mps,
+            "receipt": mission.receipt,
+        },
+    }
+    n = len(mission.waypoints)
+    points = [
+        {
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": _position(p, alt)},
+            "properties": {
+                "kind": "waypoint",
+                "index": i,
+                "role": role(i, n),
+                "altitude_m": alt,
+                "altitude_frame": ALTITUDE_FRAME,
+            },
+        }
+        for i, p in enumerate(mission.waypoints)
+    ]
+    return {"type": "FeatureCollection", "features": [route, *points]}
+
+
+def _plain(value: Any) -> Any:
+    # Receipts are often computed with numpy: its scalars and arrays become plain JSON.
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
+def to_string(mission: Mission) -> str:
+    """The GeoJSON text of ``mission`` (see :func:`to_dict`)."""
+    try:
+        # allow_nan=False: NaN/Infinity are not JSON and strict parsers reject the whole file.
+        return (
+            json.dumps(
+                to_dict(mission), indent=2, ensure_ascii=False, allow_nan=False, default=_plain
+            )
+            + "\n"
+        )
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"the mission receipt must be plain JSON (no NaN/inf): {exc}") from exc
+
+
+def write(mission: Mission, path: Path) -> None:
+    """Write ``mission`` as a ``.geojson`` file, atomically."""
+    atomic_write(path, to_string(mission).encode("utf-8"))

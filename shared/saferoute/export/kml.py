@@ -1,0 +1,91 @@
+"""KML 2.2: the route as an extruded LineString plus one Placemark per waypoint.
+
+Coordinates are ``lon,lat,alt`` with the altitude in metres above ground
+(``relativeToGround``, the nearest KML has to "above home"); every tuple has an altitude,
+which Mission Planner expects. Element order follows the OGC KML 2.2 schema, which fixes it.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from saferoute.export._common import ALTITUDE_FRAME, atomic_write, role, summary_lines
+from saferoute.geo import LatLon
+from saferoute.mission import Mission
+
+KML_NS = "http://www.opengis.net/kml/2.2"
+ROUTE_COLOR = "ffff5a1e"
+"""Route line colour, KML ``aabbggrr``: opaque blue."""
+CURTAIN_COLOR = "40ff5a1e"
+"""The extruded wall under the route: the same blue, mostly transparent."""
+
+
+def _el(parent: ET.Element, tag: str, text: str | None = None) -> ET.Element:
+    child = ET.SubElement(parent, tag)
+    if text is not None:
+        child.text = text
+    return child
+
+
+def _tuple(p: LatLon, alt_m: float) -> str:
+    return f"{p.lon:.7f},{p.lat:.7f},{alt_m:.2f}"
+
+
+def _route_style(doc: ET.Element) -> None:
+    style = _el(doc, "Style")
+    style.set("id", "route")
+    line = _el(style, "LineStyle")
+    _el(line, "color", ROUTE_COLOR)
+    _el(line, "width", "4")
+    poly = _el(style, "PolyStyle")
+    _el(poly, "color", CURTAIN_COLOR)
+
+
+def to_element(mission: Mission) -> ET.Element:
+    """The ``<kml>`` element of ``mission``."""
+    alt = mission.altitude_m
+    summary = "\n".join(summary_lines(mission))
+    # Plain tags under an explicit default xmlns: ElementTree's default_namespace option
+    # refuses unqualified attributes such as Style's id.
+    root = ET.Element("kml", xmlns=KML_NS)
+    doc = _el(root, "Document")
+    # Feature children first (name, description), then styles, then the placemarks: the
+    # schema's sequence order.
+    _el(doc, "name", mission.name)
+    _el(doc, "description", summary)
+    _route_style(doc)
+
+    route = _el(doc, "Placemark")
+    _el(route, "name", mission.name)
+    _el(route, "description", summary)
+    _el(route, "styleUrl", "#route")
+    line = _el(route, "LineString")
+    _el(line, "extrude", "1")
+    _el(line, "tessellate", "1")
+    _el(line, "altitudeMode", "relativeToGround")
+    _el(line, "coordinates", " ".join(_tuple(p, alt) for p in mission.waypoints))
+
+    n = len(mission.waypoints)
+    for i, p in enumerate(mission.waypoints):
+        what = role(i, n)
+        mark = _el(doc, "Placemark")
+        _el(mark, "name", f"{i} {what}")
+        _el(mark, "description", f"{what} {i}: {alt:g} m {ALTITUDE_FRAME}")
+        point = _el(mark, "Point")
+        _el(point, "altitudeMode", "relativeToGround")
+        _el(point, "coordinates", _tuple(p, alt))
+    # Only whitespace between elements changes; no text content (coordinates) is touched.
+    ET.indent(root)
+    return root
+
+
+def to_bytes(mission: Mission) -> bytes:
+    """The KML document of ``mission``, UTF-8 with an XML declaration."""
+    data: bytes = ET.tostring(to_element(mission), encoding="utf-8", xml_declaration=True)
+    return data
+
+
+def write(mission: Mission, path: Path) -> None:
+    """Write ``mission`` as a ``.kml`` file, atomically."""
+    atomic_write(path, to_bytes(mission))

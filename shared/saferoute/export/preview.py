@@ -1,0 +1,277 @@
+"""A PNG picture of the route over the class map, for a human to check before take-off.
+
+Colours follow the paper's figures: danger red, safe green, neutral left as the grey base,
+no-data dark. The straight line start -> goal is dashed for comparison, the route is drawn in
+blue with a white outline, waypoints as dots. A strip below holds a legend and the receipt's
+headline numbers. Maps larger than :data:`MAX_SIDE_PX` are shrunk (keeping the aspect ratio)
+and small ones enlarged by an integer factor so lines and text stay legible.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import unicodedata
+from pathlib import Path
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from PIL import Image, ImageDraw, ImageFont
+
+from saferoute.classes import DANGER, NEUTRAL, NODATA, SAFE
+from saferoute.errors import InputError
+from saferoute.export._common import atomic_write, summary_lines
+from saferoute.mapfile import ClassMap
+from saferoute.mission import Mission
+
+RGB = tuple[int, int, int]
+Image8 = npt.NDArray[np.uint8]
+FloatArray = npt.NDArray[np.float64]
+
+MAX_SIDE_PX = 2000
+"""Longest side of the map part of the picture [px]."""
+MIN_SIDE_PX = 800
+"""Maps shorter than this on their long side are enlarged by an integer factor [px]."""
+
+GREY: RGB = (160, 160, 160)
+DANGER_RED: RGB = (215, 48, 39)
+SAFE_GREEN: RGB = (26, 152, 80)
+SAFE_ALPHA = 0.55
+"""Safe ground is green blended over the grey, so it reads as 'better' and not as a layer."""
+NODATA_DARK: RGB = (45, 45, 45)
+ROUTE_BLUE: RGB = (30, 90, 255)
+OUTLINE: RGB = (255, 255, 255)
+STRAIGHT_DARK: RGB = (25, 25, 25)
+WAYPOINT_NAVY: RGB = (0, 20, 110)
+START_WHITE: RGB = (255, 255, 255)
+GOAL_BLACK: RGB = (0, 0, 0)
+_SHIFT = 4
+"""Fractional bits of OpenCV drawing coordinates: lines land on sub-pixel positions."""
+
+
+def _blend(top: RGB, base: RGB, alpha: float) -> RGB:
+    r, g, b = (round(alpha * t + (1.0 - alpha) * s) for t, s in zip(top, base, strict=True))
+    return (r, g, b)
+
+
+SAFE_SHOWN = _blend(SAFE_GREEN, GREY, SAFE_ALPHA)
+
+
+def _palette() -> Image8:
+    lut = np.empty((256, 3), dtype=np.uint8)
+    lut[:] = NODATA_DARK  # unknown codes are shown as no data
+    lut[NODATA] = NODATA_DARK
+    lut[SAFE] = SAFE_SHOWN
+    lut[NEUTRAL] = GREY
+    lut[DANGER] = DANGER_RED
+    return lut
+
+
+def scale_for(height: int, width: int) -> float:
+    """Picture pixels per map pixel for a map of ``height`` x ``width`` pixels."""
+    long_side = max(height, width)
+    if long_side > MAX_SIDE_PX:
+        return MAX_SIDE_PX / long_side
+    if long_side < MIN_SIDE_PX:
+        return float(math.ceil(MIN_SIDE_PX / long_side))
+    return 1.0
+
+
+def _map_image(classes: npt.NDArray[np.uint8]) -> tuple[Image8, float, float]:
+    """The coloured map and its scale (x, y) in picture pixels per map pixel."""
+    h, w = classes.shape
+    s = scale_for(h, w)
+    out_w, out_h = max(1, round(w * s)), max(1, round(h * s))
+    if s < 1.0:
+        # Colour a strided copy at about twice the final size, then area-average: thin roads
+        # stay visible as a tint, and memory stays bounded for huge maps.
+        k = max(1, int(1.0 / (2.0 * s)))
+        small = _palette()[classes[::k, ::k]]
+        rgb = cv2.resize(small, (out_w, out_h), interpolation=cv2.INTER_AREA)
+    else:
+        rgb = cv2.resize(_palette()[classes], (out_w, out_h), interpolation=cv2.INTER_NEAREST)
+    return np.ascontiguousarray(rgb, dtype=np.uint8), out_w / w, out_h / h
+
+
+def _points(cols: FloatArray, rows: FloatArray, sx: float, sy: float) -> npt.NDArray[np.int32]:
+    # Map pixel centres sit at integer (col, row); picture pixel i spans [i - 0.5, i + 0.5].
+    x = ((cols + 0.5) * sx - 0.5) * (1 << _SHIFT)
+    y = ((rows + 0.5) * sy - 0.5) * (1 << _SHIFT)
+    return np.stack([np.round(x), np.round(y)], axis=1).astype(np.int32)
+
+
+def _dashed(img: Image8, p0: FloatArray, p1: FloatArray, color: RGB, thick: int) -> None:
+    """A dashed line from ``p0`` to ``p1`` (shifted picture coordinates)."""
+    d = p1 - p0
+    length = float(np.hypot(d[0], d[1]))
+    dash = 5.0 * thick * (1 << _SHIFT)
+    t = 0.0
+    while t < length:
+        a = p0 + d * (t / length)
+        b = p0 + d * (min(t + dash, length) / length)
+        cv2.line(
+            img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), color, thick, cv2.LINE_AA, _SHIFT
+        )
+        t += 2.0 * dash
+
+
+def _route_pixels(
+    cmap: ClassMap, mission: Mission, pixel_path: npt.NDArray[np.generic] | None
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``(cols, rows)`` of the route line and of the waypoints, in map pixels."""
+    lats = np.array([p.lat for p in mission.waypoints])
+    lons = np.array([p.lon for p in mission.waypoints])
+    wp_cols, wp_rows = cmap.grid.to_pixel(lats, lons)
+    if pixel_path is None:
+        return wp_cols, wp_rows, wp_cols, wp_rows
+    path = np.asarray(pixel_path, dtype=float)
+    if path.ndim != 2 or path.shape[1] != 2 or len(path) < 2:
+        raise InputError(
+            f"pixel_path must be an (N, 2) array of (row, col), N >= 2, got {path.shape}"
+        )
+    return path[:, 1], path[:, 0], wp_cols, wp_rows
+
+
+def _draw_route(
+    img: Image8,
+    cmap: ClassMap,
+    mission: Mission,
+    pixel_path: npt.NDArray[np.generic] | None,
+    sx: float,
+    sy: float,
+) -> None:
+    cols, rows, wp_cols, wp_rows = _route_pixels(cmap, mission, pixel_path)
+    thick = max(2, round(max(img.shape[:2]) / 350))
+    line = _points(cols, rows, sx, sy)
+    wps = _points(wp_cols, wp_rows, sx, sy)
+
+    _dashed(img, wps[0].astype(float), wps[-1].astype(float), STRAIGHT_DARK, max(1, thick // 2 + 1))
+    cv2.polylines(img, [line], False, OUTLINE, thick + 4, cv2.LINE_AA, _SHIFT)
+    cv2.polylines(img, [line], False, ROUTE_BLUE, thick, cv2.LINE_AA, _SHIFT)
+    _markers(img, wps, thick)
+
+
+def _markers(img: Image8, wps: npt.NDArray[np.int32], thick: int) -> None:
+    """Waypoint dots, a white circle at the start and a black square at the goal."""
+    aa, ring = cv2.LINE_AA, 2 << _SHIFT
+    r = (2 * thick + 2) << _SHIFT
+    for x, y in wps[1:-1]:
+        cv2.circle(img, (int(x), int(y)), r, OUTLINE, -1, aa, _SHIFT)
+        cv2.circle(img, (int(x), int(y)), r - ring, WAYPOINT_NAVY, -1, aa, _SHIFT)
+    big = 2 * r
+    x, y = (int(v) for v in wps[0])
+    cv2.circle(img, (x, y), big, GOAL_BLACK, -1, aa, _SHIFT)
+    cv2.circle(img, (x, y), big - ring, START_WHITE, -1, aa, _SHIFT)
+    x, y = (int(v) for v in wps[-1])
+    for half, color in ((big, START_WHITE), (big - ring, GOAL_BLACK)):
+        cv2.rectangle(img, (x - half, y - half), (x + half, y + half), color, -1, aa, _SHIFT)
+
+
+def _font(size: int) -> tuple[ImageFont.FreeTypeFont | ImageFont.ImageFont, bool]:
+    """A font of ``size`` px and whether it covers more than ASCII.
+
+    Pillow's built-in font has ASCII glyphs only, so names such as "Töölö" need a system font;
+    DejaVu Sans is on most Linux systems and Pillow finds it under /usr/share/fonts.
+    """
+    try:
+        return ImageFont.truetype("DejaVuSans.ttf", size), True
+    except OSError:
+        return ImageFont.load_default(size=size), False
+
+
+def _ascii(text: str) -> str:
+    """``text`` with accents dropped and other non-ASCII characters as ``?``."""
+    folded = unicodedata.normalize("NFKD", text)
+    return (
+        "".join(c for c in folded if not unicodedata.combining(c))
+        .encode("ascii", "replace")
+        .decode()
+    )
+
+
+_LEGEND: tuple[tuple[str, RGB], ...] = (
+    ("danger", DANGER_RED),
+    ("neutral", GREY),
+    ("safe", SAFE_SHOWN),
+    ("no data", NODATA_DARK),
+    ("route", ROUTE_BLUE),
+    ("straight line", STRAIGHT_DARK),
+    ("start", START_WHITE),
+    ("goal", GOAL_BLACK),
+)
+
+
+def _caption(width: int, mission: Mission) -> Image8:
+    """A white strip ``width`` px wide: legend swatches, then the summary lines."""
+    size = max(14, min(32, width // 55))
+    font, unicode_ok = _font(size)
+    pad, gap = size // 2, size
+    lines = summary_lines(mission)
+    if not unicode_ok:
+        lines = [_ascii(t) for t in lines]
+
+    # Lay the legend out in rows that fit the width (a narrow map wraps it).
+    rows: list[list[tuple[str, RGB, int]]] = [[]]
+    x = pad
+    probe = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    for label, color in _LEGEND:
+        w = size + pad // 2 + round(probe.textlength(label, font=font)) + gap
+        if rows[-1] and x + w > width - pad:
+            rows.append([])
+            x = pad
+        rows[-1].append((label, color, x))
+        x += w
+    line_h = round(size * 1.4)
+    height = pad + line_h * (len(rows) + len(lines)) + pad
+    strip = Image.new("RGB", (width, height), (255, 255, 255))
+    draw = ImageDraw.Draw(strip)
+    y = pad
+    for row in rows:
+        for label, color, x0 in row:
+            draw.rectangle((x0, y, x0 + size, y + size), fill=color, outline=(0, 0, 0))
+            draw.text((x0 + size + pad // 2, y), label, fill=(0, 0, 0), font=font)
+        y += line_h
+    for text in lines:
+        draw.text((pad, y), text, fill=(0, 0, 0), font=font)
+        y += line_h
+    return np.asarray(strip, dtype=np.uint8)
+
+
+def render(
+    mission: Mission, cmap: ClassMap, pixel_path: npt.NDArray[np.generic] | None = None
+) -> Image8:
+    """The preview as an RGB array ``(H, W, 3)``: the map on top, the caption strip below.
+
+    Parameters
+    ----------
+    mission
+        The mission; its waypoints are drawn as dots, the first and last as start and goal.
+    cmap
+        The class map under the route.
+    pixel_path
+        Optional ``(N, 2)`` array of map pixels ``(row, col)`` to draw as the route (the
+        planner's path); by default the polyline through the waypoints.
+    """
+    img, sx, sy = _map_image(cmap.classes)
+    _draw_route(img, cmap, mission, pixel_path, sx, sy)
+    return np.vstack([img, _caption(img.shape[1], mission)])
+
+
+def to_bytes(
+    mission: Mission, cmap: ClassMap, pixel_path: npt.NDArray[np.generic] | None = None
+) -> bytes:
+    """The preview as PNG bytes (see :func:`render`)."""
+    buf = io.BytesIO()
+    Image.fromarray(render(mission, cmap, pixel_path)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def write(
+    mission: Mission,
+    path: Path,
+    cmap: ClassMap,
+    pixel_path: npt.NDArray[np.generic] | None = None,
+) -> None:
+    """Write the preview as a PNG file, atomically."""
+    atomic_write(path, to_bytes(mission, cmap, pixel_path))

@@ -1,0 +1,345 @@
+"""Optimal least-risk paths on the 8-connected pixel grid.
+
+Step cost between 8-neighbours ``a`` and ``b``::
+
+    cost(a, b) = step_length_m(a, b) * (w[a] + w[b]) / 2
+
+with ``step_length_m`` = gsd or sqrt(2) x gsd. This is the definition of
+``skimage.graph.MCP_Geometric`` (mean of the two pixels' weights), so the two compare exactly,
+and it is symmetric: the path from A to B costs what the path from B to A costs. Pixels of
+infinite weight are impassable.
+
+The search is A* with the octile distance x the smallest weight as heuristic (admissible and
+consistent), run on a *bucket queue* instead of a binary heap: keys ``f = g + h`` are filed
+into buckets of width ``delta`` (the cheapest step's cost), so a push and a pop are O(1).
+Inside a bucket the order is last-in-first-out (depth first across the zero-reduced-cost
+plateaus that A* produces over uniform ground). Because two keys in the same bucket may still
+improve each other, a node whose cost drops after its expansion is filed again and re-expanded
+(label correcting), which keeps the result exactly optimal. The search stops once every bucket
+whose keys could still improve the goal has been emptied.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+import numpy.typing as npt
+
+from saferoute.errors import InputError, NoRouteError
+
+SQRT2 = math.sqrt(2.0)
+# (d_row, d_col) of the 8 neighbours; diagonal steps are odd indices.
+_DR = np.array([-1, -1, 0, 1, 1, 1, 0, -1], dtype=np.int64)
+_DC = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
+_LEN = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
+_MAX_BUCKETS = 1 << 16
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """An optimal path and what finding it took."""
+
+    path: npt.NDArray[np.int64]
+    """(N, 2) pixels ``(row, col)`` from start to goal."""
+    cost: float
+    """Sum of step costs [m x weight]."""
+    expanded: int
+    """Nodes taken off the queue and expanded (re-expansions counted)."""
+    seconds: float
+
+
+@nb.njit(cache=True, inline="always")
+def _h(
+    r: int, c: int, gr: int, gc: int, h_scale: float,
+    lm: npt.NDArray[np.float32], lm_goal: npt.NDArray[np.float64], node: int, lm_eps: float,
+) -> float:
+    dy = abs(r - gr)
+    dx = abs(c - gc)
+    h = h_scale * (max(dx, dy) + 0.41421356237309515 * min(dx, dy))
+    for i in range(lm_goal.shape[0]):
+        dn = np.float64(lm[node, i])
+        dg = lm_goal[i]
+        if dn == np.inf or dg == np.inf:
+            if dn != dg:
+                return np.inf  # different components: the goal cannot be reached from here
+            continue
+        a = abs(dg - dn) - lm_eps
+        if a > h:
+            h = a
+    return h
+
+
+@nb.njit(cache=True, nogil=True)
+def _search(  # noqa: PLR0913, PLR0915
+    w: npt.NDArray[np.float64],
+    sr: int,
+    sc: int,
+    gr: int,
+    gc: int,
+    gsd: float,
+    h_scale: float,
+    delta: float,
+    n_buckets: int,
+    lm: npt.NDArray[np.float32],
+    lm_eps: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int8], int]:
+    """Bucket-queue A*; ``gr < 0`` means no goal (a full Dijkstra, for landmarks)."""
+    H, W = w.shape
+    n = H * W
+    g = np.full(n, np.inf)
+    parent = np.full(n, -1, dtype=np.int8)
+    # Buckets are intrusive doubly linked lists through the nodes themselves, so re-filing a
+    # node unlinks it in O(1) and no stale entries pile up. slot_of = absolute bucket or -1.
+    slot_of = np.full(n, -1, dtype=np.int32)
+    nxt = np.empty(n, dtype=np.int32)
+    prv = np.empty(n, dtype=np.int32)
+    head = np.full(n_buckets, -1, dtype=np.int32)
+    dr = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
+    dc = np.array([0, 1, 1, 1, 0, -1, -1, -1])
+    ln = np.array([1.0, 1.4142135623730951, 1.0, 1.4142135623730951,
+                   1.0, 1.4142135623730951, 1.0, 1.4142135623730951])
+    has_goal = gr >= 0
+    goal = gr * W + gc if has_goal else 0
+    lm_goal = np.empty(lm.shape[1] if has_goal else 0)
+    for i in range(lm_goal.shape[0]):
+        lm_goal[i] = lm[goal, i]
+
+    s = sr * W + sc
+    f0 = _h(sr, sc, gr, gc, h_scale, lm, lm_goal, s, lm_eps) if has_goal else 0.0
+    best = np.inf
+    g[s] = 0.0
+    head[0] = s
+    nxt[s] = -1
+    prv[s] = -1
+    slot_of[s] = 0
+    queued = 1
+    cur = 0
+    expanded = 0
+    while queued > 0:
+        if has_goal:
+            best = g[goal]
+        if f0 + cur * delta > best:
+            break
+        b = cur % n_buckets
+        u = head[b]
+        if u == -1:
+            cur += 1
+            continue
+        nu = nxt[u]
+        head[b] = nu
+        if nu != -1:
+            prv[nu] = -1
+        slot_of[u] = -1
+        queued -= 1
+        gu = g[u]
+        ur = u // W
+        uc = u - ur * W
+        if has_goal and gu + _h(ur, uc, gr, gc, h_scale, lm, lm_goal, u, lm_eps) >= best:
+            continue  # cannot lead to a cheaper goal
+        expanded += 1
+        wu = w[ur, uc]
+        for d in range(8):
+            vr = ur + dr[d]
+            vc = uc + dc[d]
+            if vr < 0 or vr >= H or vc < 0 or vc >= W:
+                continue
+            wv = w[vr, vc]
+            if not wv < np.inf:
+                continue
+            ng = gu + ln[d] * gsd * 0.5 * (wu + wv)
+            v = vr * W + vc
+            if ng < g[v]:
+                g[v] = ng
+                parent[v] = d
+                f = ng
+                if has_goal:
+                    f += _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps)
+                    if not f < best:
+                        continue  # g[v] stays improved but the node needs no expansion
+                kb = int((f - f0) / delta)
+                if kb < cur:
+                    kb = cur  # rounding, or a re-opened node: never file behind the front
+                old = slot_of[v]
+                if old == kb:
+                    continue
+                if old != -1:  # unlink from its old bucket
+                    pv = prv[v]
+                    nv = nxt[v]
+                    if pv != -1:
+                        nxt[pv] = nv
+                    else:
+                        head[old % n_buckets] = nv
+                    if nv != -1:
+                        prv[nv] = pv
+                    queued -= 1
+                bb = kb % n_buckets
+                hb = head[bb]
+                nxt[v] = hb
+                prv[v] = -1
+                if hb != -1:
+                    prv[hb] = v
+                head[bb] = v
+                slot_of[v] = kb
+                queued += 1
+    return g, parent, expanded
+
+
+@nb.njit(cache=True)
+def _trace(parent: npt.NDArray[np.int8], W: int, sr: int, sc: int, gr: int, gc: int) -> npt.NDArray[np.int64]:
+    dr = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
+    dc = np.array([0, 1, 1, 1, 0, -1, -1, -1])
+    out = []
+    r, c = gr, gc
+    out.append((r, c))
+    while r != sr or c != sc:
+        d = parent[r * W + c]
+        r -= dr[d]
+        c -= dc[d]
+        out.append((r, c))
+    res = np.empty((len(out), 2), dtype=np.int64)
+    for i in range(len(out)):
+        res[len(out) - 1 - i, 0] = out[i][0]
+        res[len(out) - 1 - i, 1] = out[i][1]
+    return res
+
+
+def _check_pixel(weights: npt.NDArray[np.float64], p: tuple[int, int], what: str) -> None:
+    H, W = weights.shape
+    r, c = p
+    if not (0 <= r < H and 0 <= c < W):
+        raise InputError(f"{what} pixel (row {r}, col {c}) is off the {H}x{W} map")
+    if not np.isfinite(weights[r, c]):
+        raise InputError(f"{what} pixel (row {r}, col {c}) is on impassable ground")
+
+
+def _prepare(
+    weights: npt.NDArray[np.float64], gsd_m: float, buckets_per_step: int = 1
+) -> tuple[npt.NDArray[np.float64], float, float, int]:
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    if w.ndim != 2 or w.size == 0:
+        raise InputError(f"weights must be a non-empty 2-D array, got shape {w.shape}")
+    if not (math.isfinite(gsd_m) and gsd_m > 0):
+        raise InputError(f"gsd must be a positive number of metres, got {gsd_m!r}")
+    finite = w[np.isfinite(w)]
+    if finite.size == 0 or np.isnan(w).any() or not float(finite.min()) > 0:
+        raise InputError("weights must be positive numbers or inf (impassable); found zero, negative or NaN")
+    w_min, w_max = float(finite.min()), float(finite.max())
+    max_step = SQRT2 * gsd_m * w_max
+    delta = max(gsd_m * w_min / buckets_per_step, max_step / (_MAX_BUCKETS // 2 - 4))
+    # a key grows by at most one step's cost plus the heuristic's change
+    n_buckets = int((max_step + SQRT2 * gsd_m * w_max) / delta) + 3
+    return w, w_min, delta, n_buckets
+
+
+_NO_LANDMARKS = np.zeros((1, 0), dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class Landmarks:
+    """Exact costs from a few landmark pixels to every pixel, for a tighter A* heuristic (ALT).
+
+    By the triangle inequality ``|d(L, goal) - d(L, n)|`` is a lower bound of ``d(n, goal)``
+    for every landmark ``L`` (costs are symmetric). Built once per map (one full Dijkstra per
+    landmark) and valid for any start and goal, and also for any weight map that is pointwise
+    at least as heavy (replanning only multiplies weights by factors >= 1). Distances are
+    stored as float32 rounded down; ``eps`` absorbs the remaining rounding, so the bound stays
+    admissible.
+    """
+
+    pixels: npt.NDArray[np.int64]
+    dist: npt.NDArray[np.float32]
+    """(H x W, L) costs, row-major pixels; one row holds all landmarks of a pixel."""
+    eps: float
+    shape: tuple[int, int]
+    gsd_m: float
+
+    @classmethod
+    def build(
+        cls,
+        weights: npt.NDArray[np.float64],
+        gsd_m: float = 1.0,
+        progress: Callable[[float, str], None] | None = None,
+    ) -> Landmarks:
+        """Landmarks at the 4 corners and 4 edge midpoints (nearest passable pixel)."""
+        w, _, delta, n_buckets = _prepare(weights, gsd_m)
+        H, W = w.shape
+        wanted = [(0, 0), (0, W - 1), (H - 1, W - 1), (H - 1, 0),
+                  (0, W // 2), (H // 2, W - 1), (H - 1, W // 2), (H // 2, 0)]
+        passable = np.argwhere(np.isfinite(w))
+        picked: list[tuple[int, int]] = []
+        for r, c in wanted:
+            i = int(np.argmin((passable[:, 0] - r) ** 2 + (passable[:, 1] - c) ** 2))
+            p = (int(passable[i, 0]), int(passable[i, 1]))
+            if p not in picked:
+                picked.append(p)
+        dist = np.empty((H * W, len(picked)), dtype=np.float32)
+        top = 0.0
+        for i, (r, c) in enumerate(picked):
+            if progress:
+                progress(i / len(picked), "landmarks")
+            g, _, _ = _search(w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, _NO_LANDMARKS, 0.0)
+            d32 = g.astype(np.float32)
+            over = d32.astype(np.float64) > g
+            d32[over] = np.nextafter(d32[over], np.float32(0))  # round down: stay a lower bound
+            dist[:, i] = d32
+            finite = g[np.isfinite(g)]
+            top = max(top, float(finite.max()))
+        if progress:
+            progress(1.0, "landmarks")
+        eps = 4.0 * float(np.spacing(np.float32(top)))
+        return cls(np.array(picked, dtype=np.int64), dist, eps, (H, W), gsd_m)
+
+
+def plan(
+    weights: npt.NDArray[np.float64],
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    gsd_m: float = 1.0,
+    landmarks: Landmarks | None = None,
+) -> PlanResult:
+    """The least-cost 8-connected path from ``start`` to ``goal`` (pixels ``(row, col)``).
+
+    ``weights`` are positive per-pixel weights (``inf`` = impassable); ``gsd_m`` the pixel size,
+    so costs are in metres x weight. ``landmarks`` built for this map (or for a map whose weights
+    are nowhere heavier) make the search expand far fewer nodes; the result is the same.
+    """
+    # A tight heuristic puts most keys within a step of the optimum: finer buckets order them
+    # better, which saves re-expansions (measured: 16 per cheapest step expands ~2x fewer nodes).
+    w, w_min, delta, n_buckets = _prepare(weights, gsd_m, 1 if landmarks is None else 16)
+    _check_pixel(w, start, "start")
+    _check_pixel(w, goal, "goal")
+    lm, lm_eps = _NO_LANDMARKS, 0.0
+    if landmarks is not None:
+        if landmarks.shape != w.shape or landmarks.gsd_m != gsd_m:
+            raise InputError(
+                f"landmarks were built for a {landmarks.shape} map at {landmarks.gsd_m} m/px,"
+                f" not this {w.shape} map at {gsd_m} m/px"
+            )
+        lm, lm_eps = landmarks.dist, landmarks.eps
+    t0 = time.perf_counter()
+    g, parent, expanded = _search(
+        w, start[0], start[1], goal[0], goal[1], gsd_m, gsd_m * w_min, delta, n_buckets, lm, lm_eps
+    )
+    cost = float(g[goal[0] * w.shape[1] + goal[1]])
+    if not math.isfinite(cost):
+        raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}")
+    path = _trace(parent, w.shape[1], start[0], start[1], goal[0], goal[1])
+    return PlanResult(path, cost, int(expanded), time.perf_counter() - t0)
+
+
+def path_cost(weights: npt.NDArray[np.float64], path: npt.NDArray[np.int64], gsd_m: float = 1.0) -> float:
+    """Cost of a pixel path under the planner's step cost (for checks and receipts)."""
+    p = np.asarray(path)
+    if len(p) < 2:
+        return 0.0
+    d = np.abs(np.diff(p, axis=0))
+    if np.any(d.max(axis=1) != 1):
+        raise ValueError("path steps must be between 8-neighbours")
+    steps = np.where(d.sum(axis=1) == 2, SQRT2, 1.0) * gsd_m
+    w = weights[p[:, 0], p[:, 1]]
+    return float(np.sum(steps * 0.5 * (w[:-1] + w[1:])))

@@ -1,0 +1,151 @@
+"""The planner is optimal: its costs equal an independent Dijkstra's and skimage's MCP."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from skimage.graph import MCP_Geometric
+
+from saferoute.classes import Weights
+from saferoute.errors import InputError, NoRouteError
+from saferoute.planner import Landmarks, path_cost, plan
+from saferoute.synthetic import city_classes
+
+
+def reference_cost(w: np.ndarray, start: tuple[int, int], goal: tuple[int, int], gsd: float) -> float:
+    """Dijkstra by scipy on an explicit graph with the documented step cost."""
+    H, W = w.shape
+    idx = np.arange(H * W).reshape(H, W)
+    rows, cols, vals = [], [], []
+    for dr, dc in [(0, 1), (1, 0), (1, 1), (1, -1)]:
+        r0, r1 = max(0, -dr), H - max(0, dr)
+        c0, c1 = max(0, -dc), W - max(0, dc)
+        a = idx[r0:r1, c0:c1]
+        b = idx[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        wa = w[r0:r1, c0:c1]
+        wb = w[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        cost = math.hypot(dr, dc) * gsd * 0.5 * (wa + wb)
+        ok = np.isfinite(cost)
+        rows += [a[ok], b[ok]]
+        cols += [b[ok], a[ok]]
+        vals += [cost[ok], cost[ok]]
+    graph = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(H * W, H * W))
+    d = dijkstra(graph.tocsr(), indices=idx[start])
+    return float(d[idx[goal]])
+
+
+def assert_optimal(w: np.ndarray, start: tuple[int, int], goal: tuple[int, int], gsd: float = 0.5,
+                   landmarks: Landmarks | None = None) -> None:
+    res = plan(w, start, goal, gsd, landmarks)
+    ref = reference_cost(w, start, goal, gsd)
+    assert abs(res.cost - ref) <= 1e-9 * ref
+    # the returned path really has that cost, runs from start to goal, and is 8-connected
+    assert tuple(res.path[0]) == start and tuple(res.path[-1]) == goal
+    assert abs(path_cost(w, res.path, gsd) - res.cost) <= 1e-9 * max(ref, 1.0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_maps_match_dijkstra(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    H, W = rng.integers(20, 90, size=2)
+    w = rng.choice([5.0, 20.0, 100.0], size=(H, W))
+    w[rng.random((H, W)) < 0.15] = rng.uniform(1, 300, size=w[rng.random((H, W)) < 0.15].shape)[0]
+    pts = [tuple(int(v) for v in (rng.integers(0, H), rng.integers(0, W))) for _ in range(4)]
+    lm = Landmarks.build(w, 0.5)
+    assert_optimal(w, pts[0], pts[1])
+    assert_optimal(w, pts[2], pts[3], landmarks=lm)
+    assert_optimal(w, (0, 0), (H - 1, W - 1), landmarks=lm)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_city_maps_match_dijkstra(seed: int) -> None:
+    w = Weights().lut()[city_classes(160, 220, seed=seed, block_px=40)]
+    lm = Landmarks.build(w, 0.5)
+    for start, goal in [((0, 0), (159, 219)), ((40, 200), (150, 10)), ((80, 100), (85, 120))]:
+        assert_optimal(w, start, goal)
+        assert_optimal(w, start, goal, landmarks=lm)
+
+
+def test_impassable_cells_are_avoided_and_costs_still_optimal() -> None:
+    rng = np.random.default_rng(7)
+    w = rng.choice([5.0, 20.0, 100.0], size=(60, 60))
+    w[10:50, 30] = np.inf  # a wall with gaps at both ends
+    lm = Landmarks.build(w, 1.0)
+    res = plan(w, (30, 5), (30, 55), 1.0, lm)
+    assert np.all(np.isfinite(w[res.path[:, 0], res.path[:, 1]]))
+    assert_optimal(w, (30, 5), (30, 55), 1.0, lm)
+
+
+def test_same_cost_as_skimage_mcp_geometric() -> None:
+    w = Weights().lut()[city_classes(300, 300, seed=3, block_px=60)]
+    res = plan(w, (5, 5), (290, 280), 1.0)
+    costs, _ = MCP_Geometric(w).find_costs([(5, 5)], [(290, 280)])
+    assert abs(res.cost - costs[290, 280]) <= 1e-9 * res.cost
+
+
+def test_symmetric_cost() -> None:
+    w = Weights().lut()[city_classes(120, 100, seed=4, block_px=40)]
+    a = plan(w, (3, 4), (110, 90), 0.5).cost
+    b = plan(w, (110, 90), (3, 4), 0.5).cost
+    assert abs(a - b) <= 1e-9 * a
+
+
+def test_landmarks_expand_fewer_nodes_for_the_same_cost() -> None:
+    w = Weights().lut()[city_classes(400, 400, seed=5, block_px=60)]
+    lm = Landmarks.build(w, 0.5)
+    plain = plan(w, (0, 0), (399, 399), 0.5)
+    fast = plan(w, (0, 0), (399, 399), 0.5, lm)
+    assert abs(plain.cost - fast.cost) <= 1e-9 * plain.cost
+    assert fast.expanded < plain.expanded / 3
+
+
+def test_landmarks_stay_admissible_for_heavier_weights() -> None:
+    """Replanning multiplies weights by >= 1; landmarks built on the static map stay exact."""
+    rng = np.random.default_rng(11)
+    base = Weights().lut()[city_classes(120, 120, seed=6, block_px=40)]
+    lm = Landmarks.build(base, 0.5)
+    heavier = base * (1 + 50 * (rng.random(base.shape) < 0.05))
+    assert_optimal(heavier, (0, 0), (119, 119), 0.5, lm)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(2, 25), st.integers(2, 25), st.integers(0, 2**32 - 1),
+)
+def test_property_optimal_on_any_small_map(h: int, w_: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(0.5, 200.0, size=(h, w_))
+    start = (int(rng.integers(0, h)), int(rng.integers(0, w_)))
+    goal = (int(rng.integers(0, h)), int(rng.integers(0, w_)))
+    assert_optimal(w, start, goal, 1.0)
+
+
+def test_start_equals_goal() -> None:
+    w = np.full((5, 5), 20.0)
+    res = plan(w, (2, 2), (2, 2))
+    assert res.cost == 0.0 and res.path.tolist() == [[2, 2]]
+
+
+def test_errors_are_clear() -> None:
+    w = np.full((10, 10), 20.0)
+    with pytest.raises(InputError, match="start pixel .* off the 10x10 map"):
+        plan(w, (-1, 0), (5, 5))
+    with pytest.raises(InputError, match="goal pixel .* off the 10x10 map"):
+        plan(w, (0, 0), (5, 10))
+    w2 = w.copy()
+    w2[5, 5] = np.inf
+    with pytest.raises(InputError, match="impassable"):
+        plan(w2, (0, 0), (5, 5))
+    w2[:, 3] = np.inf
+    with pytest.raises(NoRouteError):
+        plan(w2, (0, 0), (0, 9))
+    with pytest.raises(InputError, match="positive"):
+        plan(np.zeros((3, 3)), (0, 0), (2, 2))
+    with pytest.raises(InputError, match="landmarks were built"):
+        plan(w, (0, 0), (9, 9), 1.0, Landmarks.build(np.full((8, 8), 1.0)))
