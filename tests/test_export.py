@@ -39,13 +39,25 @@ WAYPOINTS = (
 )
 ALT_M = 45.5
 SPEED_MPS = 7.5
+# The layout of saferoute.receipt.Receipt.to_dict().
 RECEIPT = {
-    "length_m": 721.4,
-    "straight_length_m": 640.2,
+    "route": {
+        "length_m": 721.4,
+        "cost": 21000.0,
+        "share": {"nodata": 0.0, "safe": 0.3, "neutral": 0.66, "danger": 0.04},
+        "waypoints": 4,
+    },
+    "straight": {
+        "length_m": 640.2,
+        "cost": 50000.0,
+        "share": {"nodata": 0.0, "safe": 0.1, "neutral": 0.5, "danger": 0.4},
+        "waypoints": 2,
+    },
     "detour_pct": 12.68,
-    "cost": 21000.0,
-    "straight_cost": 50000.0,
-    "cost_ratio": 0.42,
+    "risk_reduction_pct": 58.0,
+    "optimal_path_cost": 20990.0,
+    "planning_time_s": 0.05,
+    "expanded_nodes": 12345,
 }
 NAME = "Kamppi → Kruununhaka <test> & 'ok'"
 
@@ -182,7 +194,9 @@ def test_kml_round_trips_through_fastkml(mission: Mission, tmp_path: Path) -> No
     assert line.kml_coordinates is not None
     want = [(round(p.lon, 7), round(p.lat, 7), ALT_M) for p in WAYPOINTS]
     assert np.allclose(line.kml_coordinates.coords, want, rtol=0, atol=1e-9)  # lon,lat,alt
-    assert route.description and "12.7 %" in route.description and "0.42 x" in route.description
+    assert route.description
+    for text in ("721 m", "640 m", "+12.7 %", "0.42 x", "4.0 % of the route", "40.0 %"):
+        assert text in route.description
     assert len(marks) == len(WAYPOINTS)
     for mark, w in zip(marks, want, strict=True):
         assert isinstance(mark, Placemark) and isinstance(mark.kml_geometry, Point)
@@ -475,3 +489,12 @@ def test_write_is_atomic(mission: Mission, tmp_path: Path, monkeypatch: pytest.M
         export.write(mission, path)
     assert path.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["route.waypoints"]
+
+
+def test_summary_without_receipt_uses_geodesic_lengths() -> None:
+    from saferoute.export._common import route_length_m, summary_lines
+
+    m = Mission(WAYPOINTS)
+    text = "\n".join(summary_lines(m))
+    assert f"length {route_length_m(m):.0f} m" in text
+    assert "risk cost" not in text  # no costs in the receipt: nothing invented

@@ -1,18 +1,43 @@
 """The class map: a uint8 class raster on a :class:`~saferoute.geo.Grid`, with its weights.
 
-Stored as a Cloud-Optimized GeoTIFF (see :func:`save` / :func:`load`).
+Stored as a Cloud-Optimized GeoTIFF (see :func:`save` / :func:`load`): one uint8 band of
+class codes, DEFLATE, 512 px internal tiles, nearest-neighbour overviews, GDAL nodata 0 (the
+``nodata`` class). Dataset tags hold what GeoTIFF cannot:
+
+- ``SAFEROUTE_FORMAT`` -- ``saferoute-classmap/1``;
+- ``SAFEROUTE_CLASSES`` -- JSON ``{code: name}`` (:data:`~saferoute.classes.CLASS_NAMES`);
+- ``SAFEROUTE_WEIGHTS`` -- JSON of :class:`~saferoute.classes.Weights`;
+- ``SAFEROUTE_META`` -- JSON provenance (source file, sha256, bbox, gsd, class rules version);
+- ``SAFEROUTE_CRS_WKT`` -- the grid's CRS exactly as saferoute wrote it (GDAL's WKT of the
+  same CRS differs in wording), so a loaded grid compares equal to the saved one.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import math
+import os
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import rasterio
+from affine import Affine
+from rasterio.errors import RasterioError
+from rasterio.io import MemoryFile
+from rio_cogeo.cogeo import cog_translate, cog_validate
+from rio_cogeo.profiles import cog_profiles
 
-from saferoute.classes import Weights, weight_map
+from saferoute.classes import CLASS_NAMES, NODATA, Weights, weight_map
+from saferoute.errors import DataError, InputError
 from saferoute.geo import Grid
+
+FORMAT_TAG = "saferoute-classmap/1"
+BLOCK_PX = 512
 
 
 @dataclass
@@ -35,3 +60,152 @@ class ClassMap:
     def weight_array(self) -> npt.NDArray[np.float64]:
         """Per-pixel weights [dimensionless]."""
         return weight_map(self.classes, self.weights)
+
+
+def save(cmap: ClassMap, path: str | Path) -> Path:
+    """Write ``cmap`` as a Cloud-Optimized GeoTIFF, atomically (temp file + rename).
+
+    Raises
+    ------
+    InputError
+        ``cmap.meta`` holds values JSON cannot carry unchanged (tuples, NaN, objects).
+    DataError
+        The file cannot be written.
+    """
+    path = Path(path)
+    tags = _tags(cmap)
+    grid = cmap.grid
+    profile = {
+        "driver": "GTiff",
+        "dtype": "uint8",
+        "count": 1,
+        "width": grid.width,
+        "height": grid.height,
+        "crs": rasterio.crs.CRS.from_wkt(grid.crs_wkt),
+        "transform": Affine.from_gdal(*grid.geotransform),
+        "nodata": NODATA,
+    }
+    cog = {**cog_profiles.get("deflate"), "blockxsize": BLOCK_PX, "blockysize": BLOCK_PX}
+    tmp: Path | None = None
+    try:
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+        tmp = Path(name)
+        with MemoryFile() as mem:
+            with mem.open(**profile) as dst:
+                dst.write(cmap.classes, 1)
+                dst.update_tags(**tags)
+            with mem.open() as src:
+                cog_translate(
+                    src,
+                    tmp,
+                    cog,
+                    overview_resampling="nearest",
+                    in_memory=True,
+                    quiet=True,
+                )
+        # mkstemp makes the file private; give it the mode a plain open() would have had.
+        os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else 0o644)
+        os.replace(tmp, path)
+        tmp = None
+    except (OSError, RasterioError) as exc:
+        raise DataError(f"cannot write class map {path}: {exc}") from None
+    finally:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+    return path
+
+
+def load(path: str | Path) -> ClassMap:
+    """Read a class map written by :func:`save`; the result equals the saved one.
+
+    Raises
+    ------
+    DataError
+        The file is unreadable or not a saferoute class map.
+    """
+    path = Path(path)
+    try:
+        with rasterio.open(path) as src:
+            tags = src.tags()
+            if tags.get("SAFEROUTE_FORMAT") != FORMAT_TAG:
+                raise DataError(
+                    f"{path} is not a saferoute class map (no SAFEROUTE_FORMAT={FORMAT_TAG} "
+                    "tag); build one with saferoute from an OSM extract"
+                )
+            if src.count != 1 or src.dtypes[0] != "uint8":
+                raise DataError(
+                    f"{path}: a class map has one uint8 band, got {src.count} band(s) of "
+                    f"{src.dtypes[0]}"
+                )
+            grid = _grid(src, tags.get("SAFEROUTE_CRS_WKT"), path)
+            classes = src.read(1)
+    except RasterioError as exc:
+        raise DataError(f"cannot read class map {path}: {exc}") from None
+    _check_classes(tags, classes, path)
+    weights = Weights.from_dict(_json_tag(tags, "SAFEROUTE_WEIGHTS", path))
+    meta = _json_tag(tags, "SAFEROUTE_META", path)
+    return ClassMap(np.ascontiguousarray(classes, dtype=np.uint8), grid, weights, meta)
+
+
+def validate_cog(path: str | Path) -> tuple[bool, list[str], list[str]]:
+    """Whether ``path`` is a valid Cloud-Optimized GeoTIFF: ``(valid, errors, warnings)``."""
+    try:
+        valid, errors, warnings = cog_validate(str(path), quiet=True)
+    except RasterioError as exc:
+        raise DataError(f"cannot read {path}: {exc}") from None
+    return bool(valid), list(errors), list(warnings)
+
+
+def _tags(cmap: ClassMap) -> dict[str, str]:
+    try:
+        meta = json.dumps(cmap.meta, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"class map meta must hold JSON values only: {exc}") from None
+    if json.loads(meta) != cmap.meta:
+        raise InputError(
+            "class map meta must hold JSON values only (dict with str keys, list, str, number, "
+            "bool, None); tuples and non-str keys would not load back equal"
+        )
+    return {
+        "SAFEROUTE_FORMAT": FORMAT_TAG,
+        "SAFEROUTE_CLASSES": json.dumps({str(k): v for k, v in CLASS_NAMES.items()}),
+        "SAFEROUTE_WEIGHTS": json.dumps(cmap.weights.to_dict(), sort_keys=True),
+        "SAFEROUTE_META": meta,
+        "SAFEROUTE_CRS_WKT": cmap.grid.crs_wkt,
+    }
+
+
+def _grid(src: Any, crs_wkt: str | None, path: Path) -> Grid:
+    t: Affine = src.transform
+    if t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0:
+        raise DataError(f"{path}: a class map is north-up (no rotation, rows southwards), got {t!r}")
+    if not math.isclose(t.a, -t.e, rel_tol=1e-12):
+        raise DataError(f"{path}: a class map has square pixels, got {t.a} x {-t.e} m")
+    if src.crs is None:
+        raise DataError(f"{path}: a class map needs a CRS, the file has none")
+    if crs_wkt is None:
+        crs_wkt = src.crs.to_wkt()
+    return Grid(crs_wkt, t.c, t.f, t.a, src.width, src.height)
+
+
+def _check_classes(tags: dict[str, str], classes: npt.NDArray[Any], path: Path) -> None:
+    stored = _json_tag(tags, "SAFEROUTE_CLASSES", path)
+    if stored != {str(k): v for k, v in CLASS_NAMES.items()}:
+        raise DataError(f"{path}: its class table {stored} is not saferoute's {CLASS_NAMES}")
+    unknown = np.setdiff1d(np.unique(classes), list(CLASS_NAMES))
+    if unknown.size:
+        raise DataError(
+            f"{path}: pixels hold unknown class codes {unknown.tolist()}; "
+            f"accepted: {sorted(CLASS_NAMES)}"
+        )
+
+
+def _json_tag(tags: dict[str, str], key: str, path: Path) -> Any:
+    if key not in tags:
+        raise DataError(f"{path}: the {key} tag is missing; not a complete saferoute class map")
+    try:
+        return json.loads(tags[key])
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{path}: the {key} tag is not valid JSON ({exc})") from None

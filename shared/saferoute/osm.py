@@ -482,7 +482,9 @@ def _overpass_features(doc: Mapping[str, Any], keys: Collection[str] | None) -> 
                 pieces.extend(way_runs.get(m["ref"], []))
         area = _assemble(pieces)
         if area is not None:
-            yield Feature("area", tags, area, f"relation/{el.get('id')}")
+            # libosmium leaves the relation's type tag off its areas; so do we.
+            area_tags = {k: v for k, v in tags.items() if k != "type"}
+            yield Feature("area", area_tags, area, f"relation/{el.get('id')}")
 
 
 def _way_coords(
@@ -514,7 +516,7 @@ def _runs(points: Iterable[tuple[float, float] | None]) -> list[Coords]:
     return [d for d in (_dedupe(r) for r in runs) if d]
 
 
-def _assemble(pieces: list[Coords]) -> BaseGeometry | None:
+def _assemble(pieces: list[Coords]) -> shapely.MultiPolygon | None:
     """A multipolygon from way pieces, by the even-odd rule on the rings they close.
 
     Roles are not trusted (they are often wrong in OSM): like libosmium, a ring is a hole when
@@ -551,5 +553,5 @@ def _assemble(pieces: list[Coords]) -> BaseGeometry | None:
     for i, p in enumerate(parent):
         if depth[i] % 2 == 1 and p is not None:
             holes[p].append(rings[i].exterior.coords)
-    polys = [shapely.Polygon(rings[i].exterior.coords, holes[i]) for i in holes]
-    return polys[0] if len(polys) == 1 else shapely.MultiPolygon(polys)
+    # Always a MultiPolygon, as libosmium's areas are.
+    return shapely.MultiPolygon([shapely.Polygon(rings[i].exterior.coords, holes[i]) for i in holes])

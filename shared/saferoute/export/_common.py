@@ -52,27 +52,32 @@ def route_length_m(mission: Mission) -> float:
     return sum(ground_distance_m(a, b) for a, b in zip(wps, wps[1:], strict=False))
 
 
-def _number(receipt: Mapping[str, Any], *keys: str) -> float | None:
-    for key in keys:
-        value = receipt.get(key)
-        if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
-            return float(value)
+def _number(data: Any, *path: str) -> float | None:
+    """``data[path[0]][path[1]]...`` if it is a finite number, else None."""
+    for key in path:
+        if not isinstance(data, Mapping):
+            return None
+        data = data.get(key)
+    if isinstance(data, int | float) and not isinstance(data, bool) and math.isfinite(data):
+        return float(data)
     return None
 
 
 def receipt_numbers(mission: Mission) -> dict[str, float]:
     """The few numbers a human checks first, from the receipt where it has them.
 
-    Lengths fall back to the geodesic length of the waypoints, which is what the vehicle
-    flies, so a preview is informative even without a receipt. Keys of the result:
-    ``length_m``, ``straight_m``, ``detour_pct`` and, only when the receipt gives costs,
-    ``cost_ratio`` (route cost / straight-line cost, dimensionless; below 1 is safer).
+    Reads the layout of :meth:`saferoute.receipt.Receipt.to_dict` (``route`` and ``straight``
+    legs with ``length_m``, ``cost``, ``share``). Lengths fall back to the geodesic length of
+    the waypoints, so a preview is informative even without a receipt. Keys of the result:
+    ``length_m``, ``straight_m``, ``detour_pct``; when the receipt has them also
+    ``cost_ratio`` (route cost / straight-line cost; below 1 is safer) and
+    ``danger_pct`` / ``straight_danger_pct`` (share of the length over danger ground [%]).
     """
     r = mission.receipt
-    length = _number(r, "length_m", "route_length_m")
+    length = _number(r, "route", "length_m")
     if length is None:
         length = route_length_m(mission)
-    straight = _number(r, "straight_length_m", "straight_m")
+    straight = _number(r, "straight", "length_m")
     if straight is None:
         straight = ground_distance_m(mission.waypoints[0], mission.waypoints[-1])
     out = {"length_m": length, "straight_m": straight}
@@ -81,17 +86,19 @@ def receipt_numbers(mission: Mission) -> dict[str, float]:
         detour = 100.0 * (length / straight - 1.0)
     if detour is not None:
         out["detour_pct"] = detour
-    ratio = _number(r, "cost_ratio")
-    cost, straight_cost = _number(r, "cost", "route_cost"), _number(r, "straight_cost")
-    if ratio is None and cost is not None and straight_cost:
-        ratio = cost / straight_cost
-    if ratio is not None:
-        out["cost_ratio"] = ratio
+    cost, straight_cost = _number(r, "route", "cost"), _number(r, "straight", "cost")
+    if cost is not None and straight_cost:
+        out["cost_ratio"] = cost / straight_cost
+    danger = _number(r, "route", "share", "danger")
+    straight_danger = _number(r, "straight", "share", "danger")
+    if danger is not None and straight_danger is not None:
+        out["danger_pct"] = 100.0 * danger
+        out["straight_danger_pct"] = 100.0 * straight_danger
     return out
 
 
 def summary_lines(mission: Mission) -> list[str]:
-    """A short human-readable summary of the mission and its receipt (ASCII plus names)."""
+    """A short human-readable summary of the mission and its receipt."""
     n = receipt_numbers(mission)
     lines = [
         f"{mission.name}: {len(mission.waypoints)} waypoints, "
@@ -101,4 +108,9 @@ def summary_lines(mission: Mission) -> list[str]:
     ]
     if "cost_ratio" in n:
         lines.append(f"risk cost vs straight line: {n['cost_ratio']:.2f} x")
+    if "danger_pct" in n:
+        lines.append(
+            f"over danger ground: {n['danger_pct']:.1f} % of the route, "
+            f"{n['straight_danger_pct']:.1f} % of the straight line"
+        )
     return lines

@@ -155,7 +155,7 @@ def _draw_route(
 def _markers(img: Image8, wps: npt.NDArray[np.int32], thick: int) -> None:
     """Waypoint dots, a white circle at the start and a black square at the goal."""
     aa, ring = cv2.LINE_AA, 2 << _SHIFT
-    r = (2 * thick + 2) << _SHIFT
+    r = (thick + 3) << _SHIFT
     for x, y in wps[1:-1]:
         cv2.circle(img, (int(x), int(y)), r, OUTLINE, -1, aa, _SHIFT)
         cv2.circle(img, (int(x), int(y)), r - ring, WAYPOINT_NAVY, -1, aa, _SHIFT)
