@@ -93,8 +93,14 @@ def worker(map_name: str, pair: str, method: str) -> dict[str, Any]:
         path, cost, expanded = res.path, res.cost, res.expanded
     seconds = time.perf_counter() - t
     peak = _rss_kb("VmHWM")
-    out.update(seconds=seconds, cost=cost, expanded=expanded, path_len=len(path),
-               peak_extra_mb=(peak - base) / 1024, shape=list(w.shape))
+    out.update(
+        seconds=seconds,
+        cost=cost,
+        expanded=expanded,
+        path_len=len(path),
+        peak_extra_mb=(peak - base) / 1024,
+        shape=list(w.shape),
+    )
     return out
 
 
@@ -133,20 +139,28 @@ def main() -> None:
                     lines.append(f"| {map_name} | {pair} | {m} | error: {r['error']} |||||")
                     continue
                 ratio = ref.get("seconds", float("nan")) / r["seconds"]
-                same = abs(r["cost"] - ref["cost"]) <= 1e-9 * ref["cost"] if "cost" in ref else False
+                same = (
+                    abs(r["cost"] - ref["cost"]) <= 1e-9 * ref["cost"] if "cost" in ref else False
+                )
                 notes = []
                 if m != "mcp":
-                    notes.append("same cost" if same else f"cost {100 * (r['cost'] / ref['cost'] - 1):+.2f} %")
+                    notes.append(
+                        "same cost"
+                        if same
+                        else f"cost {100 * (r['cost'] / ref['cost'] - 1):+.2f} %"
+                    )
                 if "landmark_build_s" in r:
-                    notes.append(f"landmarks: {r['landmark_build_s']:.1f} s once per map, "
-                                 f"{r['landmark_table_mb']:.0f} MB")
+                    notes.append(
+                        f"landmarks: {r['landmark_build_s']:.1f} s once per map, "
+                        f"{r['landmark_table_mb']:.0f} MB"
+                    )
                 shape = "x".join(str(v) for v in r["shape"])
                 lines.append(
                     f"| {map_name} ({shape}) | {pair} | {m} | {r['seconds']:.3f} | {ratio:.1f}x | "
                     f"{r['cost']:.1f} | {r['expanded'] if r['expanded'] is not None else '-'} | "
                     f"{r['peak_extra_mb']:.0f} | {'; '.join(notes)} |"
                 )
-            print("\n".join(lines[-len(rows):]), flush=True)
+            print("\n".join(lines[-len(rows) :]), flush=True)
     table = "\n".join(lines)
     print("\n" + table)
     if args.out:

@@ -101,13 +101,20 @@ def _write_tiny(folder: Path) -> TinyOsm:
     corners = [n for n in nodes if n["id"] <= len(TINY_CORNERS)]
     plain_ways = [{"type": "way", "id": w, "nodes": n, "tags": t} for w, t, n in ways]
     plain_ways += [{"type": "way", "id": m, "nodes": n} for m, _, n in members]
-    geom_ways = [{"type": "way", "id": w, "nodes": n, "geometry": geom(n), "tags": t} for w, t, n in ways]
+    geom_ways = [
+        {"type": "way", "id": w, "nodes": n, "geometry": geom(n), "tags": t} for w, t, n in ways
+    ]
 
     def relations(with_geometry: bool) -> list[dict[str, object]]:
         out = []
         for rid, (tags, _) in enumerate(TINY_RELATIONS, start=1):
             mem = [
-                {"type": "way", "ref": m, "role": r, **({"geometry": geom(n)} if with_geometry else {})}
+                {
+                    "type": "way",
+                    "ref": m,
+                    "role": r,
+                    **({"geometry": geom(n)} if with_geometry else {}),
+                }
                 for m, r, n in members
             ]
             out.append({"type": "relation", "id": rid, "members": mem, "tags": tags})

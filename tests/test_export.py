@@ -19,6 +19,7 @@ import pytest
 from fastkml import KML, Document, Placemark
 from fastkml.geometry import LineString, Point
 from PIL import Image
+
 from readers import Imported, MavsdkImporter, MavsdkImportError, kml_errors, pymavlink_load
 from saferoute import export
 from saferoute.classes import DANGER, NEUTRAL, NODATA, SAFE

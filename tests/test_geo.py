@@ -34,7 +34,9 @@ def grids_and_pixels(draw: st.DrawFn) -> tuple[Grid, float, float]:
 
 @settings(max_examples=300, deadline=None)
 @given(grids_and_pixels())
-def test_pixel_gps_pixel_round_trip_under_a_hundredth_of_a_pixel(case: tuple[Grid, float, float]) -> None:
+def test_pixel_gps_pixel_round_trip_under_a_hundredth_of_a_pixel(
+    case: tuple[Grid, float, float],
+) -> None:
     grid, col, row = case
     lat, lon = grid.to_latlon(col, row)
     col2, row2 = grid.to_pixel(lat, lon)
@@ -61,19 +63,31 @@ def test_equirectangular_agrees_with_the_projection_over_2_km() -> None:
     grid = Grid.for_bbox(box, 0.5)
     c0, r0 = (grid.width - 1) / 2, (grid.height - 1) / 2
     lat1, lon1 = grid.to_latlon(c0, r0)
-    cols, rows = np.meshgrid(np.linspace(0, grid.width - 1, 21), np.linspace(0, grid.height - 1, 21))
+    cols, rows = np.meshgrid(
+        np.linspace(0, grid.width - 1, 21), np.linspace(0, grid.height - 1, 21)
+    )
     lat, lon = grid.to_latlon(cols.ravel(), rows.ravel())
     lat2, lon2 = equirect_pixel_to_latlon(lat1, lon1, 0.5, cols.ravel() - c0, rows.ravel() - r0)
-    gaps = [ground_distance_m(LatLon(a, b), LatLon(c, d)) for a, b, c, d in zip(lat, lon, lat2, lon2)]
+    gaps = [
+        ground_distance_m(LatLon(a, b), LatLon(c, d))
+        for a, b, c, d in zip(lat, lon, lat2, lon2, strict=True)
+    ]
     worst = max(gaps)
-    print(f"equirectangular vs transverse Mercator over 2 km: max {worst:.3f} m, mean {np.mean(gaps):.3f} m")
+    print(
+        "equirectangular vs transverse Mercator over 2 km: "
+        f"max {worst:.3f} m, mean {np.mean(gaps):.3f} m"
+    )
     # The paper's sphere (mean radius) is 0.2-0.4 % off the ellipsoid's radii of curvature at
     # 60 N, so the gap grows linearly from the centre: ~4 m at the corners 1.4 km out.
-    far = max(ground_distance_m(LatLon(lat1, lon1), LatLon(a, b)) for a, b in zip(lat, lon))
+    far = max(
+        ground_distance_m(LatLon(lat1, lon1), LatLon(a, b)) for a, b in zip(lat, lon, strict=True)
+    )
     assert worst < 0.005 * far
     assert worst > 0.0005 * far  # and it is really the formula's error, not zero by accident
     dx, dy = equirect_latlon_to_pixel(lat1, lon1, 0.5, lat2, lon2)
-    assert np.allclose(dx, cols.ravel() - c0, atol=1e-6) and np.allclose(dy, rows.ravel() - r0, atol=1e-6)
+    assert np.allclose(dx, cols.ravel() - c0, atol=1e-6) and np.allclose(
+        dy, rows.ravel() - r0, atol=1e-6
+    )
 
 
 def test_pixel_of_names_the_map_extent_when_off_the_map() -> None:

@@ -18,7 +18,9 @@ from saferoute.planner import Landmarks, path_cost, plan
 from saferoute.synthetic import city_classes
 
 
-def reference_cost(w: np.ndarray, start: tuple[int, int], goal: tuple[int, int], gsd: float) -> float:
+def reference_cost(
+    w: np.ndarray, start: tuple[int, int], goal: tuple[int, int], gsd: float
+) -> float:
     """Dijkstra by scipy on an explicit graph with the documented step cost."""
     H, W = w.shape
     idx = np.arange(H * W).reshape(H, W)
@@ -35,13 +37,20 @@ def reference_cost(w: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
         rows += [a[ok], b[ok]]
         cols += [b[ok], a[ok]]
         vals += [cost[ok], cost[ok]]
-    graph = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(H * W, H * W))
+    graph = coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(H * W, H * W)
+    )
     d = dijkstra(graph.tocsr(), indices=idx[start])
     return float(d[idx[goal]])
 
 
-def assert_optimal(w: np.ndarray, start: tuple[int, int], goal: tuple[int, int], gsd: float = 0.5,
-                   landmarks: Landmarks | None = None) -> None:
+def assert_optimal(
+    w: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    gsd: float = 0.5,
+    landmarks: Landmarks | None = None,
+) -> None:
     res = plan(w, start, goal, gsd, landmarks)
     ref = reference_cost(w, start, goal, gsd)
     assert abs(res.cost - ref) <= 1e-9 * ref
@@ -116,7 +125,9 @@ def test_landmarks_stay_admissible_for_heavier_weights() -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(
-    st.integers(2, 25), st.integers(2, 25), st.integers(0, 2**32 - 1),
+    st.integers(2, 25),
+    st.integers(2, 25),
+    st.integers(0, 2**32 - 1),
 )
 def test_property_optimal_on_any_small_map(h: int, w_: int, seed: int) -> None:
     rng = np.random.default_rng(seed)

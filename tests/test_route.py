@@ -85,8 +85,10 @@ def test_route_prefers_safe_ground_when_it_is_cheap() -> None:
     assert np.all(np.abs(crossing[:, 0] - H // 2) <= 5)
 
 
-@pytest.mark.parametrize(("alt", "speed", "msg"), [(121, 8, "altitude"), (0, 8, "altitude"), (50, 15.5, "speed"),
-                                                   (50, 0, "speed")])
+@pytest.mark.parametrize(
+    ("alt", "speed", "msg"),
+    [(121, 8, "altitude"), (0, 8, "altitude"), (50, 15.5, "speed"), (50, 0, "speed")],
+)
 def test_altitude_and_speed_limits(city: ClassMap, alt: float, speed: float, msg: str) -> None:
     with pytest.raises(InputError, match=msg):
         plan_route(city, LatLon(60.1655, 24.9370), LatLon(60.1712, 24.9470), alt, speed)

@@ -60,7 +60,8 @@ class Weights:
         unknown = set(data) - set(CLASS_NAMES.values())
         if unknown:
             raise InputError(
-                f"unknown class in weights: {sorted(unknown)}; accepted: {sorted(CLASS_NAMES.values())}"
+                f"unknown class in weights: {sorted(unknown)}; "
+                f"accepted: {sorted(CLASS_NAMES.values())}"
             )
         return cls(**data)
 

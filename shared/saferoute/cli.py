@@ -1,9 +1,9 @@
 """The ``saferoute`` command line (contract fixed: other tools call it).
 
-    saferoute map  --osm PATH [--bbox SOUTH,WEST,NORTH,EAST] [--gsd 0.5] --out MAP.tif
-    saferoute plan --map MAP.tif --start LAT,LON --goal LAT,LON [--altitude 50] [--speed 8]
-                   --out FILE [--out FILE ...]
-    saferoute demo [--out DIR]
+saferoute map  --osm PATH [--bbox SOUTH,WEST,NORTH,EAST] [--gsd 0.5] --out MAP.tif
+saferoute plan --map MAP.tif --start LAT,LON --goal LAT,LON [--altitude 50] [--speed 8]
+               --out FILE [--out FILE ...]
+saferoute demo [--out DIR]
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TypeVar
 
 from tqdm import tqdm
 
@@ -25,6 +26,8 @@ from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS
 from saferoute.route import Route, plan_route
 from saferoute.samples import sample_extract
 
+T = TypeVar("T")
+
 DEMO_START = LatLon(60.16620, 24.93780)
 """Demo start: west of the Helsinki sample, by Kamppi."""
 DEMO_GOAL = LatLon(60.17720, 24.95150)
@@ -34,8 +37,14 @@ DEMO_GOAL = LatLon(60.17720, 24.95150)
 @contextmanager
 def _bar(desc: str) -> Iterator[Callable[[float, str], None]]:
     """A progress bar driven by ``(fraction, stage)`` callbacks, on stderr."""
-    with tqdm(total=100, desc=desc, unit="%", file=sys.stderr, leave=True,
-              bar_format="{desc}: {percentage:3.0f}%|{bar:30}| {postfix}") as bar:
+    with tqdm(
+        total=100,
+        desc=desc,
+        unit="%",
+        file=sys.stderr,
+        leave=True,
+        bar_format="{desc}: {percentage:3.0f}%|{bar:30}| {postfix}",
+    ) as bar:
 
         def update(fraction: float, stage: str) -> None:
             bar.n = round(100 * min(max(fraction, 0.0), 1.0))
@@ -44,6 +53,19 @@ def _bar(desc: str) -> Iterator[Callable[[float, str], None]]:
 
         yield update
         update(1.0, "done")
+
+
+def _arg(parse: Callable[[str], T]) -> Callable[[str], T]:
+    """An argparse type that keeps our error message (argparse hides ValueError's)."""
+
+    def convert(text: str) -> T:
+        try:
+            return parse(text)
+        except SafeRouteError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    convert.__name__ = parse.__name__
+    return convert
 
 
 def _weights(text: str | None) -> Weights:
@@ -55,12 +77,18 @@ def _weights(text: str | None) -> Weights:
     except ValueError as exc:
         if isinstance(exc, SafeRouteError):
             raise
-        raise SafeRouteError(f"--weights must look like safe=5,neutral=20,danger=100, got {text!r}") from None
+        raise SafeRouteError(
+            f"--weights must look like safe=5,neutral=20,danger=100, got {text!r}"
+        ) from None
 
 
-def cmd_map(osm: Path, bbox: BBox | None, gsd_m: float, out: Path, weights: Weights) -> mapfile.ClassMap:
+def cmd_map(
+    osm: Path, bbox: BBox | None, gsd_m: float, out: Path, weights: Weights
+) -> mapfile.ClassMap:
     with _bar("map") as progress:
-        cmap = mapbuild.build_from_file(osm, bbox=bbox, gsd_m=gsd_m, weights=weights, progress=progress)
+        cmap = mapbuild.build_from_file(
+            osm, bbox=bbox, gsd_m=gsd_m, weights=weights, progress=progress
+        )
         progress(0.98, "write COG")
         mapfile.save(cmap, out)
     h, w = cmap.grid.shape
@@ -69,7 +97,11 @@ def cmd_map(osm: Path, bbox: BBox | None, gsd_m: float, out: Path, weights: Weig
 
 
 def cmd_plan(
-    cmap: mapfile.ClassMap, start: LatLon, goal: LatLon, altitude_m: float, speed_mps: float,
+    cmap: mapfile.ClassMap,
+    start: LatLon,
+    goal: LatLon,
+    altitude_m: float,
+    speed_mps: float,
     outs: Sequence[Path],
 ) -> Route:
     for out in outs:
@@ -84,24 +116,39 @@ def cmd_plan(
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="saferoute", description="Risk-aware routes for small UAVs over cities.")
+    p = argparse.ArgumentParser(
+        prog="saferoute", description="Risk-aware routes for small UAVs over cities."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     m = sub.add_parser("map", help="build a class map (COG) from an OpenStreetMap extract")
     m.add_argument("--osm", type=Path, required=True, help=".osm.pbf, .osm XML or Overpass JSON")
-    m.add_argument("--bbox", type=BBox.parse, help="SOUTH,WEST,NORTH,EAST [deg]; default: the extract's extent")
+    m.add_argument(
+        "--bbox",
+        type=_arg(BBox.parse),
+        help="SOUTH,WEST,NORTH,EAST [deg]; default: the extract's extent",
+    )
     m.add_argument("--gsd", type=float, default=0.5, help="metres per pixel (default 0.5)")
     m.add_argument("--weights", help="class weights, e.g. safe=5,neutral=20,danger=100")
     m.add_argument("--out", type=Path, required=True, help="output .tif")
 
     pl = sub.add_parser("plan", help="plan the least-risk route; prints the receipt as JSON")
     pl.add_argument("--map", type=Path, required=True)
-    pl.add_argument("--start", type=LatLon.parse, required=True, help="LAT,LON [deg]")
-    pl.add_argument("--goal", type=LatLon.parse, required=True, help="LAT,LON [deg]")
-    pl.add_argument("--altitude", type=float, default=DEFAULT_ALTITUDE_M, help="metres above take-off (<= 120)")
-    pl.add_argument("--speed", type=float, default=DEFAULT_SPEED_MPS, help="ground speed m/s (<= 15)")
-    pl.add_argument("--out", type=Path, action="append", required=True,
-                    help=f"output file, format by extension: {' '.join(export.FORMATS)}; repeatable")
+    pl.add_argument("--start", type=_arg(LatLon.parse), required=True, help="LAT,LON [deg]")
+    pl.add_argument("--goal", type=_arg(LatLon.parse), required=True, help="LAT,LON [deg]")
+    pl.add_argument(
+        "--altitude", type=float, default=DEFAULT_ALTITUDE_M, help="metres above take-off (<= 120)"
+    )
+    pl.add_argument(
+        "--speed", type=float, default=DEFAULT_SPEED_MPS, help="ground speed m/s (<= 15)"
+    )
+    pl.add_argument(
+        "--out",
+        type=Path,
+        action="append",
+        required=True,
+        help=f"output file, format by extension: {' '.join(export.FORMATS)}; repeatable",
+    )
 
     d = sub.add_parser("demo", help="the whole thing on the Helsinki sample")
     d.add_argument("--out", type=Path, default=Path("out/demo"))
@@ -114,19 +161,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "map":
             cmd_map(args.osm, args.bbox, args.gsd, args.out, _weights(args.weights))
         elif args.command == "plan":
-            route = cmd_plan(mapfile.load(args.map), args.start, args.goal, args.altitude, args.speed, args.out)
+            route = cmd_plan(
+                mapfile.load(args.map), args.start, args.goal, args.altitude, args.speed, args.out
+            )
             print(json.dumps(route.receipt.to_dict(), indent=2))
         else:
             out: Path = args.out
             out.mkdir(parents=True, exist_ok=True)
             cmap = cmd_map(sample_extract("helsinki"), None, 0.5, out / "helsinki.tif", Weights())
             files = [out / f"route{ext}" for ext in export.FORMATS]
-            route = cmd_plan(cmap, DEMO_START, DEMO_GOAL, DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, files)
+            route = cmd_plan(
+                cmap, DEMO_START, DEMO_GOAL, DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, files
+            )
             receipt = route.receipt.to_dict()
             (out / "receipt.json").write_text(json.dumps(receipt, indent=2) + "\n")
             print(json.dumps(receipt, indent=2))
-            print(f"demo files in {out}/: helsinki.tif " + " ".join(f.name for f in files) + " receipt.json",
-                  file=sys.stderr)
+            print(
+                f"demo files in {out}/: helsinki.tif "
+                + " ".join(f.name for f in files)
+                + " receipt.json",
+                file=sys.stderr,
+            )
     except (SafeRouteError, OSError) as exc:
         print(f"saferoute {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -95,7 +95,9 @@ class BBox:
         except ValueError:
             values = []
         if len(values) != 4:
-            raise InputError(f"expected bbox SOUTH,WEST,NORTH,EAST in decimal degrees, got {text!r}")
+            raise InputError(
+                f"expected bbox SOUTH,WEST,NORTH,EAST in decimal degrees, got {text!r}"
+            )
         return cls(*values)
 
     @property
@@ -158,7 +160,9 @@ class Grid:
             raise InputError(f"gsd must be between 0.05 and 100 m/px, got {gsd_m!r}")
         crs = local_crs(bbox.center)
         fwd = Transformer.from_crs(CRS.from_epsg(4326), crs, always_xy=True)
-        lons = np.array([bbox.west, bbox.east, bbox.east, bbox.west, bbox.center.lon, bbox.center.lon])
+        lons = np.array(
+            [bbox.west, bbox.east, bbox.east, bbox.west, bbox.center.lon, bbox.center.lon]
+        )
         lats = np.array([bbox.south, bbox.south, bbox.north, bbox.north, bbox.south, bbox.north])
         xs, ys = fwd.transform(lons, lats)
         x0 = math.floor(float(np.min(xs)) / gsd_m) * gsd_m

@@ -91,8 +91,9 @@ RAIL_WIDTHS_M: dict[str, float] = {"tram": 3.0, "light_rail": 3.0}
 
 PLATFORM_WIDTH_M = 4.0
 
-MIN_LINE_PX = 2.0
-"""Narrowest line drawn [px]: an 8-connected path cannot slip diagonally through it."""
+MIN_LINE_PX = 1.0
+"""Narrowest line drawn [px]. Every line also gets a 4-connected centreline, so a path moving
+between 8-connected pixels cannot slip diagonally through a thin one."""
 
 NOT_BUILT = frozenset(
     {"proposed", "planned", "abandoned", "disused", "dismantled", "razed", "demolished", "no"}
@@ -265,7 +266,7 @@ _FEET = re.compile(r"(\d+(?:\.\d+)?)\s*(?:'|ft|feet)(?:\s*(\d+(?:\.\d+)?)\s*(?:\
 
 
 def _metres(text: str | None) -> float | None:
-    """A ``width=*`` value in metres (``5``, ``5.5 m``, ``3,5``, ``12'``, ``10'6"``) if plausible."""
+    """A ``width=*`` value [m] (``5``, ``5.5 m``, ``3,5``, ``12'``, ``10'6"``) if plausible."""
     if text is None:
         return None
     s = text.strip().lower().replace(",", ".")
@@ -329,8 +330,9 @@ def build_class_map(
     # Far-away vertices would overflow OpenCV's fixed-point coordinates; the margin is wider
     # than any line's half width, so clipping changes no pixel.
     margin_px = 2.0 + max((r.width_m or 0.0 for _, r in painted), default=0.0) / gsd_m
-    geoms = shapely.clip_by_rect(geoms, -margin_px, -margin_px, grid.width + margin_px,
-                                 grid.height + margin_px)
+    geoms = shapely.clip_by_rect(
+        geoms, -margin_px, -margin_px, grid.width + margin_px, grid.height + margin_px
+    )
     layer_of = np.array([r.layer for _, r in painted], dtype=object)
 
     classes = np.full(grid.shape, NEUTRAL, dtype=np.uint8)
@@ -347,14 +349,19 @@ def build_class_map(
     # Round caps and joins, like a road drawn with a round pen; the -0.5 px is the
     # OpenCV half-pixel growth, so _fill does not shrink these a second time.
     _fill(classes, shapely.buffer(geoms[is_line], radius, quad_segs=4), DANGER, shrink_px=0.0)
+    _polylines(classes, geoms[is_line], DANGER)
     if extent is not None:
         report(0.9, "mask outside extent")
         _mask_outside(classes, grid, extent)
 
-    shares = {name: np.count_nonzero(classes == code) / classes.size for code, name in CLASS_NAMES.items()}
+    shares = {
+        name: np.count_nonzero(classes == code) / classes.size for code, name in CLASS_NAMES.items()
+    }
     full_meta: dict[str, Any] = {
         "bbox": [bbox.south, bbox.west, bbox.north, bbox.east],
-        "extent": None if extent is None else [extent.south, extent.west, extent.north, extent.east],
+        "extent": None
+        if extent is None
+        else [extent.south, extent.west, extent.north, extent.east],
         "gsd_m": float(gsd_m),
         "class_rules_version": CLASS_RULES_VERSION,
         "saferoute_version": __version__,
@@ -481,6 +488,19 @@ def _fill(
     # given, which makes holes work but would also cut overlaps of two polygons out.
     for a, b in zip(starts[:-1], starts[1:], strict=True):
         cv2.fillPoly(img, ring_pts[a:b], value, cv2.LINE_8, _SHIFT)
+
+
+def _polylines(img: npt.NDArray[np.uint8], geoms: npt.NDArray[np.object_], value: int) -> None:
+    """Draw lines (pixel coordinates) 1 px wide and 4-connected."""
+    lines = shapely.get_parts(geoms)
+    lines = lines[shapely.get_type_id(lines) == shapely.GeometryType.LINESTRING]
+    if len(lines) == 0:
+        return
+    coords, index = shapely.get_coordinates(lines, return_index=True)
+    # Whole pixels: with a fractional shift OpenCV draws 8-connected lines whatever lineType.
+    pixels = np.round(coords).astype(np.int32)
+    pts = np.split(pixels, np.cumsum(np.bincount(index, minlength=len(lines)))[:-1])
+    cv2.polylines(img, pts, False, value, 1, cv2.LINE_4)
 
 
 def _mask_outside(classes: npt.NDArray[np.uint8], grid: Grid, extent: BBox) -> None:

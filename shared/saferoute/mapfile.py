@@ -27,10 +27,10 @@ import numpy as np
 import numpy.typing as npt
 import rasterio
 from affine import Affine
+from pyproj import CRS
 from rasterio.errors import RasterioError
 from rasterio.io import MemoryFile
 from rio_cogeo.cogeo import cog_translate, cog_validate
-from rio_cogeo.profiles import cog_profiles
 
 from saferoute.classes import CLASS_NAMES, NODATA, Weights, weight_map
 from saferoute.errors import DataError, InputError
@@ -85,7 +85,14 @@ def save(cmap: ClassMap, path: str | Path) -> Path:
         "transform": Affine.from_gdal(*grid.geotransform),
         "nodata": NODATA,
     }
-    cog = {**cog_profiles.get("deflate"), "blockxsize": BLOCK_PX, "blockysize": BLOCK_PX}
+    cog = {
+        "driver": "GTiff",
+        "tiled": True,
+        "blockxsize": BLOCK_PX,
+        "blockysize": BLOCK_PX,
+        "compress": "DEFLATE",
+        "interleave": "pixel",
+    }
     tmp: Path | None = None
     try:
         fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -180,13 +187,21 @@ def _tags(cmap: ClassMap) -> dict[str, str]:
 def _grid(src: Any, crs_wkt: str | None, path: Path) -> Grid:
     t: Affine = src.transform
     if t.b != 0 or t.d != 0 or t.a <= 0 or t.e >= 0:
-        raise DataError(f"{path}: a class map is north-up (no rotation, rows southwards), got {t!r}")
+        raise DataError(
+            f"{path}: a class map is north-up (no rotation, rows southwards), got {t!r}"
+        )
     if not math.isclose(t.a, -t.e, rel_tol=1e-12):
         raise DataError(f"{path}: a class map has square pixels, got {t.a} x {-t.e} m")
     if src.crs is None:
         raise DataError(f"{path}: a class map needs a CRS, the file has none")
+    file_wkt: str = src.crs.to_wkt()
     if crs_wkt is None:
-        crs_wkt = src.crs.to_wkt()
+        crs_wkt = file_wkt
+    elif not CRS.from_wkt(crs_wkt).equals(CRS.from_wkt(file_wkt), ignore_axis_order=True):
+        raise DataError(
+            f"{path}: its CRS was changed after saferoute wrote it (SAFEROUTE_CRS_WKT differs); "
+            "rebuild the map instead of reprojecting it"
+        )
     return Grid(crs_wkt, t.c, t.f, t.a, src.width, src.height)
 
 

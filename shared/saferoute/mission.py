@@ -19,14 +19,17 @@ DEFAULT_SPEED_MPS = 8.0
 def check_altitude(altitude_m: float) -> float:
     if not (isinstance(altitude_m, int | float) and 0.0 < altitude_m <= MAX_ALTITUDE_M):
         raise InputError(
-            f"altitude must be above 0 and at most {MAX_ALTITUDE_M:g} m above ground, got {altitude_m!r}"
+            f"altitude must be above 0 and at most {MAX_ALTITUDE_M:g} m above ground, "
+            f"got {altitude_m!r}"
         )
     return float(altitude_m)
 
 
 def check_speed(speed_mps: float) -> float:
     if not (isinstance(speed_mps, int | float) and 0.0 < speed_mps <= MAX_SPEED_MPS):
-        raise InputError(f"speed must be above 0 and at most {MAX_SPEED_MPS:g} m/s, got {speed_mps!r}")
+        raise InputError(
+            f"speed must be above 0 and at most {MAX_SPEED_MPS:g} m/s, got {speed_mps!r}"
+        )
     return float(speed_mps)
 
 

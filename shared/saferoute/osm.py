@@ -95,7 +95,9 @@ def detect_format(path: str | Path) -> Format:
     else:
         inner = _sniff_text(head)
     if inner is None:
-        raise DataError(f"cannot read {path}: not a recognised OSM file; accepted: {ACCEPTED_FORMATS}")
+        raise DataError(
+            f"cannot read {path}: not a recognised OSM file; accepted: {ACCEPTED_FORMATS}"
+        )
     return inner
 
 
@@ -109,8 +111,7 @@ def data_extent(path: str | Path) -> BBox:
     fmt = detect_format(path)
     if fmt == "overpass":
         return _overpass_extent(_load_overpass(path), path)
-    header = _osmium_header_box(path)
-    return header if header is not None else _osmium_node_bounds(path)
+    return _osmium_header_box(path) or _osmium_node_bounds(path)
 
 
 def read_extract(
@@ -141,6 +142,8 @@ def read_extract(
     InputError
         ``bbox`` does not intersect the file's data extent.
     """
+    if not (math.isfinite(margin_m) and margin_m >= 0):
+        raise InputError(f"margin must be a finite number of metres >= 0, got {margin_m!r}")
     path = Path(path)
     fmt = detect_format(path)
     if fmt == "overpass":
@@ -149,12 +152,9 @@ def read_extract(
         _check_overlap(bbox, extent, path)
         features = list(_overpass_features(doc, keys))
     else:
-        header = _osmium_header_box(path)
-        if header is not None:
-            _check_overlap(bbox, header, path)
-        features = _osmium_features(path, fmt, keys)
-        extent = header if header is not None else _osmium_node_bounds(path)
-        _check_overlap(bbox, extent, path)
+        extent = _osmium_header_box(path) or _osmium_node_bounds(path)
+        _check_overlap(bbox, extent, path)  # before the long read
+        features = _osmium_features(path, keys)
     if bbox is not None:
         features = _near(features, bbox.padded(margin_m))
     return Extract(path, fmt, extent, features)
@@ -252,7 +252,7 @@ def _near(features: list[Feature], box: BBox) -> list[Feature]:
 
 
 def _wanted(tags: Mapping[str, str], keys: Collection[str] | None) -> bool:
-    if keys is None:
+    if not keys:
         return bool(tags)
     return any(k in tags for k in keys)
 
@@ -283,9 +283,11 @@ def _osmium_header_box(path: Path) -> BBox | None:
     if not box.valid():
         return None
     bl, tr = box.bottom_left, box.top_right
-    if not (bl.lat < tr.lat and bl.lon < tr.lon):
+    # A planet file's box reaches the poles; maps stop at 85 deg (BBox's range).
+    south, north = max(bl.lat, -85.0), min(tr.lat, 85.0)
+    if not (south < north and bl.lon < tr.lon):
         return None
-    return BBox(bl.lat, bl.lon, tr.lat, tr.lon)
+    return BBox(south, bl.lon, north, tr.lon)
 
 
 def _osmium_node_bounds(path: Path) -> BBox:
@@ -293,6 +295,8 @@ def _osmium_node_bounds(path: Path) -> BBox:
     lats: list[float] = []
     try:
         for node in osmium.FileProcessor(_osmium_file(path), osmium.osm.NODE):
+            if not isinstance(node, osmium.osm.Node):
+                continue
             loc = node.location
             if loc.valid():
                 lons.append(loc.lon)
@@ -302,7 +306,7 @@ def _osmium_node_bounds(path: Path) -> BBox:
     return _bounds_box(lons, lats, path)
 
 
-def _osmium_features(path: Path, fmt: Format, keys: Collection[str] | None) -> list[Feature]:
+def _osmium_features(path: Path, keys: Collection[str] | None) -> list[Feature]:
     tag_filter = osmium.filter.KeyFilter(*keys) if keys else osmium.filter.EmptyTagFilter()
     processor = (
         osmium.FileProcessor(_osmium_file(path))
@@ -320,17 +324,19 @@ def _osmium_features(path: Path, fmt: Format, keys: Collection[str] | None) -> l
     blobs: list[str | bytes] = []
     try:
         for obj in processor:
-            if obj.is_way():
+            if isinstance(obj, osmium.osm.Way):
                 blob = _way_wkb(wkb, obj)
                 kind: Kind = "line"
                 osm_id = f"way/{obj.id}"
-            else:
+            elif isinstance(obj, osmium.osm.Area):
                 try:
                     blob = wkb.create_multipolygon(obj)
                 except (RuntimeError, osmium.InvalidLocationError):
                     continue
                 kind = "area"
                 osm_id = f"{'way' if obj.from_way() else 'relation'}/{obj.orig_id()}"
+            else:
+                continue
             if blob is None:
                 continue
             kinds.append(kind)
@@ -340,9 +346,7 @@ def _osmium_features(path: Path, fmt: Format, keys: Collection[str] | None) -> l
     except (RuntimeError, ValueError) as exc:
         raise _osmium_error(path, exc) from None
     geoms = shapely.from_wkb(blobs) if blobs else []
-    return [
-        Feature(k, t, g, i) for k, t, g, i in zip(kinds, tag_list, geoms, ids, strict=True)
-    ]
+    return [Feature(k, t, g, i) for k, t, g, i in zip(kinds, tag_list, geoms, ids, strict=True)]
 
 
 def _way_wkb(wkb: osmium.geom.WKBFactory, way: Any) -> str | bytes | None:
@@ -372,12 +376,15 @@ def _way_wkb(wkb: osmium.geom.WKBFactory, way: Any) -> str | bytes | None:
 
 
 def _load_overpass(path: Path) -> dict[str, Any]:
-    opener: Any = gzip.open if _head(path, 2) == b"\x1f\x8b" else open
+    magic = _head(path, 3)
+    opener: Any = gzip.open if magic[:2] == b"\x1f\x8b" else bz2.open if magic == b"BZh" else open
     try:
         with opener(path, "rt", encoding="utf-8") as f:
             doc = json.load(f)
     except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"cannot read {path}: broken JSON ({exc}); accepted: {ACCEPTED_FORMATS}") from None
+        raise DataError(
+            f"cannot read {path}: broken JSON ({exc}); accepted: {ACCEPTED_FORMATS}"
+        ) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("elements"), list):
         raise DataError(
             f"cannot read {path}: JSON without an 'elements' list is not an Overpass API response;"
@@ -527,11 +534,7 @@ def _assemble(pieces: list[Coords]) -> shapely.MultiPolygon | None:
         return None
     merged = shapely.line_merge(shapely.MultiLineString(lines))
     parts = shapely.get_parts(merged)
-    rings = [
-        shapely.Polygon(ln.coords)
-        for ln in parts
-        if ln.is_closed and len(ln.coords) >= 4
-    ]
+    rings = [shapely.Polygon(ln.coords) for ln in parts if ln.is_closed and len(ln.coords) >= 4]
     if len(rings) < len(parts):
         # Rings touching at a node stop line_merge; polygonize closes them anyway.
         faces = shapely.get_parts(shapely.polygonize(lines))
@@ -554,4 +557,6 @@ def _assemble(pieces: list[Coords]) -> shapely.MultiPolygon | None:
         if depth[i] % 2 == 1 and p is not None:
             holes[p].append(rings[i].exterior.coords)
     # Always a MultiPolygon, as libosmium's areas are.
-    return shapely.MultiPolygon([shapely.Polygon(rings[i].exterior.coords, holes[i]) for i in holes])
+    return shapely.MultiPolygon(
+        [shapely.Polygon(rings[i].exterior.coords, holes[i]) for i in holes]
+    )

@@ -55,8 +55,15 @@ class PlanResult:
 
 @nb.njit(cache=True, inline="always")
 def _h(
-    r: int, c: int, gr: int, gc: int, h_scale: float,
-    lm: npt.NDArray[np.float32], lm_goal: npt.NDArray[np.float64], node: int, lm_eps: float,
+    r: int,
+    c: int,
+    gr: int,
+    gc: int,
+    h_scale: float,
+    lm: npt.NDArray[np.float32],
+    lm_goal: npt.NDArray[np.float64],
+    node: int,
+    lm_eps: float,
 ) -> float:
     dy = abs(r - gr)
     dx = abs(c - gc)
@@ -101,8 +108,18 @@ def _search(  # noqa: PLR0913, PLR0915
     head = np.full(n_buckets, -1, dtype=np.int32)
     dr = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
     dc = np.array([0, 1, 1, 1, 0, -1, -1, -1])
-    ln = np.array([1.0, 1.4142135623730951, 1.0, 1.4142135623730951,
-                   1.0, 1.4142135623730951, 1.0, 1.4142135623730951])
+    ln = np.array(
+        [
+            1.0,
+            1.4142135623730951,
+            1.0,
+            1.4142135623730951,
+            1.0,
+            1.4142135623730951,
+            1.0,
+            1.4142135623730951,
+        ]
+    )
     has_goal = gr >= 0
     goal = gr * W + gc if has_goal else 0
     lm_goal = np.empty(lm.shape[1] if has_goal else 0)
@@ -190,7 +207,9 @@ def _search(  # noqa: PLR0913, PLR0915
 
 
 @nb.njit(cache=True)
-def _trace(parent: npt.NDArray[np.int8], W: int, sr: int, sc: int, gr: int, gc: int) -> npt.NDArray[np.int64]:
+def _trace(
+    parent: npt.NDArray[np.int8], W: int, sr: int, sc: int, gr: int, gc: int
+) -> npt.NDArray[np.int64]:
     dr = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
     dc = np.array([0, 1, 1, 1, 0, -1, -1, -1])
     out = []
@@ -227,7 +246,9 @@ def _prepare(
         raise InputError(f"gsd must be a positive number of metres, got {gsd_m!r}")
     finite = w[np.isfinite(w)]
     if finite.size == 0 or np.isnan(w).any() or not float(finite.min()) > 0:
-        raise InputError("weights must be positive numbers or inf (impassable); found zero, negative or NaN")
+        raise InputError(
+            "weights must be positive numbers or inf (impassable); found zero, negative or NaN"
+        )
     w_min, w_max = float(finite.min()), float(finite.max())
     max_step = SQRT2 * gsd_m * w_max
     delta = max(gsd_m * w_min / buckets_per_step, max_step / (_MAX_BUCKETS // 2 - 4))
@@ -268,8 +289,16 @@ class Landmarks:
         """Landmarks at the 4 corners and 4 edge midpoints (nearest passable pixel)."""
         w, _, delta, n_buckets = _prepare(weights, gsd_m)
         H, W = w.shape
-        wanted = [(0, 0), (0, W - 1), (H - 1, W - 1), (H - 1, 0),
-                  (0, W // 2), (H // 2, W - 1), (H - 1, W // 2), (H // 2, 0)]
+        wanted = [
+            (0, 0),
+            (0, W - 1),
+            (H - 1, W - 1),
+            (H - 1, 0),
+            (0, W // 2),
+            (H // 2, W - 1),
+            (H - 1, W // 2),
+            (H // 2, 0),
+        ]
         passable = np.argwhere(np.isfinite(w))
         picked: list[tuple[int, int]] = []
         for r, c in wanted:
@@ -332,7 +361,9 @@ def plan(
     return PlanResult(path, cost, int(expanded), time.perf_counter() - t0)
 
 
-def path_cost(weights: npt.NDArray[np.float64], path: npt.NDArray[np.int64], gsd_m: float = 1.0) -> float:
+def path_cost(
+    weights: npt.NDArray[np.float64], path: npt.NDArray[np.int64], gsd_m: float = 1.0
+) -> float:
     """Cost of a pixel path under the planner's step cost (for checks and receipts)."""
     p = np.asarray(path)
     if len(p) < 2:

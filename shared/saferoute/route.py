@@ -11,7 +11,13 @@ import numpy.typing as npt
 from saferoute.geo import LatLon
 from saferoute.lines import simplify
 from saferoute.mapfile import ClassMap
-from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, Mission, check_altitude, check_speed
+from saferoute.mission import (
+    DEFAULT_ALTITUDE_M,
+    DEFAULT_SPEED_MPS,
+    Mission,
+    check_altitude,
+    check_speed,
+)
 from saferoute.planner import Landmarks, plan
 from saferoute.receipt import Receipt, measure
 

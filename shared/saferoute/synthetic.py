@@ -13,7 +13,9 @@ import numpy.typing as npt
 from saferoute.classes import DANGER, NEUTRAL, SAFE
 
 
-def city_classes(height: int, width: int, seed: int = 0, block_px: int = 120) -> npt.NDArray[np.uint8]:
+def city_classes(
+    height: int, width: int, seed: int = 0, block_px: int = 120
+) -> npt.NDArray[np.uint8]:
     """A ``height x width`` uint8 class raster that looks like a city at about 0.5 m/px."""
     rng = np.random.default_rng(seed)
     out = np.full((height, width), NEUTRAL, dtype=np.uint8)
@@ -39,7 +41,9 @@ def _cuts(rng: np.random.Generator, n: int, block_px: int) -> npt.NDArray[np.int
     return cuts[cuts < n]
 
 
-def _fill_block(rng: np.random.Generator, out: npt.NDArray[np.uint8], y0: int, y1: int, x0: int, x1: int) -> None:
+def _fill_block(
+    rng: np.random.Generator, out: npt.NDArray[np.uint8], y0: int, y1: int, x0: int, x1: int
+) -> None:
     kind = rng.random()
     if kind < 0.08:  # park with paths
         cv2.line(out, (x0, y0), (x1, y1), int(DANGER), 3)
