@@ -4,6 +4,9 @@ saferoute map  --osm PATH [--bbox SOUTH,WEST,NORTH,EAST] [--gsd 0.5] --out MAP.t
 saferoute plan --map MAP.tif --start LAT,LON --goal LAT,LON [--altitude 50] [--speed 8]
                --out FILE [--out FILE ...]
 saferoute demo [--out DIR]
+saferoute traffic --osm PATH [--bbox SOUTH,WEST,NORTH,EAST] --duration S --vehicles N
+                  --pedestrians M --seed K --out TRACKS.csv [--step 1]
+saferoute up   [--host 127.0.0.1] [--port 8000]
 """
 
 from __future__ import annotations
@@ -18,9 +21,9 @@ from typing import TypeVar
 
 from tqdm import tqdm
 
-from saferoute import export, mapbuild, mapfile
+from saferoute import export, mapbuild, mapfile, tracks, traffic
 from saferoute.classes import Weights
-from saferoute.errors import SafeRouteError
+from saferoute.errors import InputError, SafeRouteError
 from saferoute.geo import BBox, LatLon
 from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS
 from saferoute.route import Route, plan_route
@@ -115,6 +118,41 @@ def cmd_plan(
     return route
 
 
+def cmd_traffic(
+    osm: Path,
+    bbox: BBox | None,
+    duration_s: float,
+    vehicles: int,
+    pedestrians: int,
+    seed: int,
+    step_s: float,
+    out: Path,
+) -> traffic.TrafficRun:
+    if not out.parent.is_dir():
+        raise InputError(f"cannot write {out}: folder {out.parent} does not exist")
+    with _bar("traffic") as progress:
+        run = traffic.simulate(
+            osm,
+            bbox=bbox,
+            duration_s=duration_s,
+            vehicles=vehicles,
+            pedestrians=pedestrians,
+            seed=seed,
+            step_s=step_s,
+            progress=progress,
+        )
+        progress(0.96, "write")
+        tracks.write_csv(run.tracks, out)
+    kinds = run.tracks.kind_counts()
+    n_ped = kinds.get("pedestrian", 0)
+    print(
+        f"wrote {out} ({len(run.tracks) - n_ped} vehicles, {n_ped} pedestrians, "
+        f"{run.tracks.n_samples} samples over {duration_s:g} s)",
+        file=sys.stderr,
+    )
+    return run
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="saferoute", description="Risk-aware routes for small UAVs over cities."
@@ -152,14 +190,59 @@ def _parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="the whole thing on the Helsinki sample")
     d.add_argument("--out", type=Path, default=Path("out/demo"))
+
+    tr = sub.add_parser(
+        "traffic", help="simulate vehicles and pedestrians with SUMO; writes tracks CSV"
+    )
+    tr.add_argument("--osm", type=Path, required=True, help=".osm.pbf or .osm XML")
+    tr.add_argument(
+        "--bbox",
+        type=_arg(BBox.parse),
+        help="SOUTH,WEST,NORTH,EAST [deg]; default: the extract's extent",
+    )
+    tr.add_argument("--duration", type=float, required=True, help="simulated seconds")
+    tr.add_argument("--vehicles", type=int, required=True, help="vehicles starting in that time")
+    tr.add_argument(
+        "--pedestrians", type=int, required=True, help="pedestrians starting in that time"
+    )
+    tr.add_argument("--seed", type=int, required=True, help="random seed (same seed, same CSV)")
+    tr.add_argument("--step", type=float, default=1.0, help="simulation step [s] (default 1)")
+    tr.add_argument(
+        "--out", type=Path, required=True, help="output CSV track_id,time_s,lat,lon,width_m,kind"
+    )
+
+    u = sub.add_parser(
+        "up",
+        help="run the HTTP service here: API, mapper, workers (and a private Redis "
+        "unless REDIS_URL is set)",
+    )
+    u.add_argument("--host", default="127.0.0.1", help="API address (default 127.0.0.1)")
+    u.add_argument("--port", type=int, default=8000, help="API port (default 8000)")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "up":
+        # the service's dependencies (Redis, HTTP) stay out of the library's imports
+        from services.up import run as run_service
+
+        return run_service(args.host, args.port)
     try:
         if args.command == "map":
             cmd_map(args.osm, args.bbox, args.gsd, args.out, _weights(args.weights))
+        elif args.command == "traffic":
+            run = cmd_traffic(
+                args.osm,
+                args.bbox,
+                args.duration,
+                args.vehicles,
+                args.pedestrians,
+                args.seed,
+                args.step,
+                args.out,
+            )
+            print(json.dumps(run.summary(), indent=2))
         elif args.command == "plan":
             route = cmd_plan(
                 mapfile.load(args.map), args.start, args.goal, args.altitude, args.speed, args.out

@@ -156,6 +156,26 @@ def load(path: str | Path) -> ClassMap:
     return ClassMap(np.ascontiguousarray(classes, dtype=np.uint8), grid, weights, meta)
 
 
+def to_bytes(cmap: ClassMap) -> bytes:
+    """``cmap`` as the bytes of the COG :func:`save` writes (for blob stores such as Redis)."""
+    with tempfile.TemporaryDirectory(prefix="saferoute-map-") as tmp:
+        return save(cmap, Path(tmp) / "map.tif").read_bytes()
+
+
+def from_bytes(data: bytes) -> ClassMap:
+    """The class map in ``data``, bytes written by :func:`to_bytes` or read from a file.
+
+    Raises
+    ------
+    DataError
+        The bytes are not a saferoute class map.
+    """
+    with tempfile.TemporaryDirectory(prefix="saferoute-map-") as tmp:
+        path = Path(tmp) / "map.tif"
+        path.write_bytes(data)
+        return load(path)
+
+
 def validate_cog(path: str | Path) -> tuple[bool, list[str], list[str]]:
     """Whether ``path`` is a valid Cloud-Optimized GeoTIFF: ``(valid, errors, warnings)``."""
     try:

@@ -64,6 +64,7 @@ def _h(
     lm_goal: npt.NDArray[np.float64],
     node: int,
     lm_eps: float,
+    lm_scale: float,
 ) -> float:
     dy = abs(r - gr)
     dx = abs(c - gc)
@@ -75,10 +76,56 @@ def _h(
             if dn != dg:
                 return np.inf  # different components: the goal cannot be reached from here
             continue
-        a = abs(dg - dn) - lm_eps
+        a = lm_scale * abs(dg - dn) - lm_eps
         if a > h:
             h = a
     return h
+
+
+@nb.njit(cache=True, inline="always")
+def _sift_up(
+    hn: npt.NDArray[np.int32], hk: npt.NDArray[np.float64], pos: npt.NDArray[np.int32], i: int
+) -> None:
+    v = hn[i]
+    k = hk[i]
+    while i > 0:
+        p = (i - 1) >> 1
+        if hk[p] <= k:
+            break
+        hn[i] = hn[p]
+        hk[i] = hk[p]
+        pos[hn[i]] = i
+        i = p
+    hn[i] = v
+    hk[i] = k
+    pos[v] = i
+
+
+@nb.njit(cache=True, inline="always")
+def _sift_down(
+    hn: npt.NDArray[np.int32],
+    hk: npt.NDArray[np.float64],
+    pos: npt.NDArray[np.int32],
+    i: int,
+    size: int,
+) -> None:
+    v = hn[i]
+    k = hk[i]
+    while True:
+        c = 2 * i + 1
+        if c >= size:
+            break
+        if c + 1 < size and hk[c + 1] < hk[c]:
+            c += 1
+        if hk[c] >= k:
+            break
+        hn[i] = hn[c]
+        hk[i] = hk[c]
+        pos[hn[i]] = i
+        i = c
+    hn[i] = v
+    hk[i] = k
+    pos[v] = i
 
 
 @nb.njit(cache=True, nogil=True)
@@ -94,18 +141,26 @@ def _search(  # noqa: PLR0913, PLR0915
     n_buckets: int,
     lm: npt.NDArray[np.float32],
     lm_eps: float,
+    lm_scale: float,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int8], int]:
-    """Bucket-queue A*; ``gr < 0`` means no goal (a full Dijkstra, for landmarks)."""
+    """Bucket-queue A*; ``gr < 0`` means no goal (a full Dijkstra, for landmarks).
+
+    Keys ``f`` beyond the current bucket wait in buckets (intrusive doubly linked lists through
+    ``nxt``/``prv``); the current bucket is a binary heap, so nodes leave in exact key order and
+    a consistent heuristic expands each node once. ``slot_of`` is a node's absolute bucket, or
+    -1 when it is in no queue; for a node in the heap, ``nxt`` holds its heap position.
+    """
     H, W = w.shape
     n = H * W
     g = np.full(n, np.inf)
     parent = np.full(n, -1, dtype=np.int8)
-    # Buckets are intrusive doubly linked lists through the nodes themselves, so re-filing a
-    # node unlinks it in O(1) and no stale entries pile up. slot_of = absolute bucket or -1.
     slot_of = np.full(n, -1, dtype=np.int32)
     nxt = np.empty(n, dtype=np.int32)
     prv = np.empty(n, dtype=np.int32)
     head = np.full(n_buckets, -1, dtype=np.int32)
+    # each node is in the heap at most once; np.empty only reserves, pages are touched as used
+    hn = np.empty(n, dtype=np.int32)
+    hk = np.empty(n, dtype=np.float64)
     dr = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
     dc = np.array([0, 1, 1, 1, 0, -1, -1, -1])
     ln = np.array(
@@ -127,38 +182,57 @@ def _search(  # noqa: PLR0913, PLR0915
         lm_goal[i] = lm[goal, i]
 
     s = sr * W + sc
-    f0 = _h(sr, sc, gr, gc, h_scale, lm, lm_goal, s, lm_eps) if has_goal else 0.0
+    f0 = _h(sr, sc, gr, gc, h_scale, lm, lm_goal, s, lm_eps, lm_scale) if has_goal else 0.0
     best = np.inf
     g[s] = 0.0
-    head[0] = s
-    nxt[s] = -1
-    prv[s] = -1
+    hn[0] = s
+    hk[0] = f0
+    nxt[s] = 0
     slot_of[s] = 0
-    queued = 1
+    size = 1
+    listed = 0  # nodes waiting in bucket lists
     cur = 0
     expanded = 0
-    while queued > 0:
+    while True:
+        if size == 0:
+            if listed == 0:
+                break
+            cur += 1
+            if f0 + cur * delta > best:
+                break
+            b = cur % n_buckets
+            v = head[b]
+            head[b] = -1
+            while v != -1:  # the next bucket becomes the heap
+                nv = nxt[v]
+                hn[size] = v
+                r = v // W
+                hk[size] = g[v] + (
+                    _h(r, v - r * W, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale)
+                    if has_goal
+                    else 0.0
+                )
+                _sift_up(hn, hk, nxt, size)
+                size += 1
+                listed -= 1
+                v = nv
+            continue
+        u = hn[0]
+        fu = hk[0]
+        size -= 1
+        if size > 0:
+            hn[0] = hn[size]
+            hk[0] = hk[size]
+            _sift_down(hn, hk, nxt, 0, size)
+        slot_of[u] = -1
         if has_goal:
             best = g[goal]
-        if f0 + cur * delta > best:
-            break
-        b = cur % n_buckets
-        u = head[b]
-        if u == -1:
-            cur += 1
-            continue
-        nu = nxt[u]
-        head[b] = nu
-        if nu != -1:
-            prv[nu] = -1
-        slot_of[u] = -1
-        queued -= 1
+            if fu >= best:
+                break  # the heap's minimum is the global minimum: nothing left can improve
+        expanded += 1
         gu = g[u]
         ur = u // W
         uc = u - ur * W
-        if has_goal and gu + _h(ur, uc, gr, gc, h_scale, lm, lm_goal, u, lm_eps) >= best:
-            continue  # cannot lead to a cheaper goal
-        expanded += 1
         wu = w[ur, uc]
         for d in range(8):
             vr = ur + dr[d]
@@ -170,30 +244,40 @@ def _search(  # noqa: PLR0913, PLR0915
                 continue
             ng = gu + ln[d] * gsd * 0.5 * (wu + wv)
             v = vr * W + vc
-            if ng < g[v]:
-                g[v] = ng
-                parent[v] = d
-                f = ng
-                if has_goal:
-                    f += _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps)
-                    if not f < best:
-                        continue  # g[v] stays improved but the node needs no expansion
-                kb = int((f - f0) / delta)
-                if kb < cur:
-                    kb = cur  # rounding, or a re-opened node: never file behind the front
-                old = slot_of[v]
-                if old == kb:
+            if not ng < g[v]:
+                continue
+            g[v] = ng
+            parent[v] = d
+            f = ng
+            if has_goal:
+                f += _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale)
+                if not f < best:
                     continue
-                if old != -1:  # unlink from its old bucket
-                    pv = prv[v]
-                    nv = nxt[v]
-                    if pv != -1:
-                        nxt[pv] = nv
-                    else:
-                        head[old % n_buckets] = nv
-                    if nv != -1:
-                        prv[nv] = pv
-                    queued -= 1
+            kb = int((f - f0) / delta)
+            old = slot_of[v]
+            if old == cur:  # in the heap: decrease its key
+                hk[nxt[v]] = f
+                _sift_up(hn, hk, nxt, nxt[v])
+                continue
+            if old != -1:
+                if old == kb:
+                    continue  # already waiting in that bucket
+                pv = prv[v]  # unlink from the bucket it waits in
+                nv = nxt[v]
+                if pv != -1:
+                    nxt[pv] = nv
+                else:
+                    head[old % n_buckets] = nv
+                if nv != -1:
+                    prv[nv] = pv
+                listed -= 1
+            if kb <= cur:  # into the heap (kb < cur: a re-opened node, or rounding)
+                hn[size] = v
+                hk[size] = f
+                slot_of[v] = cur
+                _sift_up(hn, hk, nxt, size)
+                size += 1
+            else:
                 bb = kb % n_buckets
                 hb = head[bb]
                 nxt[v] = hb
@@ -202,7 +286,7 @@ def _search(  # noqa: PLR0913, PLR0915
                     prv[hb] = v
                 head[bb] = v
                 slot_of[v] = kb
-                queued += 1
+                listed += 1
     return g, parent, expanded
 
 
@@ -268,14 +352,15 @@ class Landmarks:
     for every landmark ``L`` (costs are symmetric). Built once per map (one full Dijkstra per
     landmark) and valid for any start and goal, and also for any weight map that is pointwise
     at least as heavy (replanning only multiplies weights by factors >= 1). Distances are
-    stored as float32 rounded down; ``eps`` absorbs the remaining rounding, so the bound stays
-    admissible.
+    stored as float32 rounded down; the bound used is ``scale x |...| - eps``, which stays
+    admissible and consistent despite the rounding.
     """
 
     pixels: npt.NDArray[np.int64]
     dist: npt.NDArray[np.float32]
     """(H x W, L) costs, row-major pixels; one row holds all landmarks of a pixel."""
     eps: float
+    scale: float
     shape: tuple[int, int]
     gsd_m: float
 
@@ -311,7 +396,9 @@ class Landmarks:
         for i, (r, c) in enumerate(picked):
             if progress:
                 progress(i / len(picked), "landmarks")
-            g, _, _ = _search(w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, _NO_LANDMARKS, 0.0)
+            g, _, _ = _search(
+                w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, _NO_LANDMARKS, 0.0, 1.0
+            )
             d32 = g.astype(np.float32)
             over = d32.astype(np.float64) > g
             d32[over] = np.nextafter(d32[over], np.float32(0))  # round down: stay a lower bound
@@ -320,8 +407,15 @@ class Landmarks:
             top = max(top, float(finite.max()))
         if progress:
             progress(1.0, "landmarks")
-        eps = 4.0 * float(np.spacing(np.float32(top)))
-        return cls(np.array(picked, dtype=np.int64), dist, eps, (H, W), gsd_m)
+        # Rounding down by up to one float32 ulp u makes |d(L,goal) - d(L,n)| admissible up to
+        # u but inconsistent by up to u per step, and inconsistency re-opens nodes in cascades
+        # (measured: 10x the expansions in some windows). Scaling by 1 - 2u/c_min, with c_min
+        # the cheapest step, restores consistency for every step (c >= c_min), and
+        # subtracting u restores admissibility.
+        u = float(np.spacing(np.float32(top)))
+        c_min = gsd_m * float(np.min(w[np.isfinite(w)]))
+        scale = max(0.0, 1.0 - 2.0 * u / c_min)
+        return cls(np.array(picked, dtype=np.int64), dist, u, scale, (H, W), gsd_m)
 
 
 def plan(
@@ -337,22 +431,31 @@ def plan(
     so costs are in metres x weight. ``landmarks`` built for this map (or for a map whose weights
     are nowhere heavier) make the search expand far fewer nodes; the result is the same.
     """
-    # A tight heuristic puts most keys within a step of the optimum: finer buckets order them
-    # better, which saves re-expansions (measured: 16 per cheapest step expands ~2x fewer nodes).
-    w, w_min, delta, n_buckets = _prepare(weights, gsd_m, 1 if landmarks is None else 16)
+    w, w_min, delta, n_buckets = _prepare(weights, gsd_m)
     _check_pixel(w, start, "start")
     _check_pixel(w, goal, "goal")
-    lm, lm_eps = _NO_LANDMARKS, 0.0
+    lm, lm_eps, lm_scale = _NO_LANDMARKS, 0.0, 1.0
     if landmarks is not None:
         if landmarks.shape != w.shape or landmarks.gsd_m != gsd_m:
             raise InputError(
                 f"landmarks were built for a {landmarks.shape} map at {landmarks.gsd_m} m/px,"
                 f" not this {w.shape} map at {gsd_m} m/px"
             )
-        lm, lm_eps = landmarks.dist, landmarks.eps
+        lm, lm_eps, lm_scale = landmarks.dist, landmarks.eps, landmarks.scale
     t0 = time.perf_counter()
     g, parent, expanded = _search(
-        w, start[0], start[1], goal[0], goal[1], gsd_m, gsd_m * w_min, delta, n_buckets, lm, lm_eps
+        w,
+        start[0],
+        start[1],
+        goal[0],
+        goal[1],
+        gsd_m,
+        gsd_m * w_min,
+        delta,
+        n_buckets,
+        lm,
+        lm_eps,
+        lm_scale,
     )
     cost = float(g[goal[0] * w.shape[1] + goal[1]])
     if not math.isfinite(cost):

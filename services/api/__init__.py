@@ -1,0 +1,1 @@
+"""The HTTP API (FastAPI, under ``/v1``): ``python -m services.api`` or ``saferoute up``."""

@@ -1,0 +1,59 @@
+"""The FastAPI application: ``create_app()``; run by ``python -m services.api``."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, Depends, FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from prometheus_client import CollectorRegistry
+from starlette.middleware.body_limit import RequestBodyLimitMiddleware
+
+from saferoute import __version__
+from services.api import errors
+from services.api.deps import require_api_key
+from services.api.routes import batches, health, maps, missions, replays
+from services.core.connection import connect
+from services.core.metrics import RedisCollector
+from services.core.settings import Settings, get_settings
+
+DESCRIPTION = """Risk-aware UAV routes over cities.
+
+Submit a mission (start, goal) and get the least-risk route as GeoJSON, KML, Mission Planner
+`.waypoints` or QGroundControl `.plan`. Maps are built from OpenStreetMap data and cached
+content-addressed; every submission is idempotent. Altitudes are metres above home
+(MAVLink frame 3). Statuses: `queued`, `running`, `finished`, `failed`.
+"""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        conn = connect(settings)
+        registry = CollectorRegistry(auto_describe=True)
+        registry.register(RedisCollector(conn))
+        app.state.settings, app.state.redis, app.state.registry = settings, conn, registry
+        yield
+        conn.close()
+
+    app = FastAPI(
+        title="saferoute",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.add_middleware(RequestBodyLimitMiddleware, max_body_size=settings.max_body_bytes)
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST"]
+        )
+    v1 = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)])
+    for module in (maps, missions, batches, replays):
+        v1.include_router(module.router)
+    app.include_router(v1)
+    app.include_router(health.router)
+    errors.install(app)
+    return app

@@ -1,0 +1,95 @@
+"""Requests -> specs: defaults filled in, the map source resolved, errors located."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from redis import Redis
+
+from saferoute.classes import Weights
+from saferoute.errors import InputError
+from saferoute.geo import BBox, LatLon
+from services.api.errors import invalid
+from services.api.schemas import MapRequest, MissionRequest, WeightsIn
+from services.core import sources
+from services.core.missions import MissionSpec
+from services.core.settings import Settings
+from services.core.sources import ExtractInfo, MapSpec
+
+
+def default_bbox(start: LatLon, goal: LatLon, settings: Settings) -> BBox:
+    """Start and goal padded by ``mission_pad_m``, grown outwards to a ``bbox_snap_deg`` grid so
+    that missions near each other share one cached map."""
+    box = BBox.around([start, goal], settings.mission_pad_m)
+    step = settings.bbox_snap_deg
+    if not step:
+        return box
+    return BBox(
+        round(max(math.floor(box.south / step) * step, -85.0), 7),
+        round(max(math.floor(box.west / step) * step, -180.0), 7),
+        round(min(math.ceil(box.north / step) * step, 85.0), 7),
+        round(min(math.ceil(box.east / step) * step, 180.0), 7),
+    )
+
+
+def _weights(w: WeightsIn | None) -> dict[str, float]:
+    weights: dict[str, float] = (w.to_weights() if w is not None else Weights()).to_dict()
+    return weights
+
+
+def map_spec(
+    conn: Redis,
+    settings: Settings,
+    req: MapRequest,
+    loc: Sequence[str | int] = ("body",),
+    extracts: list[ExtractInfo] | None = None,
+) -> MapSpec:
+    try:
+        return sources.resolve(
+            conn,
+            settings,
+            req.source or settings.default_source,
+            req.bbox.to_bbox(),
+            req.gsd_m or settings.default_gsd_m,
+            _weights(req.weights),
+            extracts=extracts,
+        )
+    except InputError as exc:
+        raise invalid([*loc, "bbox"], str(exc)) from None
+
+
+def mission_spec(
+    conn: Redis,
+    settings: Settings,
+    req: MissionRequest,
+    loc: Sequence[str | int] = ("body",),
+    extracts: list[ExtractInfo] | None = None,
+) -> MissionSpec:
+    start = LatLon(req.start.lat, req.start.lon)
+    goal = LatLon(req.goal.lat, req.goal.lon)
+    try:
+        bbox = req.bbox.to_bbox() if req.bbox else default_bbox(start, goal, settings)
+        spec = sources.resolve(
+            conn,
+            settings,
+            req.source or settings.default_source,
+            bbox,
+            req.gsd_m or settings.default_gsd_m,
+            _weights(req.weights),
+            extracts=extracts,
+        )
+    except InputError as exc:
+        raise invalid([*loc, "bbox"], str(exc)) from None
+    return MissionSpec(
+        (start.lat, start.lon), (goal.lat, goal.lon), req.altitude_m, req.speed_mps, spec
+    )
+
+
+def catalogue(
+    conn: Redis, settings: Settings, requests: Sequence[MissionRequest]
+) -> list[ExtractInfo]:
+    """The extracts catalogue, read once for a whole batch (empty when no request needs it)."""
+    if any((r.source or settings.default_source) == "osm-extracts" for r in requests):
+        return sources.published_extracts(conn)
+    return []

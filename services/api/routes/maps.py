@@ -1,0 +1,108 @@
+"""``/v1/maps``: class maps in the shared cache."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Path, Response, status
+
+from services.api import convert
+from services.api.deps import RedisDep, SettingsDep
+from services.api.schemas import MapAccepted, MapRequest, MapView
+from services.core import keys, maps
+from services.core.maps import MapState
+from services.core.status import FINISHED
+
+router = APIRouter(prefix="/maps", tags=["maps"])
+
+MapId = Annotated[str, Path(pattern=r"^map-[0-9a-f]{32}$", examples=["map-" + "0" * 32])]
+
+
+def links(map_id: str) -> dict[str, str]:
+    base = f"/v1/maps/{map_id}"
+    return {
+        "self": base,
+        "classes_tif": f"{base}/classes.tif",
+        "preview_png": f"{base}/preview.png",
+    }
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=MapAccepted)
+def create_map(req: MapRequest, conn: RedisDep, settings: SettingsDep) -> MapAccepted:
+    """Build a class map, or find it in the cache (then ``status`` is ``finished`` at once).
+
+    The map id is the content address of (source version, bbox, gsd, class rules, weights):
+    identical requests get the same id and share one build.
+    """
+    spec = convert.map_spec(conn, settings, req)
+    state = maps.ensure(conn, settings, spec)
+    return MapAccepted(map_id=state.map_id, status=state.status, links=links(state.map_id))
+
+
+def _state(conn: RedisDep, map_id: str) -> MapState:
+    state = maps.read(conn, map_id)
+    if state is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no map {map_id}")
+    return state
+
+
+@router.get("/{map_id}", response_model=MapView)
+def get_map(map_id: MapId, conn: RedisDep) -> MapView:
+    """Status (``queued``, ``running``, ``finished``, ``failed``), stage, progress and,
+    once built, the map's metadata (grid, source, class shares)."""
+    s = _state(conn, map_id)
+    spec = s.spec
+    return MapView(
+        map_id=s.map_id,
+        status=s.status,
+        stage=s.stage,
+        progress=s.progress,
+        error=s.error,
+        source=spec.source if spec else None,
+        source_name=spec.source_name if spec else None,
+        source_version=spec.source_version if spec else None,
+        bbox=list(spec.bbox) if spec else None,
+        gsd_m=spec.gsd_m if spec else None,
+        weights=spec.weights if spec else None,
+        metadata=s.meta,
+        builds=s.builds,
+        sizes=s.sizes,
+        created_at=s.created_at,
+        finished_at=s.finished_at,
+        links=links(s.map_id),
+    )
+
+
+def _blob(conn: RedisDep, map_id: str, key: str, media_type: str, filename: str) -> Response:
+    s = _state(conn, map_id)
+    if s.status != FINISHED:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"map {map_id} is {s.status}, not finished")
+    data = conn.get(key)
+    if data is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"map {map_id} expired from the cache")
+    return Response(
+        data,
+        media_type=media_type,
+        headers={"Content-Disposition": f'inline; filename="{filename}"'},
+    )
+
+
+@router.get(
+    "/{map_id}/classes.tif",
+    response_class=Response,
+    responses={200: {"content": {"image/tiff": {}}}},
+)
+def get_classes(map_id: MapId, conn: RedisDep) -> Response:
+    """The class raster as a Cloud-Optimized GeoTIFF (uint8 codes, see docs/classes.md)."""
+    media = "image/tiff; application=geotiff; profile=cloud-optimized"
+    return _blob(conn, map_id, keys.map_cog(map_id), media, f"{map_id}.tif")
+
+
+@router.get(
+    "/{map_id}/preview.png",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}}},
+)
+def get_preview(map_id: MapId, conn: RedisDep) -> Response:
+    """The classes in colour: grey nodata, green safe, beige neutral, red danger."""
+    return _blob(conn, map_id, keys.map_preview(map_id), "image/png", f"{map_id}.png")

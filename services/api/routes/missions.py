@@ -1,0 +1,145 @@
+"""``/v1/missions``: plan a route; watch it; download it in the formats pilots load."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+
+from services.api import convert
+from services.api.deps import RedisDep, SettingsDep
+from services.api.schemas import (
+    MissionAccepted,
+    MissionList,
+    MissionRequest,
+    MissionSummary,
+    MissionView,
+)
+from services.core import keys, missions
+from services.core.missions import MissionView as CoreView
+from services.core.status import FINISHED, Status
+
+router = APIRouter(prefix="/missions", tags=["missions"])
+
+MissionId = Annotated[str, Path(pattern=r"^msn-[0-9a-f]{32}$", examples=["msn-" + "0" * 32])]
+
+
+class RouteFormat(StrEnum):
+    geojson = "geojson"
+    kml = "kml"
+    waypoints = "waypoints"
+    plan = "plan"
+    png = "png"
+    json = "json"
+
+
+MEDIA_TYPES = {
+    "geojson": "application/geo+json",
+    "kml": "application/vnd.google-earth.kml+xml",
+    "waypoints": "text/plain; charset=utf-8",
+    "plan": "application/json",
+    "png": "image/png",
+    "json": "application/json",
+}
+
+
+def links(mission_id: str) -> dict[str, str]:
+    base = f"/v1/missions/{mission_id}"
+    out = {"self": base, "replays": f"{base}/replays"}
+    out.update({f"route_{f.value}": f"{base}/route.{f.value}" for f in RouteFormat})
+    return out
+
+
+def summary(v: CoreView) -> MissionSummary:
+    return MissionSummary(
+        mission_id=v.mission_id,
+        status=v.status,
+        stage=v.stage,
+        progress=v.progress,
+        error=v.error,
+        map_id=v.map_id,
+        created_at=v.created_at,
+        finished_at=v.finished_at,
+    )
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=MissionAccepted)
+def create_mission(req: MissionRequest, conn: RedisDep, settings: SettingsDep) -> MissionAccepted:
+    """Plan the least-risk route from ``start`` to ``goal``.
+
+    Idempotent: the mission id is the sha256 of the canonical request (defaults filled in), so
+    sending the same request again returns the same mission and starts nothing new. Without a
+    ``bbox`` the map covers start and goal padded by the server's margin.
+    """
+    spec = convert.mission_spec(conn, settings, req)
+    (sub,) = missions.submit(conn, settings, [spec])
+    (view,) = missions.views(conn, [sub.mission_id], full=False)
+    return MissionAccepted(
+        mission_id=sub.mission_id,
+        map_id=sub.map_id,
+        status=view.status if view else "queued",
+        created=sub.created,
+        links=links(sub.mission_id),
+    )
+
+
+@router.get("", response_model=MissionList)
+def list_missions(
+    conn: RedisDep,
+    status_: Annotated[Status | None, Query(alias="status")] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    cursor: Annotated[str | None, Query(pattern=r"^\d+$")] = None,
+) -> MissionList:
+    """Newest first. Pass ``next_cursor`` back as ``cursor`` for the next page."""
+    items, nxt = missions.listing(conn, status_, limit, int(cursor) if cursor else None)
+    return MissionList(
+        items=[summary(v) for v in items], next_cursor=str(nxt) if nxt is not None else None
+    )
+
+
+def _view(conn: RedisDep, mission_id: str) -> CoreView:
+    (v,) = missions.views(conn, [mission_id])
+    if v is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id}")
+    return v
+
+
+@router.get("/{mission_id}", response_model=MissionView)
+def get_mission(mission_id: MissionId, conn: RedisDep) -> MissionView:
+    """Status (``queued``, ``running``, ``finished``, ``failed``), stage, progress 0-1, the
+    risk receipt once finished, or the reason it failed."""
+    v = _view(conn, mission_id)
+    return MissionView(
+        **summary(v).model_dump(),
+        request=v.request,
+        receipt=v.receipt,
+        started_at=v.started_at,
+        links=links(mission_id),
+    )
+
+
+@router.get(
+    "/{mission_id}/route.{fmt}",
+    response_class=Response,
+    responses={200: {"content": {m.split(";")[0]: {} for m in MEDIA_TYPES.values()}}},
+)
+def get_route(mission_id: MissionId, fmt: RouteFormat, conn: RedisDep) -> Response:
+    """The route as GeoJSON, KML, Mission Planner ``.waypoints``, QGroundControl ``.plan``,
+    a PNG preview over the class map, or JSON (mission, receipt and optimal pixel path).
+    Altitudes are metres above home (MAVLink frame 3)."""
+    v = _view(conn, mission_id)
+    if v.status != FINISHED:
+        detail = f"mission {mission_id} is {v.status}" + (f": {v.error}" if v.error else "")
+        raise HTTPException(status.HTTP_409_CONFLICT, detail)
+    if fmt is RouteFormat.json:
+        data = conn.get(keys.mission_route(mission_id))
+    else:
+        data = conn.hget(keys.mission_files(mission_id), f".{fmt.value}")
+    if data is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"the files of {mission_id} expired")
+    return Response(
+        data,
+        media_type=MEDIA_TYPES[fmt.value],
+        headers={"Content-Disposition": f'attachment; filename="{mission_id}.{fmt.value}"'},
+    )

@@ -1,0 +1,94 @@
+"""Replays: fly a planned mission through recorded tracks of people and vehicles."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from typing import Annotated
+
+from fastapi import APIRouter, File, Form, HTTPException, Path, UploadFile, status
+
+from services.api.deps import RedisDep, SettingsDep
+from services.api.errors import invalid
+from services.api.routes.missions import MissionId
+from services.api.schemas import ReplayAccepted, ReplayView
+from services.core import missions, replays
+from services.core.status import FINISHED
+
+router = APIRouter(tags=["replays"])
+
+ReplayId = Annotated[str, Path(pattern=r"^rpl-[0-9a-f]{32}$", examples=["rpl-" + "0" * 32])]
+DATASET_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
+
+
+def _strategies() -> frozenset[str] | None:
+    """The library's strategy names when it publishes them (``saferoute.replay.STRATEGIES``)."""
+    if importlib.util.find_spec("saferoute.replay") is None:
+        raise HTTPException(
+            status.HTTP_501_NOT_IMPLEMENTED,
+            "replays are not available in this build (no saferoute.replay module)",
+        )
+    names = getattr(importlib.import_module("saferoute.replay"), "STRATEGIES", None)
+    return frozenset(names) if names is not None else None
+
+
+@router.post(
+    "/missions/{mission_id}/replays",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=ReplayAccepted,
+)
+def create_replay(
+    mission_id: MissionId,
+    conn: RedisDep,
+    settings: SettingsDep,
+    strategy: Annotated[str, Form(pattern=r"^[a-z][a-z0-9_-]{0,31}$")],
+    speed_mps: Annotated[float | None, Form(gt=0.0, le=15.0)] = None,
+    dataset: Annotated[str | None, Form(pattern=DATASET_PATTERN)] = None,
+    tracks: Annotated[UploadFile | None, File(description="tracks CSV")] = None,
+) -> ReplayAccepted:
+    """Replay a finished mission against moving tracks (multipart form): either upload
+    ``tracks`` as CSV or name a server-side ``dataset``; ``strategy`` picks how the drone
+    reacts; ``speed_mps`` defaults to the mission's speed. Idempotent like missions."""
+    allowed = _strategies()
+    if allowed is not None and strategy not in allowed:
+        raise invalid(
+            ["body", "strategy"], f"unknown strategy {strategy!r}; accepted: {sorted(allowed)}"
+        )
+    if (tracks is None) == (dataset is None):
+        raise invalid(["body", "tracks"], "send exactly one of: a tracks CSV file, a dataset name")
+    csv: bytes | None = None
+    if tracks is not None:
+        csv = tracks.file.read(settings.max_tracks_bytes + 1)
+        if len(csv) > settings.max_tracks_bytes:
+            raise invalid(["body", "tracks"], f"tracks exceed {settings.max_tracks_bytes:,} bytes")
+        if not csv.strip():
+            raise invalid(["body", "tracks"], "the tracks file is empty")
+    elif settings.tracks_dir is None or not (settings.tracks_dir / f"{dataset}.csv").is_file():
+        raise invalid(["body", "dataset"], f"no track dataset {dataset!r} on this server")
+    (v,) = missions.views(conn, [mission_id])
+    if v is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id}")
+    if v.status != FINISHED or v.map_id is None or v.request is None:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, f"mission {mission_id} is {v.status}; replay it once finished"
+        )
+    speed = speed_mps if speed_mps is not None else float(v.request["speed_mps"])
+    replay_id, created = replays.submit(
+        conn, settings, mission_id, v.map_id, strategy, speed, tracks_csv=csv, dataset=dataset
+    )
+    view = replays.view(conn, replay_id)
+    return ReplayAccepted(
+        replay_id=replay_id,
+        mission_id=mission_id,
+        status=view.status if view else "queued",
+        created=created,
+    )
+
+
+@router.get("/replays/{replay_id}", response_model=ReplayView)
+def get_replay(replay_id: ReplayId, conn: RedisDep) -> ReplayView:
+    """Status, stage, progress, and once finished the replay's metrics."""
+    v = replays.view(conn, replay_id)
+    if v is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no replay {replay_id}")
+    return ReplayView(**v.__dict__)

@@ -1,0 +1,253 @@
+"""Request and response bodies. Requests are strict: coordinates must be JSON numbers
+(``false`` or ``"60.1"`` is refused, not read as 0.0 or 60.1) and unknown fields are errors."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from saferoute.classes import Weights
+from saferoute.errors import InputError
+from saferoute.geo import BBox
+from saferoute.mission import MAX_ALTITUDE_M, MAX_SPEED_MPS
+from services.core.settings import Source
+from services.core.status import Status
+
+Lat = Annotated[float, Field(strict=True, ge=-90.0, le=90.0, description="latitude [deg]")]
+Lon = Annotated[float, Field(strict=True, ge=-180.0, le=180.0, description="longitude [deg]")]
+Num = Annotated[float, Field(strict=True)]
+
+HELSINKI_BBOX: dict[str, Any] = {
+    "south": 60.1665,
+    "west": 24.9365,
+    "north": 60.1715,
+    "east": 24.9455,
+}
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class LatLonIn(Strict):
+    lat: Lat
+    lon: Lon
+
+
+class BBoxIn(Strict):
+    """WGS84 box [deg]; south < north, west < east (no antimeridian crossing)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [HELSINKI_BBOX]})
+
+    south: Num
+    west: Num
+    north: Num
+    east: Num
+
+    @model_validator(mode="after")
+    def _valid_box(self) -> BBoxIn:
+        try:
+            self.to_bbox()
+        except InputError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    def to_bbox(self) -> BBox:
+        return BBox(self.south, self.west, self.north, self.east)
+
+
+class WeightsIn(Strict):
+    """Cost multiplier per ground class (0.01 .. 1e6); omitted classes keep the defaults."""
+
+    safe: Num | None = None
+    neutral: Num | None = None
+    danger: Num | None = None
+    nodata: Num | None = None
+
+    @model_validator(mode="after")
+    def _valid_weights(self) -> WeightsIn:
+        try:
+            self.to_weights()
+        except InputError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    def to_weights(self) -> Weights:
+        return Weights(**{k: v for k, v in self.model_dump().items() if v is not None})
+
+
+class MapRequest(Strict):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"bbox": HELSINKI_BBOX, "gsd_m": 1.0, "source": "osm-extracts"}]
+        },
+    )
+
+    bbox: BBoxIn
+    gsd_m: Annotated[float, Field(strict=True, ge=0.05, le=100.0)] | None = Field(
+        default=None, description="metres per pixel; default: the server's (1.0)"
+    )
+    source: Source | None = Field(default=None, description="default: the server's (osm-extracts)")
+    weights: WeightsIn | None = None
+
+
+class MissionRequest(Strict):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "start": {"lat": 60.1680, "lon": 24.9380},
+                    "goal": {"lat": 60.1702, "lon": 24.9440},
+                    "altitude_m": 50.0,
+                    "speed_mps": 8.0,
+                }
+            ]
+        },
+    )
+
+    start: LatLonIn
+    goal: LatLonIn
+    bbox: BBoxIn | None = Field(
+        default=None, description="map area; default: start and goal padded and snapped to a grid"
+    )
+    altitude_m: Annotated[float, Field(strict=True, gt=0.0, le=MAX_ALTITUDE_M)] = Field(
+        default=50.0, description="metres above home (MAVLink frame 3, GLOBAL_RELATIVE_ALT)"
+    )
+    speed_mps: Annotated[float, Field(strict=True, gt=0.0, le=MAX_SPEED_MPS)] = Field(
+        default=8.0, description="ground speed [m/s]"
+    )
+    weights: WeightsIn | None = None
+    gsd_m: Annotated[float, Field(strict=True, ge=0.05, le=100.0)] | None = None
+    source: Source | None = None
+
+
+class BatchRequest(Strict):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "missions": [
+                        {
+                            "start": {"lat": 60.1680, "lon": 24.9380},
+                            "goal": {"lat": 60.1702, "lon": 24.9440},
+                        },
+                        {
+                            "start": {"lat": 60.1690, "lon": 24.9400},
+                            "goal": {"lat": 60.1670, "lon": 24.9450},
+                        },
+                    ]
+                }
+            ]
+        },
+    )
+
+    missions: list[MissionRequest] = Field(min_length=1)
+
+
+# ---------------------------------------------------------------------------- responses
+
+
+class MapAccepted(BaseModel):
+    map_id: str
+    status: Status
+    links: dict[str, str]
+
+
+class MapView(BaseModel):
+    map_id: str
+    status: Status
+    stage: str | None
+    progress: float = Field(ge=0.0, le=1.0)
+    error: str | None
+    source: str | None
+    source_name: str | None
+    source_version: str | None
+    bbox: list[float] | None
+    gsd_m: float | None
+    weights: dict[str, float] | None
+    metadata: dict[str, Any] | None
+    builds: int
+    sizes: dict[str, int]
+    created_at: float | None
+    finished_at: float | None
+    links: dict[str, str]
+
+
+class MissionAccepted(BaseModel):
+    mission_id: str
+    map_id: str
+    status: Status
+    created: bool = Field(description="false when the same mission already existed")
+    links: dict[str, str]
+
+
+class MissionSummary(BaseModel):
+    mission_id: str
+    status: Status
+    stage: str | None
+    progress: float
+    error: str | None
+    map_id: str | None
+    created_at: float | None
+    finished_at: float | None
+
+
+class MissionView(MissionSummary):
+    request: dict[str, Any] | None
+    receipt: dict[str, Any] | None
+    started_at: float | None
+    links: dict[str, str]
+
+
+class MissionList(BaseModel):
+    items: list[MissionSummary]
+    next_cursor: str | None
+
+
+class BatchAccepted(BaseModel):
+    batch_id: str
+    mission_ids: list[str]
+    created: int = Field(description="missions that did not exist before")
+
+
+class BatchView(BaseModel):
+    batch_id: str
+    total: int
+    counts: dict[str, int]
+    progress: float
+    missions: list[MissionSummary]
+
+
+class ReplayAccepted(BaseModel):
+    replay_id: str
+    mission_id: str
+    status: Status
+    created: bool
+
+
+class ReplayView(BaseModel):
+    replay_id: str
+    mission_id: str
+    status: Status
+    stage: str | None
+    progress: float
+    error: str | None
+    request: dict[str, Any]
+    metrics: dict[str, Any] | None
+    created_at: float | None
+    finished_at: float | None
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+
+
+class Ready(BaseModel):
+    ready: bool
+    redis: bool
+    workers: dict[str, int]
+    detail: str | None = None

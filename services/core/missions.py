@@ -1,0 +1,387 @@
+"""Missions: idempotent submission, waiting for maps, status and listing.
+
+Idempotency: a mission id is the content address of its canonical request (map spec
+included), and ``HSETNX <record> request`` claims it atomically: of any number of identical
+submissions, on any API process, exactly one creates the record and enqueues the job; the
+others answer with the same id. Batches do this for all missions in one pipeline round trip,
+and enqueue all their jobs in another.
+
+Waiting for a map: a mission whose map is not cached joins the map's ``waiting`` set. Both the
+submitter (after re-reading the map's status) and the mapper (after storing the map) try to
+remove it from that set; only the one whose SREM/SPOP removed it enqueues the plan job. So a
+mission is never lost between "map not ready yet" and "map just finished", and never planned
+twice; and the map is built once, whatever the number of missions waiting for it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
+
+from redis import Redis
+
+from services.core import jobs, keys, maps, metrics
+from services.core.settings import Settings
+from services.core.sources import MapSpec
+from services.core.status import (
+    FAILED,
+    FINISHED,
+    QUEUED,
+    RUNNING,
+    TERMINAL,
+    Status,
+    as_status,
+    from_job,
+    move_index,
+    now,
+    number,
+    text,
+)
+
+HEAL_AFTER_S = 30.0
+"""A record left queued with no job and not waiting for a map (its submitter died between the
+two steps) gets its job on the next identical submission once it is this old [s]."""
+
+WAITING_STAGE = "waiting for map"
+
+
+@dataclass(frozen=True)
+class MissionSpec:
+    start: tuple[float, float]
+    """(lat, lon) [deg]."""
+    goal: tuple[float, float]
+    altitude_m: float
+    """Above home (MAVLink frame 3, GLOBAL_RELATIVE_ALT)."""
+    speed_mps: float
+    map: MapSpec
+
+    def request(self) -> dict[str, Any]:
+        return {
+            "start": {"lat": self.start[0], "lon": self.start[1]},
+            "goal": {"lat": self.goal[0], "lon": self.goal[1]},
+            "altitude_m": self.altitude_m,
+            "speed_mps": self.speed_mps,
+            "map": self.map.key(),
+        }
+
+    @property
+    def mission_id(self) -> str:
+        return keys.content_id("msn", self.request())
+
+
+@dataclass(frozen=True)
+class Submitted:
+    mission_id: str
+    map_id: str
+    created: bool
+
+
+@dataclass(frozen=True)
+class MissionView:
+    mission_id: str
+    status: Status
+    stage: str | None
+    progress: float
+    error: str | None
+    map_id: str | None
+    request: dict[str, Any] | None
+    receipt: dict[str, Any] | None
+    created_at: float | None
+    started_at: float | None
+    finished_at: float | None
+
+
+def _index(status: str) -> str:
+    return keys.missions_by_status(status)
+
+
+def plan_job(settings: Settings, mission_id: str, map_id: str) -> tuple[str, list[Any], str, Any]:
+    opts = jobs.job_options(settings, jobs.PLAN_MISSION, settings.plan_timeout_s)
+    return (jobs.PLAN_MISSION, [mission_id, map_id], mission_id, opts)
+
+
+# ---------------------------------------------------------------------------- submission
+
+
+def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Submitted]:
+    """Create (or find) the missions of ``specs`` and start whatever they need."""
+    by_id: dict[str, MissionSpec] = {}
+    for spec in specs:
+        by_id.setdefault(spec.mission_id, spec)
+    order = list(by_id)
+    with conn.pipeline(transaction=False) as pipe:
+        for mid in order:
+            pipe.hsetnx(
+                keys.mission_record(mid), "request", keys.canonical_json(by_id[mid].request())
+            )
+        created = [bool(c) for c in pipe.execute()]
+    new = [mid for mid, c in zip(order, created, strict=True) if c]
+    old = [mid for mid, c in zip(order, created, strict=True) if not c]
+    if new:
+        _create_records(conn, settings, new, by_id)
+    heal = _stale(conn, old)
+    _route(conn, settings, new, heal, by_id)
+    with conn.pipeline(transaction=False) as pipe:
+        if new:
+            metrics.count(pipe, "missions_submitted", len(new))
+        if old:
+            metrics.count(pipe, "missions_duplicate", len(old))
+        pipe.execute()
+    created_by_id = dict(zip(order, created, strict=True))
+    return [Submitted(s.mission_id, s.map.map_id, created_by_id[s.mission_id]) for s in specs]
+
+
+def _create_records(
+    conn: Redis, settings: Settings, new: list[str], by_id: dict[str, MissionSpec]
+) -> None:
+    last: int = conn.incrby(keys.MISSION_SEQ, len(new))  # type: ignore[assignment]
+    t = now()
+    with conn.pipeline(transaction=False) as pipe:
+        for i, mid in enumerate(new):
+            seq = last - len(new) + 1 + i
+            spec = by_id[mid]
+            record = keys.mission_record(mid)
+            pipe.hset(
+                record,
+                mapping={
+                    "map_id": spec.map.map_id,
+                    "map_spec": spec.map.to_json(),
+                    "status": QUEUED,
+                    "stage": "queued",
+                    "created_at": t,
+                    "seq": seq,
+                },
+            )
+            pipe.expire(record, settings.record_ttl_s)
+            pipe.zadd(keys.MISSIONS_ALL, {mid: seq})
+            move_index(pipe, _index, mid, QUEUED, seq)
+        pipe.execute()
+
+
+def _stale(conn: Redis, old: list[str]) -> list[str]:
+    """Of existing missions, those whose submitter died before enqueueing them."""
+    if not old:
+        return []
+    with conn.pipeline(transaction=False) as pipe:
+        for mid in old:
+            pipe.hmget(keys.mission_record(mid), ["status", "created_at", "map_id"])
+        rows = pipe.execute()
+    candidates = [
+        (mid, row[2].decode())
+        for mid, row in zip(old, rows, strict=True)
+        if row[0] in (None, QUEUED.encode())
+        and row[2] is not None
+        and now() - float(row[1] or 0) > HEAL_AFTER_S
+    ]
+    if not candidates:
+        return []
+    with conn.pipeline(transaction=False) as pipe:
+        for mid, map_id in candidates:
+            pipe.exists(jobs.AllowlistJob.key_for(mid))
+            pipe.sismember(keys.map_waiting(map_id), mid)
+        flags = pipe.execute()
+    return [
+        mid for i, (mid, _) in enumerate(candidates) if not flags[2 * i] and not flags[2 * i + 1]
+    ]
+
+
+def _route(
+    conn: Redis,
+    settings: Settings,
+    new: list[str],
+    heal: list[str],
+    by_id: dict[str, MissionSpec],
+) -> None:
+    """Enqueue the missions whose map is cached; park the others on their map's build."""
+    by_map: dict[str, list[str]] = defaultdict(list)
+    for mid in new + heal:
+        by_map[by_id[mid].map.map_id].append(mid)
+    ready: list[str] = []
+    parked: dict[str, list[str]] = {}
+    for map_id, mids in by_map.items():
+        state = maps.ensure(conn, settings, by_id[mids[0]].map)
+        if state.status == FINISHED:
+            ready += mids
+        elif state.status == FAILED:
+            mark_failed(conn, mids, f"its map {map_id} failed: {state.error}")
+        else:
+            parked[map_id] = mids
+    if parked:
+        ready += _park(conn, parked)
+    healed = set(heal)
+    q = jobs.queue(conn, keys.QUEUE_PLANS)
+    jobs.enqueue_many(
+        q,
+        [plan_job(settings, mid, by_id[mid].map.map_id) for mid in ready if mid not in healed],
+    )
+    for mid in ready:
+        if mid in healed:
+            name, args, job_id, opts = plan_job(settings, mid, by_id[mid].map.map_id)
+            jobs.enqueue_unique(q, name, args, job_id, opts)
+
+
+def _park(conn: Redis, parked: dict[str, list[str]]) -> list[str]:
+    """Join the maps' waiting sets; returns the missions whose map finished meanwhile and that
+    this call claimed back (so it, not the mapper, enqueues them)."""
+    with conn.pipeline(transaction=False) as pipe:
+        for map_id, mids in parked.items():
+            for mid in mids:
+                pipe.hset(keys.mission_record(mid), "stage", WAITING_STAGE)
+            pipe.sadd(keys.map_waiting(map_id), *mids)
+        pipe.execute()
+    claimed: list[str] = []
+    for map_id, mids in parked.items():
+        # read the status only after joining the set: the mapper sets FINISHED before it
+        # drains the set, so either it sees our members or we see FINISHED (or both)
+        if maps.is_ready(conn, map_id):
+            with conn.pipeline(transaction=False) as pipe:
+                for mid in mids:
+                    pipe.srem(keys.map_waiting(map_id), mid)
+                removed = pipe.execute()
+            claimed += [mid for mid, r in zip(mids, removed, strict=True) if r]
+    return claimed
+
+
+def drain_waiting(conn: Redis, settings: Settings, map_id: str) -> int:
+    """Enqueue every mission waiting for ``map_id`` (called by the mapper once it is stored)."""
+    q = jobs.queue(conn, keys.QUEUE_PLANS)
+    total = 0
+    while True:
+        popped: list[bytes] | None = conn.spop(keys.map_waiting(map_id), 1000)  # type: ignore[assignment]
+        mids = [m.decode() for m in popped or []]
+        if not mids:
+            return total
+        jobs.enqueue_many(q, [plan_job(settings, mid, map_id) for mid in mids])
+        total += len(mids)
+
+
+def fail_waiting(conn: Redis, map_id: str, reason: str) -> int:
+    total = 0
+    while True:
+        popped: list[bytes] | None = conn.spop(keys.map_waiting(map_id), 1000)  # type: ignore[assignment]
+        mids = [m.decode() for m in popped or []]
+        if not mids:
+            return total
+        mark_failed(conn, mids, reason)
+        total += len(mids)
+
+
+def mark_failed(conn: Redis, mission_ids: list[str], reason: str) -> None:
+    if not mission_ids:
+        return
+    with conn.pipeline(transaction=False) as pipe:
+        for mid in mission_ids:
+            pipe.hget(keys.mission_record(mid), "seq")
+        seqs = pipe.execute()
+    t = now()
+    with conn.pipeline(transaction=True) as pipe:
+        for mid, seq in zip(mission_ids, seqs, strict=True):
+            pipe.hset(
+                keys.mission_record(mid),
+                mapping={"status": FAILED, "stage": "failed", "error": reason, "finished_at": t},
+            )
+            move_index(pipe, _index, mid, FAILED, float(seq or 0))
+        metrics.count(pipe, "missions_failed", len(mission_ids))
+        pipe.execute()
+
+
+# ---------------------------------------------------------------------------- reading
+
+_FIELDS = (
+    "request",
+    "map_id",
+    "status",
+    "stage",
+    "error",
+    "receipt",
+    "created_at",
+    "started_at",
+    "finished_at",
+)
+
+
+def views(conn: Redis, mission_ids: list[str], *, full: bool = True) -> list[MissionView | None]:
+    """The missions' states; ``full=False`` skips request and receipt (for long lists)."""
+    with conn.pipeline(transaction=False) as pipe:
+        for mid in mission_ids:
+            pipe.hmget(keys.mission_record(mid), list(_FIELDS))
+        rows = pipe.execute()
+    records = [
+        {f.encode(): v for f, v in zip(_FIELDS, row, strict=True) if v is not None} for row in rows
+    ]
+    live = [
+        mid
+        for mid, r in zip(mission_ids, records, strict=True)
+        if r and as_status(text(r, "status")) not in TERMINAL
+    ]
+    job_by_id = dict(zip(live, jobs.fetch_many(conn, live), strict=True))
+    map_states: dict[str, maps.MapState | None] = {}
+    out: list[MissionView | None] = []
+    for mid, raw in zip(mission_ids, records, strict=True):
+        if not raw:
+            out.append(None)
+            continue
+        status = as_status(text(raw, "status"))
+        stage = text(raw, "stage")
+        error = text(raw, "error") or None
+        progress = 1.0 if status in TERMINAL else 0.0
+        map_id = text(raw, "map_id")
+        job = job_by_id.get(mid)
+        if status not in TERMINAL and job is not None:
+            status, job_stage, progress, job_err = from_job(job)
+            stage = job_stage or stage
+            if status == FAILED:
+                error = job_err or "job failed"
+                mark_failed(conn, [mid], error)
+        elif status not in TERMINAL and stage == WAITING_STAGE and map_id:
+            if map_id not in map_states:
+                map_states[map_id] = maps.read(conn, map_id)
+            ms = map_states[map_id]
+            if ms is not None and ms.status == FAILED:
+                status, stage, progress = FAILED, "failed", 1.0
+                error = f"its map {map_id} failed: {ms.error}"
+                conn.srem(keys.map_waiting(map_id), mid)
+                mark_failed(conn, [mid], error)
+        request_text = text(raw, "request") if full else None
+        receipt_text = text(raw, "receipt") if full else None
+        out.append(
+            MissionView(
+                mission_id=mid,
+                status=status,
+                stage=stage if status != FINISHED else "done",
+                progress=progress,
+                error=error,
+                map_id=map_id,
+                request=json.loads(request_text) if request_text else None,
+                receipt=json.loads(receipt_text) if receipt_text else None,
+                created_at=number(raw, "created_at"),
+                started_at=number(raw, "started_at"),
+                finished_at=number(raw, "finished_at"),
+            )
+        )
+    return out
+
+
+def listing(
+    conn: Redis, status: Status | None, limit: int, cursor: int | None
+) -> tuple[list[MissionView], int | None]:
+    """Newest first; ``cursor`` is the sequence number to continue below."""
+    key = keys.MISSIONS_ALL if status is None else _index(status)
+    top: str = f"({cursor}" if cursor is not None else "+inf"
+    rows: list[tuple[bytes, float]] = conn.zrevrangebyscore(
+        key, top, "-inf", start=0, num=limit, withscores=True
+    )
+    ids = [m.decode() for m, _ in rows]
+    found = views(conn, ids, full=False)
+    gone = [mid for mid, v in zip(ids, found, strict=True) if v is None]
+    if gone:  # records expired: drop them from the indexes
+        with conn.pipeline(transaction=False) as pipe:
+            pipe.zrem(keys.MISSIONS_ALL, *gone)
+            for s in (QUEUED, RUNNING, FINISHED, FAILED):
+                pipe.zrem(_index(s), *gone)
+            pipe.execute()
+    items = [v for v in found if v is not None and (status is None or v.status == status)]
+    next_cursor = int(rows[-1][1]) if len(rows) == limit else None
+    return items, next_cursor

@@ -1,0 +1,174 @@
+"""The task of the ``maps`` queue: build one class map into the shared cache.
+
+Single flight, in three layers: the API enqueues the build as job ``<map id>`` with
+``unique=True`` (one job however many requests); this task returns at once when the map is
+already stored (a job re-delivered after its first run finished); and it builds only while
+holding ``sr:map:<id>:lock`` (a re-delivered job whose first work horse is still alive waits
+for that one instead of building beside it). ``builds`` in the map's record counts builds.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from types import TracebackType
+
+from redis import Redis
+from rq import get_current_job
+from rq.job import Job
+
+from saferoute import mapbuild, mapfile
+from saferoute.classes import Weights
+from saferoute.errors import DataError, SafeRouteError
+from saferoute.planner import Landmarks
+from services.core import blobs, keys, maps, metrics
+from services.core.missions import drain_waiting
+from services.core.settings import Settings, get_settings
+from services.core.sources import MapSpec, file_sha256
+from services.core.status import FINISHED, RUNNING, Reporter, now
+from services.mapper import overpass
+from services.mapper.render import preview_png
+
+log = logging.getLogger(__name__)
+
+_RELEASE = """
+if redis.call('GET', KEYS[1]) == ARGV[1] then return redis.call('DEL', KEYS[1]) end
+return 0
+"""
+
+
+def build_map(map_id: str) -> None:
+    job = get_current_job()
+    if job is None:
+        raise RuntimeError("build_map runs inside an RQ worker")
+    conn: Redis = job.connection
+    settings = get_settings()
+    spec_text = conn.hget(keys.map_record(map_id), "spec")
+    if spec_text is None:
+        log.warning("map %s has no record (expired?): nothing to build", map_id)
+        return
+    spec = MapSpec.from_json(spec_text)  # type: ignore[arg-type]
+    timeout = int(job.timeout or settings.map_timeout_base_s)
+    token = uuid.uuid4().hex
+    deadline = time.monotonic() + timeout
+    while not maps.is_ready(conn, map_id):
+        if conn.set(keys.map_lock(map_id), token, nx=True, ex=timeout + 60):
+            try:
+                _build(conn, settings, job, map_id, spec)
+            finally:
+                conn.eval(_RELEASE, 1, keys.map_lock(map_id), token)
+            break
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"another build of map {map_id} holds its lock for too long")
+        time.sleep(0.5)
+    drain_waiting(conn, settings, map_id)
+
+
+def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec) -> None:
+    t0 = time.perf_counter()
+    record = keys.map_record(map_id)
+    report = Reporter(job)
+    with conn.pipeline(transaction=True) as pipe:
+        pipe.hincrby(record, "builds", 1)
+        pipe.hset(record, mapping={"status": RUNNING, "started_at": now()})
+        metrics.count(pipe, "map_builds")
+        pipe.execute()
+    report(0.01, "fetch source", force=True)
+
+    def progress(fraction: float, stage: str) -> None:
+        report(0.05 + 0.6 * fraction, stage)
+
+    try:
+        with tempfile.TemporaryDirectory(prefix="saferoute-map-") as tmp:
+            path = _source_file(settings, spec, Path(tmp), report)
+            cmap = mapbuild.build_from_file(
+                path,
+                spec.bbox_obj(),
+                spec.gsd_m,
+                Weights.from_dict(spec.weights),
+                settings.max_map_pixels,
+                progress=progress,
+            )
+        cmap.meta.update(
+            {
+                "map_id": map_id,
+                "source": spec.source_name,
+                "source_kind": spec.source,
+                "source_version": spec.source_version,
+            }
+        )
+        report(0.66, "encode COG", force=True)
+        cog = mapfile.to_bytes(cmap)
+        h, w = cmap.grid.shape
+        lm = b""
+        if blobs.landmarks_nbytes(h, w) <= settings.landmarks_max_bytes:
+
+            def lm_progress(fraction: float, stage: str) -> None:
+                report(0.7 + 0.25 * fraction, stage)
+
+            landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m, lm_progress)
+            lm = blobs.landmarks_to_bytes(landmarks)
+        report(0.96, "store", force=True)
+        png = preview_png(cmap.classes)
+    except SafeRouteError as exc:
+        # bad data or a request the data cannot serve: building again would fail again
+        maps.fail(conn, map_id, str(exc), permanent=True)
+        return
+    ttl = settings.map_ttl_s or None
+    with conn.pipeline(transaction=True) as pipe:
+        pipe.set(keys.map_cog(map_id), cog, ex=ttl)
+        if lm:
+            pipe.set(keys.map_landmarks(map_id), lm, ex=ttl)
+        else:
+            pipe.delete(keys.map_landmarks(map_id))
+        pipe.set(keys.map_preview(map_id), png, ex=ttl)
+        pipe.hset(
+            record,
+            mapping={
+                "status": FINISHED,
+                "error": "",
+                "permanent": 0,
+                "meta": keys.canonical_json(cmap.meta),
+                "width": w,
+                "height": h,
+                "finished_at": now(),
+            },
+        )
+        if ttl:
+            pipe.expire(record, ttl)
+        metrics.observe(pipe, "job_duration_maps", time.perf_counter() - t0)
+        pipe.execute()
+    log.info("map %s built: %d x %d px in %.1f s", map_id, w, h, time.perf_counter() - t0)
+
+
+def _source_file(settings: Settings, spec: MapSpec, folder: Path, report: Reporter) -> Path:
+    if spec.source == "overpass":
+        report(0.02, "download", force=True)
+        return overpass.fetch(settings, spec.bbox_obj(), folder, report)
+    path = settings.extracts_folder() / spec.source_name
+    if not path.is_file():
+        raise DataError(f"extract {spec.source_name} is not in this mapper's extracts folder")
+    if f"sha256:{file_sha256(path)}" != spec.source_version:
+        # another version of the file than the one the request was keyed on: not permanent,
+        # another mapper (or this one after its folder is updated) may hold the right one
+        raise RuntimeError(
+            f"extract {spec.source_name} on this mapper is not version {spec.source_version}"
+        )
+    return path
+
+
+def on_map_failure(
+    job: Job,
+    connection: Redis,
+    exc_type: type[BaseException] | None,
+    exc: BaseException | None,
+    tb: TracebackType | None,
+) -> None:
+    """RQ failure callback: once retries are exhausted, fail the map and its missions."""
+    if job.should_retry or not job.args:
+        return
+    reason = f"{getattr(exc_type, '__name__', 'error')}: {exc}"
+    maps.fail(connection, str(job.args[0]), reason, permanent=False)

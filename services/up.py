@@ -1,0 +1,168 @@
+"""``saferoute up``: the whole service on one machine, as child processes of this one.
+
+API (uvicorn) + mapper + plans worker(s) + replays worker. When ``REDIS_URL`` is unset a
+private real ``redis-server`` is started on a unix socket in a temporary folder (only this
+user can connect) and removed on exit. Crashed workers are restarted (RQ ends a worker on a
+redis ``TimeoutError``: workers need a supervisor); if the API dies, everything stops. Ctrl-C
+or SIGTERM stops the children (warm shutdown: running jobs finish), then Redis.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from dataclasses import dataclass, field
+from types import FrameType
+
+from services.core.redis_server import RedisServer
+
+READY_TIMEOUT_S = 120.0
+STOP_GRACE_S = 20.0
+MAX_RESTARTS = 5
+"""Restarts of one worker within :data:`RESTART_WINDOW_S` before giving up on it."""
+RESTART_WINDOW_S = 60.0
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    restart: bool
+    proc: subprocess.Popen[bytes] | None = None
+    restarts: list[float] = field(default_factory=list)
+
+
+def children(host: str, port: int, plans_workers: int = 1) -> list[Child]:
+    py = sys.executable
+    out = [
+        Child("api", [py, "-m", "services.api", "--host", host, "--port", str(port)], False),
+        Child("mapper", [py, "-m", "services.mapper"], True),
+        Child("replays", [py, "-m", "services.worker", "replays"], True),
+    ]
+    out += [
+        Child(f"plans-{i + 1}", [py, "-m", "services.worker", "plans"], True)
+        for i in range(plans_workers)
+    ]
+    return out
+
+
+class Supervisor:
+    def __init__(self, kids: list[Child], env: dict[str, str]) -> None:
+        self.kids = kids
+        self.env = env
+        self.stopping = False
+
+    def start(self, kid: Child) -> None:
+        # a session of its own: a Ctrl-C reaches only us, and we stop the children in order
+        kid.proc = subprocess.Popen(kid.argv, env=self.env, start_new_session=True)
+
+    def start_all(self) -> None:
+        for kid in self.kids:
+            self.start(kid)
+
+    def check(self) -> str | None:
+        """Restart crashed workers; the name of a child that cannot go on, if any."""
+        for kid in self.kids:
+            assert kid.proc is not None
+            code = kid.proc.poll()
+            if code is None or self.stopping:
+                continue
+            if not kid.restart:
+                return f"{kid.name} exited with code {code}"
+            t = time.monotonic()
+            kid.restarts = [r for r in kid.restarts if t - r < RESTART_WINDOW_S] + [t]
+            if len(kid.restarts) > MAX_RESTARTS:
+                return f"{kid.name} keeps crashing (last exit code {code})"
+            print(f"saferoute up: {kid.name} exited ({code}); restarting", file=sys.stderr)
+            self.start(kid)
+        return None
+
+    def stop_all(self) -> None:
+        self.stopping = True
+        live = [k.proc for k in self.kids if k.proc is not None and k.proc.poll() is None]
+        for proc in live:
+            proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for proc in live:
+            try:
+                proc.wait(max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def wait_ready(url: str, sup: Supervisor, timeout_s: float = READY_TIMEOUT_S) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if sup.check() is not None:
+            return False
+        try:
+            with urllib.request.urlopen(f"{url}/readyz", timeout=2) as r:
+                if r.status == 200:
+                    return True
+        except OSError:
+            pass
+        time.sleep(0.25)
+    return False
+
+
+def run(host: str = "127.0.0.1", port: int = 8000, plans_workers: int = 1) -> int:
+    """Run until Ctrl-C / SIGTERM; returns the exit code."""
+    stop = {"signal": 0}
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop["signal"] = signum
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    redis: RedisServer | None = None
+    env = dict(os.environ)
+    if not env.get("REDIS_URL"):
+        redis = RedisServer(port=None).start()
+        env["REDIS_URL"] = redis.url
+        where = f"private redis-server at {redis.url} (removed on exit)"
+    else:
+        where = "REDIS_URL from the environment"
+    sup = Supervisor(children(host, port, plans_workers), env)
+    code = 0
+    try:
+        sup.start_all()
+        url = f"http://{host}:{port}"
+        if not wait_ready(url, sup) and not stop["signal"]:
+            print(f"saferoute up: the service did not become ready: {sup.check()}", file=sys.stderr)
+            return 1
+        if not stop["signal"]:
+            print(f"saferoute service ready at {url}  (API docs: {url}/docs)", flush=True)
+            print(f"  Redis: {where}; stop with Ctrl-C", flush=True)
+        while not stop["signal"]:
+            problem = sup.check()
+            if problem:
+                print(f"saferoute up: {problem}; stopping", file=sys.stderr)
+                code = 1
+                break
+            time.sleep(0.5)
+    finally:
+        sup.stop_all()
+        if redis is not None:
+            redis.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        print("saferoute up: stopped", file=sys.stderr, flush=True)
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m services.up")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--plans-workers", type=int, default=1)
+    args = p.parse_args(argv)
+    return run(args.host, args.port, args.plans_workers)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

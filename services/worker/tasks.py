@@ -1,0 +1,314 @@
+"""The task functions of the ``plans`` and ``replays`` queues (allowlisted in core.jobs).
+
+Every task takes ids only, reads its request from our record, and writes its result with
+the record's new status in one MULTI, so a re-delivered job (retry after a crash) finds
+either nothing done or everything done.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import tempfile
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from redis import Redis
+from rq import get_current_job
+from rq.job import Job
+
+from saferoute.errors import SafeRouteError
+from saferoute.export import geojson, kml, preview, qgc_plan, waypoints_file
+from saferoute.geo import LatLon
+from saferoute.mapfile import ClassMap
+from saferoute.route import Route, plan_route
+from services.core import keys, maps, metrics
+from services.core.missions import mark_failed
+from services.core.settings import get_settings
+from services.core.sources import MapSpec
+from services.core.status import FAILED, FINISHED, RUNNING, Reporter, move_index, now
+from services.worker.mapcache import CACHE, LoadedMap
+
+log = logging.getLogger(__name__)
+
+ROUTE_FILES = (".geojson", ".kml", ".waypoints", ".plan", ".png")
+
+
+def _current() -> tuple[Job, Redis]:
+    job = get_current_job()
+    if job is None:
+        raise RuntimeError("saferoute tasks run inside an RQ worker")
+    return job, job.connection
+
+
+def _mission_index(status: str) -> str:
+    return keys.missions_by_status(status)
+
+
+# ---------------------------------------------------------------------------- plans
+
+
+def plan_mission(mission_id: str, map_id: str) -> None:
+    """Plan a mission on its (cached) map and store the route and its files."""
+    job, conn = _current()
+    settings = get_settings()
+    t0 = time.perf_counter()
+    record = keys.mission_record(mission_id)
+    row: list[bytes | None] = conn.hmget(  # type: ignore[assignment]
+        record, ["status", "request", "map_spec", "seq", "created_at"]
+    )
+    status, request, map_spec, seq_raw, created = row
+    if request is None or map_spec is None:
+        log.warning("mission %s has no record (expired?): nothing to do", mission_id)
+        return
+    if status == FINISHED.encode():
+        return  # a re-delivered job whose first run completed
+    seq = float(seq_raw or 0)
+    report = Reporter(job)
+    with conn.pipeline(transaction=True) as pipe:
+        pipe.hset(record, mapping={"status": RUNNING, "stage": "load map", "started_at": now()})
+        pipe.hincrby(record, "runs", 1)  # how often a plan job ran for it: 1 unless retried
+        move_index(pipe, _mission_index, mission_id, RUNNING, seq)
+        pipe.execute()
+    report(0.05, "load map", force=True)
+    loaded = CACHE.get(conn, map_id) or _wait_for_map(
+        conn, mission_id, MapSpec.from_json(map_spec), report
+    )
+    if loaded is None:
+        return
+    req = json.loads(request)
+    start = LatLon(req["start"]["lat"], req["start"]["lon"])
+    goal = LatLon(req["goal"]["lat"], req["goal"]["lon"])
+    report(0.2, "plan", force=True)
+    try:
+        route = plan_route(
+            loaded.cmap,
+            start,
+            goal,
+            req["altitude_m"],
+            req["speed_mps"],
+            landmarks=loaded.landmarks,
+        )
+    except SafeRouteError as exc:
+        # the request cannot be planned (start off the map, no passable path...): a
+        # retry would fail the same way, so this is the mission's answer
+        mark_failed(conn, [mission_id], str(exc))
+        _observe(conn, "job_duration_plans", time.perf_counter() - t0)
+        return
+    report(0.8, "render files", force=True)
+    files = render_files(route, loaded.cmap)
+    report(0.95, "store", force=True)
+    route_json = keys.canonical_json(route_document(route, map_id))
+    finished_at = now()
+    ttl = settings.record_ttl_s
+    with conn.pipeline(transaction=True) as pipe:
+        pipe.set(keys.mission_route(mission_id), route_json, ex=ttl)
+        pipe.delete(keys.mission_files(mission_id))
+        pipe.hset(keys.mission_files(mission_id), mapping=files)
+        pipe.expire(keys.mission_files(mission_id), ttl)
+        pipe.hset(
+            record,
+            mapping={
+                "status": FINISHED,
+                "stage": "done",
+                "error": "",
+                "finished_at": finished_at,
+                "receipt": keys.canonical_json(route.receipt.to_dict()),
+            },
+        )
+        pipe.expire(record, ttl)
+        move_index(pipe, _mission_index, mission_id, FINISHED, seq)
+        metrics.count(pipe, "missions_finished")
+        metrics.observe(pipe, "job_duration_plans", time.perf_counter() - t0)
+        if created is not None:
+            metrics.observe(pipe, "mission_latency", finished_at - float(created))
+        pipe.execute()
+
+
+def _wait_for_map(
+    conn: Redis, mission_id: str, spec: MapSpec, report: Reporter
+) -> LoadedMap | None:
+    """The map expired from the cache after the mission was accepted: (re)build and wait.
+
+    Rare (maps outlive missions by default), so holding this worker is acceptable; the
+    build itself is single-flight like any other.
+    """
+    settings = get_settings()
+    deadline = time.monotonic() + max(settings.plan_timeout_s - 15, 1)
+    while time.monotonic() < deadline:
+        state = maps.ensure(conn, settings, spec)
+        if state.status == FAILED:
+            mark_failed(conn, [mission_id], f"its map {spec.map_id} failed: {state.error}")
+            return None
+        loaded = CACHE.get(conn, spec.map_id)
+        if loaded is not None:
+            return loaded
+        report(0.1, "waiting for map")
+        time.sleep(0.5)
+    raise TimeoutError(f"map {spec.map_id} was not rebuilt within the mission's timeout")
+
+
+def route_document(route: Route, map_id: str) -> dict[str, Any]:
+    """The route as JSON: the mission, its risk receipt and the optimal pixel path."""
+    m = route.mission
+    return {
+        "map_id": map_id,
+        "mission": {
+            "name": m.name,
+            "waypoints": [{"lat": p.lat, "lon": p.lon} for p in m.waypoints],
+            "altitude_m": m.altitude_m,
+            "altitude_frame": "relative to home (MAVLink frame 3, GLOBAL_RELATIVE_ALT)",
+            "speed_mps": m.speed_mps,
+        },
+        "receipt": route.receipt.to_dict(),
+        "pixel_path": np.asarray(route.pixel_path).tolist(),
+    }
+
+
+def render_files(route: Route, cmap: ClassMap) -> dict[str, bytes]:
+    m = route.mission
+    return {
+        ".geojson": geojson.to_string(m).encode(),
+        ".kml": kml.to_bytes(m),
+        ".waypoints": waypoints_file.to_string(m).encode(),
+        ".plan": qgc_plan.to_string(m).encode(),
+        ".png": preview.to_bytes(m, cmap, route.pixel_path),
+    }
+
+
+def on_mission_failure(
+    job: Job,
+    connection: Redis,
+    exc_type: type[BaseException] | None,
+    exc: BaseException | None,
+    tb: TracebackType | None,
+) -> None:
+    """RQ failure callback: record the failure once no retry is left."""
+    if job.should_retry or not job.args:
+        return
+    mark_failed(connection, [str(job.args[0])], f"{getattr(exc_type, '__name__', 'error')}: {exc}")
+
+
+def _observe(conn: Redis, name: str, seconds: float) -> None:
+    with conn.pipeline(transaction=False) as pipe:
+        metrics.observe(pipe, name, seconds)
+        pipe.execute()
+
+
+# ---------------------------------------------------------------------------- replays
+
+
+def run_replay(replay_id: str, map_id: str) -> None:
+    """Replay a planned mission against tracks: ``saferoute.replay.run_replay`` -> metrics.
+
+    Tracks are read with ``saferoute.tracks.read_tracks`` (the tracks CSV
+    ``track_id,time_s,lat,lon[,width_m][,kind]`` or SUMO FCD, chosen by content).
+    """
+    job, conn = _current()
+    settings = get_settings()
+    t0 = time.perf_counter()
+    record = keys.replay_record(replay_id)
+    row: list[bytes | None] = conn.hmget(record, ["status", "request", "mission_id"])  # type: ignore[assignment]
+    status, request, mission_id = row
+    if request is None or mission_id is None:
+        log.warning("replay %s has no record (expired?): nothing to do", replay_id)
+        return
+    if status == FINISHED.encode():
+        return
+    report = Reporter(job)
+    conn.hset(record, mapping={"status": RUNNING, "stage": "load", "started_at": now()})
+    report(0.02, "load", force=True)
+    try:
+        from saferoute.replay import run_replay as library_replay
+        from saferoute.tracks import read_tracks
+    except ImportError as exc:
+        _replay_failed(conn, replay_id, f"replays are not available on this worker: {exc}")
+        return
+    req = json.loads(request)
+    mission_request: bytes | None = conn.hget(  # type: ignore[assignment]
+        keys.mission_record(mission_id.decode()), "request"
+    )
+    loaded = CACHE.get(conn, map_id)
+    if mission_request is None or loaded is None:
+        _replay_failed(conn, replay_id, "the mission or its map expired; submit the mission again")
+        return
+    mreq = json.loads(mission_request)
+    try:
+        with tempfile.TemporaryDirectory(prefix="saferoute-replay-") as tmp:
+            path = _tracks_file(conn, req["tracks"], Path(tmp))
+            tracks = read_tracks(path)  # our CSV or SUMO FCD, by content
+
+        def progress(fraction: float, stage: str) -> None:
+            report(0.1 + 0.85 * fraction, stage)
+
+        result = library_replay(
+            cmap=loaded.cmap,
+            tracks=tracks,
+            start=LatLon(mreq["start"]["lat"], mreq["start"]["lon"]),
+            goal=LatLon(mreq["goal"]["lat"], mreq["goal"]["lon"]),
+            speed_mps=req["speed_mps"],
+            strategy=req["strategy"],
+            altitude_m=mreq["altitude_m"],
+            progress=progress,
+        )
+    except SafeRouteError as exc:
+        _replay_failed(conn, replay_id, str(exc))
+        return
+    ttl = settings.record_ttl_s
+    with conn.pipeline(transaction=True) as pipe:
+        pipe.set(keys.replay_metrics(replay_id), json.dumps(result, default=_jsonable), ex=ttl)
+        pipe.hset(record, mapping={"status": FINISHED, "stage": "done", "finished_at": now()})
+        pipe.expire(record, ttl)
+        metrics.count(pipe, "replays_finished")
+        metrics.observe(pipe, "job_duration_replays", time.perf_counter() - t0)
+        pipe.execute()
+
+
+def _tracks_file(conn: Redis, tracks: dict[str, str], folder: Path) -> Path:
+    if "dataset" in tracks:
+        base = get_settings().tracks_dir
+        if base is None:
+            raise SafeRouteError("this server has no track datasets (SAFEROUTE_TRACKS_DIR)")
+        path = base / f"{tracks['dataset']}.csv"
+        if not path.is_file():
+            raise SafeRouteError(f"track dataset {tracks['dataset']!r} does not exist")
+        return path
+    data = conn.get(keys.tracks_blob(tracks["sha256"]))
+    if data is None:
+        raise SafeRouteError("the uploaded tracks expired; upload them again")
+    path = folder / "tracks.csv"
+    path.write_bytes(data)  # type: ignore[arg-type]
+    return path
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"replay metrics hold a {type(value).__name__}, not JSON")
+
+
+def _replay_failed(conn: Redis, replay_id: str, reason: str) -> None:
+    with conn.pipeline(transaction=True) as pipe:
+        pipe.hset(
+            keys.replay_record(replay_id),
+            mapping={"status": FAILED, "stage": "failed", "error": reason, "finished_at": now()},
+        )
+        metrics.count(pipe, "replays_failed")
+        pipe.execute()
+
+
+def on_replay_failure(
+    job: Job,
+    connection: Redis,
+    exc_type: type[BaseException] | None,
+    exc: BaseException | None,
+    tb: TracebackType | None,
+) -> None:
+    if job.should_retry or not job.args:
+        return
+    _replay_failed(connection, str(job.args[0]), f"{getattr(exc_type, '__name__', 'error')}: {exc}")

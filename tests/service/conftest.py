@@ -1,0 +1,125 @@
+"""The service under test, for real: a redis-server process on a free 127.0.0.1 port, a local
+Overpass stand-in (http.server on 127.0.0.1), and the API (uvicorn), the mapper, two plans
+workers and a replays worker as subprocesses. Nothing is mocked; tests talk HTTP.
+
+Tests share one Redis and keep out of each other's way through content addressing: each test
+asks for maps with weights of its own (``weights_for``), so its map ids are its own.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from redis import Redis
+
+from service_helpers import REPO, OverpassStub, Service
+from services.core.redis_server import RedisServer, free_port
+
+
+@pytest.fixture(scope="session")
+def redis_server() -> Iterator[RedisServer]:
+    server = RedisServer(port=free_port()).start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="session")
+def overpass_stub(tiny_osm: Any) -> Iterator[OverpassStub]:
+    """Answers every Overpass query with the tiny dataset (Overpass JSON, ``out geom``)."""
+    body = Path(tiny_osm.json_geom).read_bytes()
+    seen: list[str] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_POST(self) -> None:  # noqa: N802 (http.server's name)
+            length = int(self.headers.get("Content-Length", 0))
+            seen.append(self.rfile.read(length).decode())
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, format: str, *args: Any) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield OverpassStub(f"http://127.0.0.1:{server.server_address[1]}/api/interpreter", seen)
+    server.shutdown()
+    server.server_close()
+
+
+def _wait_ready(url: str, procs: dict[str, subprocess.Popen[bytes]], logs: Path) -> None:
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        for name, p in procs.items():
+            if p.poll() is not None:
+                log = (logs / f"{name}.log").read_text(errors="replace")[-3000:]
+                raise RuntimeError(f"{name} exited with {p.returncode}:\n{log}")
+        try:
+            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError("the service did not become ready in 120 s")
+
+
+@pytest.fixture(scope="session")
+def service(
+    redis_server: RedisServer,
+    overpass_stub: OverpassStub,
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[Service]:
+    logs = tmp_path_factory.mktemp("service-logs")
+    port = free_port()
+    env = {
+        **os.environ,
+        "REDIS_URL": redis_server.url,
+        "SAFEROUTE_OVERPASS_URL": overpass_stub.url,
+        "SAFEROUTE_TRACKS_DIR": str(tmp_path_factory.mktemp("tracks")),
+        "PYTHONUNBUFFERED": "1",
+    }
+    py = sys.executable
+    argv = {
+        "api": [py, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port)],
+        "mapper": [py, "-m", "services.mapper"],
+        "plans-1": [py, "-m", "services.worker", "plans"],
+        "plans-2": [py, "-m", "services.worker", "plans"],
+        "replays": [py, "-m", "services.worker", "replays"],
+    }
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    try:
+        for name, args in argv.items():
+            with (logs / f"{name}.log").open("wb") as log:
+                procs[name] = subprocess.Popen(
+                    args, env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT
+                )
+        url = f"http://127.0.0.1:{port}"
+        _wait_ready(url, procs, logs)
+        conn = Redis.from_url(redis_server.url)
+        with httpx.Client(base_url=url, timeout=30) as client:
+            yield Service(url, redis_server.url, conn, client, logs, overpass_stub)
+        conn.close()
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs.values():
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()

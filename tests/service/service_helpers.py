@@ -1,0 +1,79 @@
+"""Constants and helpers of the service tests (the fixtures are in conftest.py)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+from redis import Redis
+
+REPO = Path(__file__).resolve().parents[2]
+TERMINAL = {"finished", "failed"}
+
+# A 500 m x 560 m box in central Helsinki (inside the bundled sample extract).
+BBOX = {"south": 60.1665, "west": 24.9365, "north": 60.1715, "east": 24.9455}
+START = {"lat": 60.1680, "lon": 24.9380}
+GOAL = {"lat": 60.1702, "lon": 24.9440}
+
+
+def weights_for(name: str) -> dict[str, float]:
+    """Weights unique to ``name`` (a test's own maps), equivalent for planning."""
+    tweak = int(hashlib.sha256(name.encode()).hexdigest()[:6], 16) / 1e8
+    return {"safe": round(5.0 + tweak, 8)}
+
+
+@dataclass
+class OverpassStub:
+    url: str
+    requests: list[str]
+
+
+@dataclass
+class Service:
+    url: str
+    redis_url: str
+    redis: Redis
+    http: httpx.Client
+    logs: Path
+    overpass: OverpassStub
+
+    def wait(self, path: str, timeout_s: float = 60.0, poll_s: float = 0.05) -> dict[str, Any]:
+        """GET ``path`` until its status is terminal."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            r = self.http.get(path)
+            r.raise_for_status()
+            body: dict[str, Any] = r.json()
+            if body["status"] in TERMINAL:
+                return body
+            if time.monotonic() > deadline:
+                raise AssertionError(f"{path} still {body['status']} after {timeout_s} s: {body}")
+            time.sleep(poll_s)
+
+
+def mission_body(name: str, **overrides: Any) -> dict[str, Any]:
+    body: dict[str, Any] = {
+        "start": START,
+        "goal": GOAL,
+        "bbox": BBOX,
+        "weights": weights_for(name),
+    }
+    body.update(overrides)
+    return body
+
+
+def metric(text: str, name: str) -> float:
+    """A sample's value from Prometheus text (``name`` with its labels, if any)."""
+    for line in text.splitlines():
+        if line.startswith(name + " "):
+            return float(line.split()[-1])
+    raise KeyError(name)
+
+
+def dump(obj: Any) -> str:
+    return json.dumps(obj, indent=1)[:2000]
