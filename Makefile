@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: setup demo test lint bench
+.PHONY: setup demo test lint bench bench-load up
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,9 +16,13 @@ setup: $(VENV)/.installed
 demo: setup
 	$(VENV)/bin/saferoute demo --out out/demo
 
+# the HTTP service on http://127.0.0.1:8000 with a private Redis (Ctrl-C stops it)
+up: setup
+	$(VENV)/bin/saferoute up
+
 lint: setup
-	$(VENV)/bin/ruff check shared tests benchmarks
-	$(VENV)/bin/ruff format --check shared tests benchmarks
+	$(VENV)/bin/ruff check shared services tests benchmarks
+	$(VENV)/bin/ruff format --check shared services tests benchmarks
 	$(VENV)/bin/mypy
 
 test: lint
@@ -26,3 +30,7 @@ test: lint
 
 bench: setup
 	$(PY) benchmarks/planner.py --out benchmarks/planner-results.md
+
+# N concurrent clients against the service (started here on loopback, 2 plans workers)
+bench-load: setup
+	$(PY) benchmarks/load.py

@@ -7,36 +7,68 @@ so a blob can never carry code.
 
 from __future__ import annotations
 
+import dataclasses
 import io
+import json
+import logging
+from typing import Any
 
 import numpy as np
 
 from saferoute.planner import Landmarks
 
+log = logging.getLogger(__name__)
+
 
 def landmarks_to_bytes(lm: Landmarks) -> bytes:
+    """Every field of the dataclass: arrays as they are, numbers and tuples as arrays, with a
+    manifest naming which is which (so fields the library adds travel without code here)."""
+    arrays: dict[str, Any] = {}
+    kinds: dict[str, str] = {}
+    for f in dataclasses.fields(lm):
+        value = getattr(lm, f.name)
+        if isinstance(value, np.ndarray):
+            kinds[f.name] = "array"
+        elif isinstance(value, tuple):
+            kinds[f.name] = "tuple"
+        elif isinstance(value, bool | int):
+            kinds[f.name] = "int"
+        elif isinstance(value, float):
+            kinds[f.name] = "float"
+        else:
+            raise TypeError(f"Landmarks.{f.name} is a {type(value).__name__}; not storable")
+        arrays[f.name] = np.asarray(value)
+    arrays["__kinds__"] = np.frombuffer(json.dumps(kinds).encode(), dtype=np.uint8)
     buf = io.BytesIO()
-    np.savez(
-        buf,
-        pixels=lm.pixels,
-        dist=lm.dist,
-        eps=np.float64(lm.eps),
-        shape=np.array(lm.shape, dtype=np.int64),
-        gsd_m=np.float64(lm.gsd_m),
-    )
+    np.savez(buf, **arrays)
     return buf.getvalue()
 
 
-def landmarks_from_bytes(data: bytes) -> Landmarks:
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        shape = z["shape"]
-        return Landmarks(
-            pixels=z["pixels"].astype(np.int64),
-            dist=np.ascontiguousarray(z["dist"], dtype=np.float32),
-            eps=float(z["eps"]),
-            shape=(int(shape[0]), int(shape[1])),
-            gsd_m=float(z["gsd_m"]),
-        )
+def landmarks_from_bytes(data: bytes) -> Landmarks | None:
+    """The landmarks, or ``None`` when the blob was written for other fields (a mapper of
+    another saferoute version): planning then runs without them, slower but exact."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            kinds = json.loads(z["__kinds__"].tobytes())
+            names = [f.name for f in dataclasses.fields(Landmarks)]
+            if sorted(kinds) != sorted(names):
+                raise ValueError(f"fields {sorted(kinds)} != {sorted(names)}")
+            values: dict[str, Any] = {}
+            for name in names:
+                a = z[name]
+                kind = kinds[name]
+                if kind == "array":
+                    values[name] = np.ascontiguousarray(a)
+                elif kind == "tuple":
+                    values[name] = tuple(int(v) for v in a)
+                elif kind == "int":
+                    values[name] = int(a)
+                else:
+                    values[name] = float(a)
+        return Landmarks(**values)
+    except (ValueError, KeyError, TypeError, OSError) as exc:
+        log.warning("landmarks blob not usable (%s): planning without it", exc)
+        return None
 
 
 def landmarks_nbytes(height: int, width: int, count: int = 8) -> int:

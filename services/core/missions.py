@@ -209,7 +209,7 @@ def _route(
         else:
             parked[map_id] = mids
     if parked:
-        ready += _park(conn, parked)
+        ready += _park(conn, parked, settings.record_ttl_s)
     healed = set(heal)
     q = jobs.queue(conn, keys.QUEUE_PLANS)
     jobs.enqueue_many(
@@ -222,7 +222,7 @@ def _route(
             jobs.enqueue_unique(q, name, args, job_id, opts)
 
 
-def _park(conn: Redis, parked: dict[str, list[str]]) -> list[str]:
+def _park(conn: Redis, parked: dict[str, list[str]], ttl_s: int) -> list[str]:
     """Join the maps' waiting sets; returns the missions whose map finished meanwhile and that
     this call claimed back (so it, not the mapper, enqueues them)."""
     with conn.pipeline(transaction=False) as pipe:
@@ -230,6 +230,7 @@ def _park(conn: Redis, parked: dict[str, list[str]]) -> list[str]:
             for mid in mids:
                 pipe.hset(keys.mission_record(mid), "stage", WAITING_STAGE)
             pipe.sadd(keys.map_waiting(map_id), *mids)
+            pipe.expire(keys.map_waiting(map_id), ttl_s)
         pipe.execute()
     claimed: list[str] = []
     for map_id, mids in parked.items():

@@ -80,12 +80,18 @@ class Settings(BaseSettings):
     worker_map_cache: int = Field(default=4, ge=0)
     """Decoded maps (with landmarks) a plans / replays worker keeps in memory."""
 
+    @field_validator("api_key", "extracts_dir", "overpass_url", "tracks_dir", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: object) -> object:
+        # docker-compose passes `VAR: ${VAR:-}` as an empty string: that means "not set"
+        return None if value == "" else value
+
     @field_validator("overpass_url")
     @classmethod
     def _http_url(cls, value: str | None) -> str | None:
         if value is not None and urlsplit(value).scheme not in ("http", "https"):
             raise ValueError(f"overpass_url must be an http(s) URL, got {value!r}")
-        return value or None
+        return value
 
     @model_validator(mode="after")
     def _no_placeholder_secrets(self) -> Settings:

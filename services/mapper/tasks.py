@@ -148,6 +148,8 @@ def _source_file(settings: Settings, spec: MapSpec, folder: Path, report: Report
     if spec.source == "overpass":
         report(0.02, "download", force=True)
         return overpass.fetch(settings, spec.bbox_obj(), folder, report)
+    if Path(spec.source_name).name != spec.source_name:
+        raise DataError(f"extract name {spec.source_name!r} is not a plain file name")
     path = settings.extracts_folder() / spec.source_name
     if not path.is_file():
         raise DataError(f"extract {spec.source_name} is not in this mapper's extracts folder")

@@ -8,17 +8,31 @@ import logging
 import numpy as np
 from rq.job import Job
 
-from saferoute.planner import Landmarks, plan
+from saferoute.classes import NEUTRAL, SAFE
+from saferoute.geo import BBox, Grid, LatLon
+from saferoute.mapfile import ClassMap
+from saferoute.planner import Landmarks
+from saferoute.route import plan_route
 from services.core import jobs, keys, runner
 from services.core.connection import connect
 from services.core.settings import get_settings
 from services.worker.mapcache import CACHE
+from services.worker.tasks import render_files
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the planner once, before any horse is forked."""
-    w = np.full((8, 8), 5.0)
-    plan(w, (0, 0), (7, 7), 1.0, Landmarks.build(w, 1.0))
+    """Plan and render one mission on a tiny map, here in the worker process: numba loads the
+    compiled planner (~25 ms per function) and PIL its fonts once, and every forked work horse
+    inherits them instead of loading them again per job."""
+    bbox = BBox(60.0, 25.0, 60.0004, 25.0008)
+    grid = Grid.for_bbox(bbox, 2.0)
+    classes = np.full(grid.shape, NEUTRAL, dtype=np.uint8)
+    classes[:, grid.width // 2] = SAFE
+    cmap = ClassMap(classes, grid)
+    landmarks = Landmarks.build(cmap.weight_array(), grid.gsd_m)
+    start, goal = LatLon(60.0001, 25.0001), LatLon(60.0003, 25.0007)
+    render_files(plan_route(cmap, start, goal, landmarks=landmarks), cmap)
+    render_files(plan_route(cmap, start, goal), cmap)
 
 
 def preload(job: Job) -> None:

@@ -138,9 +138,9 @@ def _wait_for_map(
     """
     settings = get_settings()
     deadline = time.monotonic() + max(settings.plan_timeout_s - 15, 1)
+    state: maps.MapState | None = maps.ensure(conn, settings, spec)
     while time.monotonic() < deadline:
-        state = maps.ensure(conn, settings, spec)
-        if state.status == FAILED:
+        if state is not None and state.status == FAILED:
             mark_failed(conn, [mission_id], f"its map {spec.map_id} failed: {state.error}")
             return None
         loaded = CACHE.get(conn, spec.map_id)
@@ -148,6 +148,7 @@ def _wait_for_map(
             return loaded
         report(0.1, "waiting for map")
         time.sleep(0.5)
+        state = maps.read(conn, spec.map_id)
     raise TimeoutError(f"map {spec.map_id} was not rebuilt within the mission's timeout")
 
 
@@ -222,6 +223,7 @@ def run_replay(replay_id: str, map_id: str) -> None:
     conn.hset(record, mapping={"status": RUNNING, "stage": "load", "started_at": now()})
     report(0.02, "load", force=True)
     try:
+        from saferoute.replay import ReplayConfig
         from saferoute.replay import run_replay as library_replay
         from saferoute.tracks import read_tracks
     except ImportError as exc:
@@ -237,6 +239,7 @@ def run_replay(replay_id: str, map_id: str) -> None:
         return
     mreq = json.loads(mission_request)
     try:
+        report(0.05, "read tracks", force=True)
         with tempfile.TemporaryDirectory(prefix="saferoute-replay-") as tmp:
             path = _tracks_file(conn, req["tracks"], Path(tmp))
             tracks = read_tracks(path)  # our CSV or SUMO FCD, by content
@@ -245,13 +248,13 @@ def run_replay(replay_id: str, map_id: str) -> None:
             report(0.1 + 0.85 * fraction, stage)
 
         result = library_replay(
-            cmap=loaded.cmap,
-            tracks=tracks,
-            start=LatLon(mreq["start"]["lat"], mreq["start"]["lon"]),
-            goal=LatLon(mreq["goal"]["lat"], mreq["goal"]["lon"]),
-            speed_mps=req["speed_mps"],
-            strategy=req["strategy"],
-            altitude_m=mreq["altitude_m"],
+            loaded.cmap,
+            tracks,
+            LatLon(mreq["start"]["lat"], mreq["start"]["lon"]),
+            LatLon(mreq["goal"]["lat"], mreq["goal"]["lon"]),
+            req["strategy"],
+            ReplayConfig(speed_mps=req["speed_mps"], altitude_m=mreq["altitude_m"]),
+            landmarks=loaded.landmarks,
             progress=progress,
         )
     except SafeRouteError as exc:

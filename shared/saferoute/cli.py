@@ -17,17 +17,29 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from tqdm import tqdm
 
 from saferoute import export, mapbuild, mapfile, tracks, traffic
 from saferoute.classes import Weights
 from saferoute.errors import InputError, SafeRouteError
+from saferoute.experiment import (
+    choose_pairs,
+    read_pairs,
+    run_experiment,
+    table_markdown,
+    write_outputs,
+)
+from saferoute.fileio import write_json
+from saferoute.frames import FrameWriter
 from saferoute.geo import BBox, LatLon
-from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS
+from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, check_speed
+from saferoute.planner import Landmarks
+from saferoute.replay import STRATEGIES, ReplayConfig, run_replay
 from saferoute.route import Route, plan_route
 from saferoute.samples import sample_extract
+from saferoute.tracks import Timeline, read_tracks
 
 T = TypeVar("T")
 
@@ -153,6 +165,72 @@ def cmd_traffic(
     return run
 
 
+def _timeline(cmap: mapfile.ClassMap, tracks_path: Path, fps: float) -> Timeline:
+    with _bar("tracks") as progress:
+        tracks = read_tracks(tracks_path)
+        progress(0.5, "resample")
+        return Timeline.build(tracks, 1.0 / fps, grid=cmap.grid)
+
+
+def cmd_replay(args: argparse.Namespace) -> dict[str, Any]:
+    cfg = ReplayConfig(speed_mps=args.speed, altitude_m=args.altitude, fps=args.fps, t0_s=args.t0)
+    if not args.out.parent.is_dir():
+        raise InputError(f"{args.out}: folder {args.out.parent} does not exist")
+    cmap = mapfile.load(args.map)
+    timeline = _timeline(cmap, args.tracks, args.fps)
+    landmarks = None
+    if args.strategy == "dynamic":
+        with _bar("landmarks") as progress:
+            landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m, progress)
+    writer = None
+    if args.frames:
+        writer = FrameWriter(
+            cmap,
+            args.frames,
+            cfg.speed_mps,
+            cfg.altitude_m,
+            cfg.camera.footprint_m(cfg.altitude_m),
+            cfg.danger_area_s,
+        )
+    with _bar(f"replay {args.strategy}") as progress:
+        report = run_replay(
+            cmap,
+            timeline,
+            args.start,
+            args.goal,
+            args.strategy,
+            cfg,
+            landmarks=landmarks,
+            progress=progress,
+            on_frame=writer,
+        )
+    if writer is not None:
+        writer.close()
+    write_json(args.out, report)
+    return report
+
+
+def cmd_experiment(args: argparse.Namespace) -> None:
+    try:
+        speeds = [float(v) for v in args.speeds.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"--speeds must be comma-separated m/s, got {args.speeds!r}") from None
+    for v in speeds:
+        check_speed(v)
+    cfg = ReplayConfig(fps=args.fps, t0_s=args.t0)
+    cmap = mapfile.load(args.map)
+    timeline = _timeline(cmap, args.tracks, args.fps)
+    pairs = read_pairs(args.pairs) if args.pairs else choose_pairs(cmap, timeline)
+    with _bar("landmarks") as progress:
+        landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m, progress)
+    with _bar("experiment") as progress:
+        results = run_experiment(cmap, timeline, pairs, speeds, cfg, landmarks, progress=progress)
+    title = str(cmap.meta.get("source", args.map.name)).split(".")[0]
+    written = write_outputs(results, cmap, args.out, title)
+    print(table_markdown(results, title))
+    print("wrote " + " ".join(str(p) for p in written), file=sys.stderr)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="saferoute", description="Risk-aware routes for small UAVs over cities."
@@ -211,6 +289,28 @@ def _parser() -> argparse.ArgumentParser:
         "--out", type=Path, required=True, help="output CSV track_id,time_s,lat,lon,width_m,kind"
     )
 
+    rp = sub.add_parser("replay", help="fly one replay over tracks; writes the report as JSON")
+    rp.add_argument("--map", type=Path, required=True)
+    rp.add_argument("--tracks", type=Path, required=True, help="tracks CSV or SUMO FCD (XML/CSV)")
+    rp.add_argument("--start", type=_arg(LatLon.parse), required=True, help="LAT,LON [deg]")
+    rp.add_argument("--goal", type=_arg(LatLon.parse), required=True, help="LAT,LON [deg]")
+    rp.add_argument("--speed", type=float, default=DEFAULT_SPEED_MPS, help="m/s (<= 15)")
+    rp.add_argument("--strategy", choices=STRATEGIES, default="dynamic")
+    rp.add_argument("--altitude", type=float, default=DEFAULT_ALTITUDE_M, help="m above ground")
+    rp.add_argument("--t0", type=float, help="take-off time on the tracks' clock [s]")
+    rp.add_argument("--fps", type=float, default=2.0, help="simulation and planning rate")
+    rp.add_argument("--out", type=Path, required=True, help="REPORT.json")
+    rp.add_argument("--frames", type=Path, help="folder for PNG frames and replay.gif")
+
+    ex = sub.add_parser("experiment", help="the paper's experiment: pairs x speeds x strategies")
+    ex.add_argument("--map", type=Path, required=True)
+    ex.add_argument("--tracks", type=Path, required=True)
+    ex.add_argument("--pairs", type=Path, help="CSV start_lat,start_lon,goal_lat,goal_lon")
+    ex.add_argument("--speeds", default="5,8,11", help="comma-separated m/s")
+    ex.add_argument("--t0", type=float, help="take-off time on the tracks' clock [s]")
+    ex.add_argument("--fps", type=float, default=2.0)
+    ex.add_argument("--out", type=Path, required=True, help="output folder")
+
     u = sub.add_parser(
         "up",
         help="run the HTTP service here: API, mapper, workers (and a private Redis "
@@ -243,6 +343,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                 args.out,
             )
             print(json.dumps(run.summary(), indent=2))
+        elif args.command == "replay":
+            report = cmd_replay(args)
+            print(
+                json.dumps(
+                    {k: v for k, v in report.items() if k not in ("path", "settings")}, indent=2
+                )
+            )
+        elif args.command == "experiment":
+            cmd_experiment(args)
         elif args.command == "plan":
             route = cmd_plan(
                 mapfile.load(args.map), args.start, args.goal, args.altitude, args.speed, args.out
@@ -257,7 +366,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 cmap, DEMO_START, DEMO_GOAL, DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, files
             )
             receipt = route.receipt.to_dict()
-            (out / "receipt.json").write_text(json.dumps(receipt, indent=2) + "\n")
+            write_json(out / "receipt.json", receipt)
             print(json.dumps(receipt, indent=2))
             print(
                 f"demo files in {out}/: helsinki.tif "

@@ -61,7 +61,11 @@ def overpass_stub(tiny_osm: Any) -> Iterator[OverpassStub]:
     server.server_close()
 
 
+EXPECTED_WORKERS = {"maps": 1, "plans": 2, "replays": 1}
+
+
 def _wait_ready(url: str, procs: dict[str, subprocess.Popen[bytes]], logs: Path) -> None:
+    """Until /readyz is green and every worker has registered."""
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         for name, p in procs.items():
@@ -69,7 +73,8 @@ def _wait_ready(url: str, procs: dict[str, subprocess.Popen[bytes]], logs: Path)
                 log = (logs / f"{name}.log").read_text(errors="replace")[-3000:]
                 raise RuntimeError(f"{name} exited with {p.returncode}:\n{log}")
         try:
-            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+            r = httpx.get(f"{url}/readyz", timeout=2)
+            if r.status_code == 200 and r.json()["workers"] == EXPECTED_WORKERS:
                 return
         except httpx.HTTPError:
             pass
@@ -84,12 +89,13 @@ def service(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[Service]:
     logs = tmp_path_factory.mktemp("service-logs")
+    tracks_dir = tmp_path_factory.mktemp("tracks")
     port = free_port()
     env = {
         **os.environ,
         "REDIS_URL": redis_server.url,
         "SAFEROUTE_OVERPASS_URL": overpass_stub.url,
-        "SAFEROUTE_TRACKS_DIR": str(tmp_path_factory.mktemp("tracks")),
+        "SAFEROUTE_TRACKS_DIR": str(tracks_dir),
         "PYTHONUNBUFFERED": "1",
     }
     py = sys.executable
@@ -111,7 +117,7 @@ def service(
         _wait_ready(url, procs, logs)
         conn = Redis.from_url(redis_server.url)
         with httpx.Client(base_url=url, timeout=30) as client:
-            yield Service(url, redis_server.url, conn, client, logs, overpass_stub)
+            yield Service(url, redis_server.url, conn, client, logs, overpass_stub, tracks_dir)
         conn.close()
     finally:
         for p in procs.values():

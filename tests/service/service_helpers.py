@@ -41,6 +41,7 @@ class Service:
     http: httpx.Client
     logs: Path
     overpass: OverpassStub
+    tracks_dir: Path
 
     def wait(self, path: str, timeout_s: float = 60.0, poll_s: float = 0.05) -> dict[str, Any]:
         """GET ``path`` until its status is terminal."""

@@ -152,3 +152,15 @@ def test_map_files_wait_for_the_map(service: Service, path: str) -> None:
     assert early.status_code in (200, 409)
     service.wait(f"/v1/maps/{map_id}")
     assert service.http.get(f"/v1/maps/{map_id}/{path}").status_code == 200
+
+
+def test_a_map_that_left_the_cache_is_built_again_for_new_missions(service: Service) -> None:
+    first = service.http.post("/v1/missions", json=mission_body("expired-map")).json()
+    assert service.wait(f"/v1/missions/{first['mission_id']}")["status"] == "finished"
+    map_id = first["map_id"]
+    service.redis.delete(keys.map_cog(map_id), keys.map_landmarks(map_id), keys.map_preview(map_id))
+    body = mission_body("expired-map", goal={"lat": 60.1695, "lon": 24.9430})
+    second = service.http.post("/v1/missions", json=body).json()
+    assert second["map_id"] == map_id
+    assert service.wait(f"/v1/missions/{second['mission_id']}")["status"] == "finished"
+    assert service.http.get(f"/v1/maps/{map_id}").json()["builds"] == 2

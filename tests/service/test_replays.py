@@ -1,13 +1,11 @@
-"""The replay endpoint. The replay itself is one library call (``saferoute.replay``); while
-that module does not exist the endpoint says so (501) instead of pretending."""
+"""Replays over HTTP: a finished mission flown through tracks by the real library
+(``saferoute.replay.run_replay``) in the replays worker."""
 
 from __future__ import annotations
 
-import importlib.util
+import io
 
-from service_helpers import Service, mission_body
-
-HAS_REPLAY = importlib.util.find_spec("saferoute.replay") is not None
+from service_helpers import GOAL, START, Service, mission_body
 
 
 def _finished_mission(service: Service) -> str:
@@ -17,37 +15,82 @@ def _finished_mission(service: Service) -> str:
     return mission_id
 
 
-def test_replay_request_validation(service: Service) -> None:
+def tracks_csv(n: int = 4, seconds: int = 90) -> bytes:
+    """Pedestrians walking across the line from START to GOAL at 1.4 m/s (our CSV layout)."""
+    out = io.StringIO()
+    out.write("track_id,time_s,lat,lon,width_m,kind\n")
+    for k in range(n):
+        f = (k + 1) / (n + 1)
+        lat0 = START["lat"] + f * (GOAL["lat"] - START["lat"]) - 0.0004
+        lon0 = START["lon"] + f * (GOAL["lon"] - START["lon"])
+        for t in range(seconds):
+            lat = lat0 + t * 1.4 / 111_400.0
+            out.write(f"p{k},{t},{lat:.7f},{lon0:.7f},0.6,pedestrian\n")
+    return out.getvalue().encode()
+
+
+def test_replay_of_a_finished_mission_reports_metrics(service: Service) -> None:
     mission_id = _finished_mission(service)
     url = f"/v1/missions/{mission_id}/replays"
-    if not HAS_REPLAY:
-        r = service.http.post(url, data={"strategy": "replan", "dataset": "rush-hour"})
-        assert r.status_code == 501 and "saferoute.replay" in r.json()["detail"]
-        return
-    neither = service.http.post(url, data={"strategy": "replan"})
-    assert neither.status_code == 422 and "exactly one of" in neither.text
-    unknown = service.http.post(url, data={"strategy": "replan", "dataset": "no-such-set"})
-    assert unknown.status_code == 422 and "no track dataset" in unknown.text
-    missing = service.http.post(
-        "/v1/missions/msn-" + "0" * 32 + "/replays",
-        data={"strategy": "replan"},
-        files={"tracks": ("t.csv", b"x\n")},
+    csv = tracks_csv()
+    r = service.http.post(url, data={"strategy": "dynamic"}, files={"tracks": ("t.csv", csv)})
+    assert r.status_code == 202, r.text
+    replay_id = r.json()["replay_id"]
+    done = service.wait(f"/v1/replays/{replay_id}", timeout_s=120)
+    assert done["status"] == "finished", done
+    m = done["metrics"]
+    assert m["strategy"] == "dynamic" and m["frames"] > 0 and m["path_length_m"] > 0
+    assert m["settings"]["speed_mps"] == 8.0 and m["settings"]["altitude_m"] == 50.0
+    assert m["start"] == START and m["goal"] == GOAL
+    again = service.http.post(url, data={"strategy": "dynamic"}, files={"tracks": ("x.csv", csv)})
+    assert again.json()["replay_id"] == replay_id and again.json()["created"] is False
+    static = service.http.post(
+        url, data={"strategy": "static", "speed_mps": "6"}, files={"tracks": ("t.csv", csv)}
     )
-    assert missing.status_code in (404, 422)
+    assert static.json()["replay_id"] != replay_id
+    other = service.wait(f"/v1/replays/{static.json()['replay_id']}", timeout_s=120)
+    assert other["status"] == "finished" and other["metrics"]["settings"]["speed_mps"] == 6.0
 
 
-def test_unreadable_tracks_fail_the_replay_with_a_reason(service: Service) -> None:
+def test_replay_from_a_server_side_dataset(service: Service) -> None:
     mission_id = _finished_mission(service)
-    url = f"/v1/missions/{mission_id}/replays"
-    if not HAS_REPLAY:
-        assert service.http.post(url, data={"strategy": "replan"}).status_code == 501
-        return
-    from saferoute import replay
-
-    strategy = sorted(getattr(replay, "STRATEGIES", ["replan"]))[0]
+    (service.tracks_dir / "crossing.csv").write_bytes(tracks_csv(2, 60))
     r = service.http.post(
-        url, data={"strategy": strategy}, files={"tracks": ("t.csv", b"not,a,track\n1,2\n")}
+        f"/v1/missions/{mission_id}/replays", data={"strategy": "straight", "dataset": "crossing"}
     )
     assert r.status_code == 202, r.text
     done = service.wait(f"/v1/replays/{r.json()['replay_id']}", timeout_s=120)
-    assert done["status"] == "failed" and done["error"], done
+    assert done["status"] == "finished", done
+    assert done["request"]["tracks"] == {"dataset": "crossing"}
+
+
+def test_replay_requests_are_checked(service: Service) -> None:
+    mission_id = _finished_mission(service)
+    url = f"/v1/missions/{mission_id}/replays"
+    unknown = service.http.post(url, data={"strategy": "zigzag", "dataset": "crossing"})
+    assert (
+        unknown.status_code == 422 and "accepted: ['dynamic', 'static', 'straight']" in unknown.text
+    )
+    neither = service.http.post(url, data={"strategy": "static"})
+    assert neither.status_code == 422 and "exactly one of" in neither.text
+    missing = service.http.post(url, data={"strategy": "static", "dataset": "no-such-set"})
+    assert missing.status_code == 422 and "no track dataset" in missing.text
+    nobody = service.http.post(
+        "/v1/missions/msn-" + "0" * 32 + "/replays",
+        data={"strategy": "static"},
+        files={"tracks": ("t.csv", tracks_csv(1, 5))},
+    )
+    assert nobody.status_code == 404
+
+
+def test_unreadable_tracks_fail_the_replay_with_the_reason(service: Service) -> None:
+    mission_id = _finished_mission(service)
+    r = service.http.post(
+        f"/v1/missions/{mission_id}/replays",
+        data={"strategy": "static"},
+        files={"tracks": ("t.csv", b"track_id,time_s,lat,lon\np1,0,abc,24.94\n")},
+    )
+    assert r.status_code == 202, r.text
+    done = service.wait(f"/v1/replays/{r.json()['replay_id']}", timeout_s=60)
+    assert done["status"] == "failed"
+    assert "lat 'abc' is not a number" in done["error"], done["error"]

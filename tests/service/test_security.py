@@ -54,3 +54,42 @@ def test_a_job_with_a_foreign_callback_does_not_run_it(service: Service, tmp_pat
     assert _wait_terminal(job) == JobStatus.FAILED
     result = job.latest_result()
     assert result is not None and "refusing to run 'os.getcwd'" in (result.exc_string or "")
+
+
+def test_an_abandoned_job_ends_failed_with_the_reason(service: Service) -> None:
+    """A work horse killed mid-plan (its STARTED entry expired): RQ's registry cleanup runs
+    our failure callback, and the mission reads ``failed`` instead of ``running`` forever.
+    Deterministic: the entry is planted with an old score, as RQ's own tests do."""
+    from rq import Callback
+    from rq.registry import StartedJobRegistry
+
+    from services.core import jobs
+
+    mission_id, map_id = "msn-" + "a" * 32, "map-" + "a" * 32
+    service.redis.hset(
+        keys.mission_record(mission_id),
+        mapping={"request": "{}", "map_id": map_id, "status": "running", "seq": 0},
+    )
+    job = jobs.AllowlistJob.create(
+        jobs.PLAN_MISSION,
+        args=[mission_id, map_id],
+        id=mission_id,
+        connection=service.redis,
+        serializer=JSONSerializer,
+        origin=keys.QUEUE_PLANS,
+        on_failure=Callback(jobs.ON_MISSION_FAILURE),
+        status=JobStatus.STARTED,
+    )
+    job.save()
+    registry = StartedJobRegistry(
+        keys.QUEUE_PLANS,
+        connection=service.redis,
+        job_class=jobs.AllowlistJob,
+        serializer=JSONSerializer,
+    )
+    service.redis.zadd(registry.key, {f"{job.id}:lost-execution": 1})
+    registry.cleanup()
+    state = service.http.get(f"/v1/missions/{mission_id}").json()
+    assert state["status"] == "failed", state
+    assert "AbandonedJobError" in state["error"]
+    assert job.get_status(refresh=True) == JobStatus.FAILED

@@ -39,7 +39,9 @@ def create_batch(req: BatchRequest, conn: RedisDep, settings: SettingsDep) -> Ba
     batch_id = keys.content_id("bat", ids)
     conn.set(keys.batch_record(batch_id), json.dumps(ids), ex=settings.record_ttl_s)
     return BatchAccepted(
-        batch_id=batch_id, mission_ids=ids, created=sum(1 for s in submitted if s.created)
+        batch_id=batch_id,
+        mission_ids=ids,
+        created=len({s.mission_id for s in submitted if s.created}),
     )
 
 

@@ -1,13 +1,9 @@
-"""Plumbing shared by the writers: atomic files, waypoint roles and the receipt summary."""
+"""Plumbing shared by the writers: waypoint roles and the receipt summary."""
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import secrets
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 from saferoute.geo import ground_distance_m
@@ -15,28 +11,6 @@ from saferoute.mission import Mission
 
 ALTITUDE_FRAME = "relative to home"
 """How every altitude we write is referenced (MAVLink frame 3, GLOBAL_RELATIVE_ALT)."""
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old file or the whole new one.
-
-    The temporary file lives in the same directory, because ``os.replace`` is atomic only
-    within one file system. It is created with mode 0o666 so the umask applies as it would to
-    a plain ``open``.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
 
 
 def role(index: int, count: int) -> str:

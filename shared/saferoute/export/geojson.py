@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from saferoute.errors import InputError
-from saferoute.export._common import ALTITUDE_FRAME, atomic_write, role
+from saferoute.export._common import ALTITUDE_FRAME, role
+from saferoute.fileio import atomic_write
 from saferoute.geo import LatLon
 from saferoute.mission import Mission
 

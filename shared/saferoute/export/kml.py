@@ -10,7 +10,8 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from saferoute.export._common import ALTITUDE_FRAME, atomic_write, role, summary_lines
+from saferoute.export._common import ALTITUDE_FRAME, role, summary_lines
+from saferoute.fileio import atomic_write
 from saferoute.geo import LatLon
 from saferoute.mission import Mission
 

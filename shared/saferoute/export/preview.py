@@ -21,7 +21,8 @@ from PIL import Image, ImageDraw, ImageFont
 
 from saferoute.classes import DANGER, NEUTRAL, NODATA, SAFE
 from saferoute.errors import InputError
-from saferoute.export._common import atomic_write, summary_lines
+from saferoute.export._common import summary_lines
+from saferoute.fileio import atomic_write
 from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
 
@@ -58,7 +59,7 @@ def _blend(top: RGB, base: RGB, alpha: float) -> RGB:
 SAFE_SHOWN = _blend(SAFE_GREEN, GREY, SAFE_ALPHA)
 
 
-def _palette() -> Image8:
+def palette() -> Image8:
     lut = np.empty((256, 3), dtype=np.uint8)
     lut[:] = NODATA_DARK  # unknown codes are shown as no data
     lut[NODATA] = NODATA_DARK
@@ -78,7 +79,7 @@ def scale_for(height: int, width: int) -> float:
     return 1.0
 
 
-def _map_image(classes: npt.NDArray[np.uint8]) -> tuple[Image8, float, float]:
+def map_image(classes: npt.NDArray[np.uint8]) -> tuple[Image8, float, float]:
     """The coloured map and its scale (x, y) in picture pixels per map pixel."""
     h, w = classes.shape
     s = scale_for(h, w)
@@ -87,10 +88,10 @@ def _map_image(classes: npt.NDArray[np.uint8]) -> tuple[Image8, float, float]:
         # Colour a strided copy at about twice the final size, then area-average: thin roads
         # stay visible as a tint, and memory stays bounded for huge maps.
         k = max(1, int(1.0 / (2.0 * s)))
-        small = _palette()[classes[::k, ::k]]
+        small = palette()[classes[::k, ::k]]
         rgb = cv2.resize(small, (out_w, out_h), interpolation=cv2.INTER_AREA)
     else:
-        rgb = cv2.resize(_palette()[classes], (out_w, out_h), interpolation=cv2.INTER_NEAREST)
+        rgb = cv2.resize(palette()[classes], (out_w, out_h), interpolation=cv2.INTER_NEAREST)
     return np.ascontiguousarray(rgb, dtype=np.uint8), out_w / w, out_h / h
 
 
@@ -253,7 +254,7 @@ def render(
         Optional ``(N, 2)`` array of map pixels ``(row, col)`` to draw as the route (the
         planner's path); by default the polyline through the waypoints.
     """
-    img, sx, sy = _map_image(cmap.classes)
+    img, sx, sy = map_image(cmap.classes)
     _draw_route(img, cmap, mission, pixel_path, sx, sy)
     return np.vstack([img, _caption(img.shape[1], mission)])
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from saferoute.errors import InputError
-from saferoute.export._common import atomic_write
 from saferoute.export.items import MissionItem, mission_items
+from saferoute.fileio import atomic_write
 from saferoute.geo import LatLon
 from saferoute.mission import Mission
 

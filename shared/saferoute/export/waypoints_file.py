@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from saferoute.export._common import atomic_write
 from saferoute.export.items import MissionItem, mission_items
+from saferoute.fileio import atomic_write
 from saferoute.mission import Mission
 
 HEADER = "QGC WPL 110"

@@ -1,0 +1,130 @@
+# saferoute in production: Redis (private, durable), the API, the mapper and the workers.
+#
+#   export REDIS_PASSWORD=$(openssl rand -hex 24)
+#   docker compose up -d --build
+#   docker compose up -d --scale worker=4      # more plans workers (or on other hosts: docs/service.md)
+#
+# (the project is named after this folder; COMPOSE_PROJECT_NAME=saferoute names it).
+# Settings are SAFEROUTE_* variables (services/core/settings.py); see docs/service.md.
+
+x-saferoute-env: &saferoute-env
+  REDIS_URL: redis://:${REDIS_PASSWORD:?set REDIS_PASSWORD to a real secret}@redis:6379/0
+  SAFEROUTE_API_KEY: ${SAFEROUTE_API_KEY:-}
+  # empty: the OSM sample extracts that ship in the image; /data/extracts: the mounted folder
+  SAFEROUTE_EXTRACTS_DIR: ${SAFEROUTE_EXTRACTS_DIR:-}
+  SAFEROUTE_OVERPASS_URL: ${SAFEROUTE_OVERPASS_URL:-}
+  SAFEROUTE_TRACKS_DIR: /data/tracks
+  SAFEROUTE_MAX_MAP_PIXELS: ${SAFEROUTE_MAX_MAP_PIXELS:-16000000}
+
+x-saferoute-service: &saferoute-service
+  restart: unless-stopped
+  environment: *saferoute-env
+  depends_on:
+    redis:
+      condition: service_healthy
+  volumes:
+    - ${EXTRACTS_HOST_DIR:-./data/extracts}:/data/extracts:ro
+    - ${TRACKS_HOST_DIR:-./data/tracks}:/data/tracks:ro
+
+services:
+  redis:
+    image: redis:7.4
+    # AOF everysec: a killed redis-server loses no job, an OS crash at most ~1 s of writes;
+    # noeviction: an evicted key would be a lost job or map (writes fail loudly instead).
+    command:
+      - redis-server
+      - --appendonly
+      - "yes"
+      - --appendfsync
+      - everysec
+      - --maxmemory
+      - ${REDIS_MAXMEMORY:-8gb}
+      - --maxmemory-policy
+      - noeviction
+      - --requirepass
+      - ${REDIS_PASSWORD:?set REDIS_PASSWORD to a real secret}
+    environment:
+      REDISCLI_AUTH: ${REDIS_PASSWORD:?set REDIS_PASSWORD to a real secret}
+    volumes:
+      - redis-data:/data
+    # no ports: only the services on this network reach it
+    healthcheck:
+      test: ["CMD-SHELL", "redis-cli ping | grep -q PONG"]
+      interval: 10s
+      timeout: 5s
+      retries: 5
+    restart: unless-stopped
+
+  api:
+    <<: *saferoute-service
+    build:
+      context: .
+      dockerfile: services/api/Dockerfile
+    image: saferoute-api
+    command: ["python", "-m", "services.api", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
+    ports:
+      - "${API_PORT:-8000}:8000"
+    healthcheck:
+      test:
+        - CMD
+        - python
+        - -c
+        - "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4)"
+      interval: 15s
+      timeout: 5s
+      start_period: 30s
+      retries: 3
+
+  mapper:
+    <<: *saferoute-service
+    build:
+      context: .
+      dockerfile: services/mapper/Dockerfile
+    image: saferoute-mapper
+    # warm shutdown: a running build finishes before the container stops
+    stop_grace_period: 10m
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.core.healthcheck", "maps"]
+      interval: 30s
+      timeout: 10s
+      start_period: 60s
+      retries: 3
+
+  worker:
+    <<: *saferoute-service
+    build:
+      context: .
+      dockerfile: services/worker/Dockerfile
+    image: saferoute-worker
+    environment:
+      <<: *saferoute-env
+      SAFEROUTE_QUEUE: plans
+    deploy:
+      replicas: 2
+    stop_grace_period: 5m
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.core.healthcheck", "plans"]
+      interval: 30s
+      timeout: 10s
+      start_period: 60s
+      retries: 3
+
+  replays-worker:
+    <<: *saferoute-service
+    build:
+      context: .
+      dockerfile: services/worker/Dockerfile
+    image: saferoute-worker
+    environment:
+      <<: *saferoute-env
+      SAFEROUTE_QUEUE: replays
+    stop_grace_period: 5m
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.core.healthcheck", "replays"]
+      interval: 30s
+      timeout: 10s
+      start_period: 60s
+      retries: 3
+
+volumes:
+  redis-data:

@@ -1,0 +1,164 @@
+"""Dynamic costs: raising the weight map around moving objects (method.md section 3).
+
+For each object seen, oriented 2-D Gaussians are placed on the map:
+
+- ``sigma_across = width_factor x width + margin`` (proportional to the object's width, plus
+  a margin so that a pedestrian's 0.6 m still keeps the UAV a few metres away);
+- ``sigma_along = max(V_obj x S, sigma_across)`` with ``S`` the safety margin [s];
+- rotated to the object's heading and centred at chosen locations:
+  where the object's motion ray meets the UAV's path ahead (the *collision* point) and at the
+  *projected* location (where the object will be when the UAV reaches its current position)
+  when the two arrive within ``Delta`` seconds of each other; otherwise at the *next*
+  location (one frame ahead) and the projected one. Objects standing still get one round
+  Gaussian where they are.
+
+The map is multiplied, never replaced: ``W' = W x prod_i (1 + A x phi_i)`` with ``phi`` the
+Gaussian scaled to peak at 1 and ``A`` the gain. Every factor is >= 1, so ``W' >= W``: static
+classes still count, and the landmark heuristic built on the static map stays admissible.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class DynamicParams:
+    gain: float = 50.0
+    """A: the weight is multiplied by 1 + A at a Gaussian's peak."""
+    safety_s: float = 2.0
+    """S: sigma along the motion = speed x S [s]."""
+    delta_s: float = 5.0
+    """Delta: collision placement when object and UAV reach the crossing within this [s]."""
+    width_factor: float = 1.5
+    margin_m: float = 2.0
+    horizon_m: float = 200.0
+    """How far along the path ahead crossings are looked for [m]."""
+
+
+@dataclass(frozen=True)
+class Blobs:
+    """Gaussians to place: centres (x, y) [m], unit direction of motion, sigmas [m]."""
+
+    x: FloatArray
+    y: FloatArray
+    ux: FloatArray
+    uy: FloatArray
+    sigma_across: FloatArray
+    sigma_along: FloatArray
+    collision: npt.NDArray[np.bool_]
+    """Whether the blob comes from a predicted collision."""
+
+    def __len__(self) -> int:
+        return int(self.x.size)
+
+
+def _first_crossing(
+    px: float, py: float, vx: float, vy: float, path: FloatArray, cum: FloatArray
+) -> tuple[float, float] | None:
+    """(time for the object [s], path distance for the UAV [m]) to the first point where the
+    ray ``p + t v`` (t >= 0) meets the polyline ``path`` (metres), or None."""
+    a = path[:-1]
+    d = path[1:] - a
+    # solve p + t v = a + s d for (t, s) per segment
+    den = vx * d[:, 1] - vy * d[:, 0]
+    ok = np.abs(den) > 1e-12
+    if not ok.any():
+        return None
+    rx, ry = a[:, 0] - px, a[:, 1] - py
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (rx * d[:, 1] - ry * d[:, 0]) / den
+        s = (rx * vy - ry * vx) / den
+    hit = ok & (t >= 0) & (s >= 0) & (s <= 1)
+    if not hit.any():
+        return None
+    i = int(np.flatnonzero(hit)[0])
+    seg_len = float(np.hypot(d[i, 0], d[i, 1]))
+    return float(t[i]), float(cum[i] + s[i] * seg_len)
+
+
+def place(
+    x: FloatArray,
+    y: FloatArray,
+    vx: FloatArray,
+    vy: FloatArray,
+    width_m: FloatArray,
+    uav_xy: tuple[float, float],
+    uav_speed_mps: float,
+    path_ahead: FloatArray,
+    fps: float,
+    params: DynamicParams,
+) -> Blobs:
+    """Where to put each object's Gaussians (method.md section 3)."""
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path_ahead, axis=0).T))])
+    keep = cum <= params.horizon_m
+    keep[: min(2, keep.size)] = True
+    path = path_ahead[keep] if keep.sum() >= 2 else path_ahead[:2]
+    cum = cum[: len(path)]
+    out: dict[str, list[float]] = {k: [] for k in ("x", "y", "ux", "uy", "sa", "sl", "col")}
+
+    def add(cx: float, cy: float, ux: float, uy: float, sa: float, sl: float, col: bool) -> None:
+        for k, v in zip(out, (cx, cy, ux, uy, sa, sl, float(col)), strict=True):
+            out[k].append(v)
+
+    for i in range(x.size):
+        speed = math.hypot(vx[i], vy[i])
+        sa = params.width_factor * float(width_m[i]) + params.margin_m
+        if speed == 0.0:
+            add(float(x[i]), float(y[i]), 0.0, 1.0, sa, sa, False)
+            continue
+        ux, uy = vx[i] / speed, vy[i] / speed
+        sl = max(speed * params.safety_s, sa)
+        d_uav = math.hypot(x[i] - uav_xy[0], y[i] - uav_xy[1])
+        lead = d_uav / max(uav_speed_mps, 1e-6)  # projected: D = V_obj x d_uav_obj / V_uav
+        proj = (x[i] + vx[i] * lead, y[i] + vy[i] * lead)
+        hit = _first_crossing(float(x[i]), float(y[i]), float(vx[i]), float(vy[i]), path, cum)
+        if hit is not None and abs(hit[0] - hit[1] / max(uav_speed_mps, 1e-6)) < params.delta_s:
+            add(x[i] + vx[i] * hit[0], y[i] + vy[i] * hit[0], ux, uy, sa, sl, True)
+        else:  # next location: D = V_obj / fps
+            add(x[i] + vx[i] / fps, y[i] + vy[i] / fps, ux, uy, sa, sl, False)
+        add(proj[0], proj[1], ux, uy, sa, sl, False)
+    arr = {k: np.asarray(v, dtype=np.float64) for k, v in out.items()}
+    return Blobs(arr["x"], arr["y"], arr["ux"], arr["uy"], arr["sa"], arr["sl"], arr["col"] > 0)
+
+
+def raise_weights(
+    weights: FloatArray,
+    blobs: Blobs,
+    col0: float,
+    row0: float,
+    pixel_of_xy: tuple[float, float, float],
+    gain: float,
+) -> FloatArray:
+    """``weights`` (a window) multiplied by ``prod (1 + gain x phi)`` for every blob.
+
+    ``pixel_of_xy = (x0, y0, gsd)`` maps metres to the full map's continuous pixels
+    (``col = (x - x0)/gsd - 0.5``); ``col0, row0`` is the window's top-left pixel.
+    """
+    out = weights.copy()
+    H, W = out.shape
+    x0, y0, gsd = pixel_of_xy
+    for i in range(len(blobs)):
+        c = (blobs.x[i] - x0) / gsd - 0.5 - col0
+        r = (y0 - blobs.y[i]) / gsd - 0.5 - row0
+        reach = 3.0 * max(blobs.sigma_across[i], blobs.sigma_along[i]) / gsd
+        c_lo, c_hi = max(0, int(c - reach)), min(W, int(c + reach) + 2)
+        r_lo, r_hi = max(0, int(r - reach)), min(H, int(r + reach) + 2)
+        if c_lo >= c_hi or r_lo >= r_hi:
+            continue
+        cc = (np.arange(c_lo, c_hi) - c) * gsd  # metres east
+        rr = (r - np.arange(r_lo, r_hi)) * gsd  # metres north
+        dx, dy = cc[None, :], rr[:, None]
+        along = dx * blobs.ux[i] + dy * blobs.uy[i]
+        across = dx * blobs.uy[i] - dy * blobs.ux[i]
+        phi = np.exp(
+            -0.5 * ((across / blobs.sigma_across[i]) ** 2 + (along / blobs.sigma_along[i]) ** 2)
+        )
+        out[r_lo:r_hi, c_lo:c_hi] *= 1.0 + gain * phi
+    return out

@@ -1,0 +1,126 @@
+"""Local replanning in a window around the UAV that re-joins the global path.
+
+Each replan cuts a square window (200 m by default) centred on the UAV out of the weight map,
+raises it around the objects seen (:mod:`saferoute.dynamic`), and runs the exact A* from the
+UAV to the *re-join point*: the last point of the global path, ahead of the UAV's progress,
+that still lies inside the window (the goal itself when it is inside). The new path is the
+local path followed by the rest of the global path. Progress along the global path never goes
+back, so the UAV cannot be sent round in circles, and it always advances along its current
+path, so it never stalls.
+
+The heuristic is the landmark (ALT) bound of the whole static map, sliced to the window: it
+is admissible for the window's raised weights (they are pointwise heavier than the static
+map, and a path confined to the window is no shorter), so the local path is exactly optimal
+in its window, and a replan takes milliseconds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from saferoute.dynamic import Blobs, raise_weights
+from saferoute.lines import simplify
+from saferoute.planner import Landmarks, plan
+from saferoute.route import SIMPLIFY_TOLERANCE
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Replan:
+    path: FloatArray
+    """The new path: continuous (row, col) pixels from the UAV to the goal."""
+    join_index: int
+    """Index in the global path where the local path re-joins it."""
+    seconds: float
+    expanded: int
+
+
+class Replanner:
+    """Replans around objects on one static map (weights ``(H, W)``, ``gsd_m`` m/px)."""
+
+    def __init__(
+        self,
+        weights: FloatArray,
+        gsd_m: float,
+        x0: float,
+        y0: float,
+        landmarks: Landmarks | None = None,
+        window_m: float = 200.0,
+        gain: float = 50.0,
+    ) -> None:
+        self.weights = np.ascontiguousarray(weights, dtype=np.float64)
+        self.gsd_m = gsd_m
+        self.x0, self.y0 = x0, y0
+        self.half = max(8, int(round(window_m / gsd_m / 2)))
+        self.gain = gain
+        self._lm = landmarks
+        self._lm3 = None
+        if landmarks is not None:
+            self._lm3 = landmarks.dist.reshape(*weights.shape, landmarks.dist.shape[1])
+
+    def window(self, row: float, col: float) -> tuple[int, int, int, int]:
+        H, W = self.weights.shape
+        r, c = int(round(row)), int(round(col))
+        return (
+            max(0, r - self.half),
+            min(H, r + self.half),
+            max(0, c - self.half),
+            min(W, c + self.half),
+        )
+
+    def replan(
+        self, uav_rc: tuple[float, float], global_path: FloatArray, progress: int, blobs: Blobs
+    ) -> Replan:
+        """Plan from ``uav_rc`` around ``blobs`` back to ``global_path`` (at index >= progress)."""
+        t0 = time.perf_counter()
+        r0, r1, c0, c1 = self.window(*uav_rc)
+        ahead = global_path[progress:]
+        inside = (
+            (ahead[:, 0] >= r0)
+            & (ahead[:, 0] <= r1 - 1)
+            & (ahead[:, 1] >= c0)
+            & (ahead[:, 1] <= c1 - 1)
+        )
+        # the first run of points inside the window; re-join at its last point that no object
+        # has raised (re-joining inside a blob would lead the UAV straight to the object)
+        first_out = int(np.argmin(inside)) if not inside.all() else len(inside)
+        w = raise_weights(
+            self.weights[r0:r1, c0:c1], blobs, c0, r0, (self.x0, self.y0, self.gsd_m), self.gain
+        )
+        j = progress
+        if first_out > 0:
+            run = np.rint(ahead[:first_out]).astype(np.int64)
+            rr = np.clip(run[:, 0], r0, r1 - 1) - r0
+            cc = np.clip(run[:, 1], c0, c1 - 1) - c0
+            calm = np.flatnonzero(w[rr, cc] <= 1.01 * self.weights[rr + r0, cc + c0])
+            j = progress + (int(calm[-1]) if calm.size else first_out - 1)
+        lm = None
+        if self._lm is not None and self._lm3 is not None:
+            sub = np.ascontiguousarray(self._lm3[r0:r1, c0:c1]).reshape(-1, self._lm3.shape[2])
+            lm = Landmarks(self._lm.pixels, sub, self._lm.eps, self._lm.scale, w.shape, self.gsd_m)
+        s = (
+            min(max(int(round(uav_rc[0])), r0), r1 - 1) - r0,
+            min(max(int(round(uav_rc[1])), c0), c1 - 1) - c0,
+        )
+        target = global_path[j]
+        g = (
+            min(max(int(round(target[0])), r0), r1 - 1) - r0,
+            min(max(int(round(target[1])), c0), c1 - 1) - c0,
+        )
+        res = plan(w, s, g, self.gsd_m, lm)
+        local = res.path.astype(np.float64)
+        local[0] = (uav_rc[0] - r0, uav_rc[1] - c0)
+        # fewer vertices, judged on the raised weights (on the static ones, shortcuts would cut
+        # straight back through the objects)
+        local = local[simplify(local, w, SIMPLIFY_TOLERANCE, 200)] + np.array(
+            [r0, c0], dtype=np.float64
+        )
+        path = np.vstack([local, global_path[j + 1 :]]) if j + 1 < len(global_path) else local
+        if j + 1 >= len(global_path):
+            path[-1] = global_path[-1]
+        return Replan(path, j, time.perf_counter() - t0, res.expanded)

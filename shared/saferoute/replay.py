@@ -1,0 +1,267 @@
+"""Replay a flight over recorded or simulated traffic (method.md section 4).
+
+Three strategies: ``straight`` (the straight line), ``static`` (the global safe path of
+section 2, as the mission's waypoints) and ``dynamic`` (the same path, replanned during the
+flight around the objects the camera sees, section 3). Every frame (``1 / fps`` s): the
+objects inside the camera footprint are seen and scored (:mod:`saferoute.metrics`); with
+``dynamic``, Gaussians are placed around them and, when they touch the path ahead, the path is
+replanned locally (:mod:`saferoute.replan`); then the UAV advances ``speed x dt`` along its
+current path.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from saferoute.camera import Camera, in_rectangle
+from saferoute.dynamic import Blobs, DynamicParams, place
+from saferoute.errors import InputError
+from saferoute.geo import LatLon
+from saferoute.mapfile import ClassMap
+from saferoute.metrics import FlightMetrics
+from saferoute.mission import check_altitude, check_speed
+from saferoute.planner import Landmarks
+from saferoute.replan import Replanner
+from saferoute.route import plan_route
+from saferoute.tracks import Timeline, Tracks
+
+FloatArray = npt.NDArray[np.float64]
+STRATEGIES = ("straight", "static", "dynamic")
+Progress = Callable[[float, str], None]
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    speed_mps: float = 8.0
+    altitude_m: float = 50.0
+    fps: float = 2.0
+    """Simulation clock [frames/s]: also the planning rate."""
+    t0_s: float | None = None
+    """Take-off time on the tracks' clock (default: their start)."""
+    camera: Camera = field(default_factory=Camera)
+    dynamic: DynamicParams = field(default_factory=DynamicParams)
+    window_m: float = 200.0
+    danger_area_s: float = 5.0
+    """The danger area is the square the UAV reaches in this many seconds."""
+    max_flight_s: float = 3600.0
+
+    def __post_init__(self) -> None:
+        check_speed(self.speed_mps)
+        check_altitude(self.altitude_m)
+        if not (0.2 <= self.fps <= 60):
+            raise InputError(f"fps must be between 0.2 and 60 frames/s, got {self.fps!r}")
+
+
+@dataclass
+class Frame:
+    """What one frame of a replay shows (for pictures)."""
+
+    t_s: float
+    uav_rc: tuple[float, float]
+    heading: tuple[float, float]
+    path_rc: FloatArray
+    objects_rc: FloatArray
+    velocity_rc: FloatArray
+    in_fov: npt.NDArray[np.bool_]
+    blobs: Blobs | None
+    replanned: bool
+
+
+def densify(path: FloatArray, step: float = 1.0) -> FloatArray:
+    """Points every ``step`` pixels along a polyline (its vertices kept)."""
+    out = [path[:1]]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        n = max(1, int(math.ceil(float(np.hypot(*(b - a))) / step)))
+        t = np.arange(1, n + 1)[:, None] / n
+        out.append(a + t * (b - a))
+    return np.vstack(out)
+
+
+def _advance(
+    path: FloatArray, seg: int, pos: FloatArray, dist: float
+) -> tuple[int, FloatArray, float]:
+    """Move ``dist`` along ``path`` from ``pos`` on segment ``seg``: (segment, position, moved)."""
+    moved = 0.0
+    while dist > 1e-12 and seg < len(path) - 1:
+        nxt = path[seg + 1]
+        gap = float(np.hypot(*(nxt - pos)))
+        if gap <= dist:
+            pos, dist, moved, seg = nxt.copy(), dist - gap, moved + gap, seg + 1
+        else:
+            pos = pos + (nxt - pos) * (dist / gap)
+            moved += dist
+            dist = 0.0
+    return seg, pos, moved
+
+
+def _near_path(blobs: Blobs, path_xy: FloatArray) -> bool:
+    """Whether any blob's 3-sigma ellipse reaches the path ahead (sampled points)."""
+    if len(blobs) == 0 or len(path_xy) == 0:
+        return False
+    reach = 3.0 * np.maximum(blobs.sigma_across, blobs.sigma_along)
+    dx = path_xy[None, :, 0] - blobs.x[:, None]
+    dy = path_xy[None, :, 1] - blobs.y[:, None]
+    return bool((np.hypot(dx, dy).min(axis=1) < reach).any())
+
+
+def run_replay(  # noqa: PLR0913, PLR0915
+    cmap: ClassMap,
+    tracks: Tracks | Timeline,
+    start: LatLon,
+    goal: LatLon,
+    strategy: str = "dynamic",
+    config: ReplayConfig | None = None,
+    *,
+    landmarks: Landmarks | None = None,
+    progress: Progress | None = None,
+    on_frame: Callable[[Frame], None] | None = None,
+) -> dict[str, Any]:
+    """Fly one replay; returns the report (metrics, the path flown, the settings)."""
+    cfg = config or ReplayConfig()
+    if strategy not in STRATEGIES:
+        raise InputError(f"strategy must be one of {', '.join(STRATEGIES)}, got {strategy!r}")
+    grid = cmap.grid
+    gsd = grid.gsd_m
+    dt = 1.0 / cfg.fps
+    timeline = tracks if isinstance(tracks, Timeline) else Timeline.build(tracks, dt, grid=grid)
+    if timeline.grid is None or timeline.grid != grid:
+        raise InputError("the timeline must be built on the map's grid")
+    if abs(timeline.dt_s - dt) > 1e-9:
+        raise InputError(f"the timeline's clock ({timeline.dt_s} s) differs from 1/fps ({dt} s)")
+    grid.pixel_of(start, "start")
+    grid.pixel_of(goal, "goal")
+    s_col, s_row = grid.to_pixel(start.lat, start.lon)
+    g_col, g_row = grid.to_pixel(goal.lat, goal.lon)
+    weights = cmap.weight_array()
+    if strategy == "straight":
+        flown = np.array([[s_row, s_col], [g_row, g_col]])
+    else:
+        route = plan_route(cmap, start, goal, cfg.altitude_m, cfg.speed_mps, landmarks)
+        flown = route.waypoint_pixels.copy()
+    global_path = densify(flown)
+    path = global_path.copy()
+    gidx = np.arange(len(path))  # for each vertex of the current path: global index reached
+    replanner = None
+    if strategy == "dynamic":
+        replanner = Replanner(
+            weights, gsd, grid.x0, grid.y0, landmarks, cfg.window_m, cfg.dynamic.gain
+        )
+
+    def to_xy(rc: FloatArray) -> FloatArray:
+        x, y = grid.pixel_to_xy(rc[..., 1], rc[..., 0])
+        return np.stack([x, y], axis=-1)
+
+    fov_long, fov_short = cfg.camera.footprint_m(cfg.altitude_m)
+    danger_side = 2.0 * cfg.speed_mps * cfg.danger_area_s
+    metrics = FlightMetrics(dt_s=dt)
+    s_xy, g_xy = to_xy(np.array([s_row, s_col])), to_xy(np.array([g_row, g_col]))
+    metrics.straight_length_m = float(np.hypot(*(g_xy - s_xy)))
+    t = timeline.t0_s if cfg.t0_s is None else cfg.t0_s
+    t_start = t
+    seg, pos = 0, path[0].copy()
+    step_px = cfg.speed_mps * dt / gsd
+    in_danger = 0
+    predicted = 0
+    trajectory = [pos.copy()]
+    est_total = max(1, int(metrics.straight_length_m * 1.5 / (cfg.speed_mps * dt)))
+    while True:
+        snap = timeline.at(t)
+        nxt_i = min(seg + 1, len(path) - 1)
+        head_rc = path[nxt_i] - pos
+        heading = (float(head_rc[1]), float(-head_rc[0]))  # east, north
+        uav_xy = to_xy(pos)
+        fov = in_rectangle(snap.x, snap.y, (uav_xy[0], uav_xy[1]), heading, fov_long, fov_short)
+        dist = np.hypot(snap.x[fov] - uav_xy[0], snap.y[fov] - uav_xy[1])
+        metrics.observe(snap.ids[fov], dist)
+        in_danger += int(
+            in_rectangle(
+                snap.x[fov], snap.y[fov], (uav_xy[0], uav_xy[1]), heading, danger_side, danger_side
+            ).sum()
+        )
+        blobs = None
+        replanned = False
+        if replanner is not None and fov.any():
+            ahead_xy = to_xy(np.vstack([pos[None, :], path[seg + 1 :]]))
+            blobs = place(
+                snap.x[fov],
+                snap.y[fov],
+                snap.vx[fov],
+                snap.vy[fov],
+                snap.width_m[fov],
+                (uav_xy[0], uav_xy[1]),
+                cfg.speed_mps,
+                ahead_xy,
+                cfg.fps,
+                cfg.dynamic,
+            )
+            predicted += int(blobs.collision.sum())
+            horizon = ahead_xy[: max(2, int(cfg.dynamic.horizon_m / gsd))]
+            if _near_path(blobs, horizon):
+                progress_i = int(gidx[nxt_i])
+                rp = replanner.replan(
+                    (float(pos[0]), float(pos[1])), global_path, progress_i, blobs
+                )
+                metrics.replans += 1
+                metrics.replan_times_s.append(rp.seconds)
+                n_local = len(rp.path) - (len(global_path) - rp.join_index - 1)
+                local = rp.path[:n_local]
+                path = np.vstack([local, global_path[rp.join_index + 1 :]])
+                gidx = np.concatenate(
+                    [
+                        np.full(len(local), rp.join_index),
+                        np.arange(rp.join_index + 1, len(global_path)),
+                    ]
+                )
+                seg, pos = 0, path[0].copy()
+                replanned = True
+        if on_frame is not None:
+            vc, vr = snap.velocity_px(gsd)
+            on_frame(
+                Frame(
+                    t,
+                    (float(pos[0]), float(pos[1])),
+                    heading,
+                    path[seg:].copy(),
+                    np.stack([snap.row, snap.col], axis=-1)
+                    if snap.row is not None and snap.col is not None
+                    else np.zeros((0, 2)),
+                    np.stack([vr, vc], axis=-1),
+                    fov,
+                    blobs,
+                    replanned,
+                )
+            )
+        if seg >= len(path) - 1:
+            break
+        seg, pos, moved = _advance(path, seg, pos, step_px)
+        metrics.path_length_m += moved * gsd
+        trajectory.append(pos.copy())
+        t += dt
+        metrics.flight_time_s = t - t_start
+        if progress is not None and metrics.frames % 20 == 0:
+            progress(min(0.99, metrics.frames / est_total), "flying")
+        if metrics.flight_time_s > cfg.max_flight_s:
+            raise InputError(f"the flight did not reach the goal within {cfg.max_flight_s:g} s")
+    if progress is not None:
+        progress(1.0, "done")
+    report = metrics.to_dict()
+    traj = np.array(trajectory)
+    lat, lon = grid.to_latlon(traj[:, 1], traj[:, 0])
+    report.update(
+        strategy=strategy,
+        objects_in_danger_area=in_danger,
+        collisions_predicted=predicted,
+        start={"lat": start.lat, "lon": start.lon},
+        goal={"lat": goal.lat, "lon": goal.lon},
+        t0_s=t_start,
+        path=[[round(float(a), 7), round(float(o), 7)] for a, o in zip(lat, lon, strict=True)],
+        settings={k: v for k, v in asdict(cfg).items() if k not in ("camera", "dynamic")}
+        | {"camera": asdict(cfg.camera), "dynamic": asdict(cfg.dynamic)},
+    )
+    return report
