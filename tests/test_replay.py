@@ -22,10 +22,19 @@ from saferoute.metrics import FlightMetrics
 from saferoute.planner import Landmarks, plan
 from saferoute.replan import Replanner
 from saferoute.replay import ReplayConfig, run_replay
-from saferoute.tracks import Timeline, Tracks, write_csv
+from saferoute.tracks import Tracks, write_csv
 
-REPORT_KEYS = {"cg", "objects_seen", "distinct_objects", "histogram_0_10m", "min_distance_m",
-               "path_length_m", "straight_length_m", "detour_pct", "replans"}
+REPORT_KEYS = {
+    "cg",
+    "objects_seen",
+    "distinct_objects",
+    "histogram_0_10m",
+    "min_distance_m",
+    "path_length_m",
+    "straight_length_m",
+    "detour_pct",
+    "replans",
+}
 
 
 def test_camera_footprint_matches_the_paper() -> None:
@@ -53,8 +62,18 @@ PATH = np.array([[0.0, 0.0], [0.0, 200.0]])  # the UAV flies north from the orig
 def test_collision_placement_when_object_and_uav_meet_within_delta() -> None:
     # a car 30 m east of the path at y = 100, driving west at 3 m/s: crosses at t = 10 s;
     # the UAV at 10 m/s gets there at t = 10 s as well.
-    b = place(np.array([30.0]), np.array([100.0]), np.array([-3.0]), np.array([0.0]),
-              np.array([1.8]), (0.0, 0.0), 10.0, PATH, 2.0, DynamicParams())
+    b = place(
+        np.array([30.0]),
+        np.array([100.0]),
+        np.array([-3.0]),
+        np.array([0.0]),
+        np.array([1.8]),
+        (0.0, 0.0),
+        10.0,
+        PATH,
+        2.0,
+        DynamicParams(),
+    )
     assert len(b) == 2 and b.collision.tolist() == [True, False]
     assert abs(b.x[0]) < 1e-9 and abs(b.y[0] - 100.0) < 1e-9  # on the path, where they meet
     d_uav = math.hypot(30, 100)
@@ -65,15 +84,35 @@ def test_collision_placement_when_object_and_uav_meet_within_delta() -> None:
 
 def test_next_placement_when_the_crossing_times_differ() -> None:
     # same car 90 m east: it needs 30 s, the UAV 10 s -> next + projected
-    b = place(np.array([90.0]), np.array([100.0]), np.array([-3.0]), np.array([0.0]),
-              np.array([1.8]), (0.0, 0.0), 10.0, PATH, 2.0, DynamicParams())
+    b = place(
+        np.array([90.0]),
+        np.array([100.0]),
+        np.array([-3.0]),
+        np.array([0.0]),
+        np.array([1.8]),
+        (0.0, 0.0),
+        10.0,
+        PATH,
+        2.0,
+        DynamicParams(),
+    )
     assert b.collision.tolist() == [False, False]
     assert abs(b.x[0] - (90.0 - 3.0 / 2.0)) < 1e-9 and abs(b.y[0] - 100.0) < 1e-9  # D = V / fps
 
 
 def test_standing_objects_get_one_round_blob() -> None:
-    b = place(np.array([5.0]), np.array([50.0]), np.array([0.0]), np.array([0.0]),
-              np.array([0.6]), (0.0, 0.0), 10.0, PATH, 2.0, DynamicParams())
+    b = place(
+        np.array([5.0]),
+        np.array([50.0]),
+        np.array([0.0]),
+        np.array([0.0]),
+        np.array([0.6]),
+        (0.0, 0.0),
+        10.0,
+        PATH,
+        2.0,
+        DynamicParams(),
+    )
     assert len(b) == 1 and b.sigma_along[0] == b.sigma_across[0]
     assert (b.x[0], b.y[0]) == (5.0, 50.0)
 
@@ -81,9 +120,18 @@ def test_standing_objects_get_one_round_blob() -> None:
 def test_weights_are_multiplied_never_lowered_and_oriented() -> None:
     w = np.full((200, 200), 20.0)
     w[:, :50] = 5.0
-    b = place(np.array([50.0]), np.array([-50.0]), np.array([0.0]), np.array([4.0]),
-              np.array([1.8]), (0.0, -200.0), 10.0, np.array([[60.0, -60.0], [60.0, 60.0]]), 2.0,
-              DynamicParams(gain=50.0))
+    b = place(
+        np.array([50.0]),
+        np.array([-50.0]),
+        np.array([0.0]),
+        np.array([4.0]),
+        np.array([1.8]),
+        (0.0, -200.0),
+        10.0,
+        np.array([[60.0, -60.0], [60.0, 60.0]]),
+        2.0,
+        DynamicParams(gain=50.0),
+    )
     # it never meets the path: blobs at the next location (x 50 m, y -48 m: col 99.5, row
     # 95.5 on a grid with x0 = 0, y0 = 0, 0.5 m/px) and the projected one (off this window)
     out = raise_weights(w, b, 0.0, 0.0, (0.0, 0.0, 0.5), 50.0)
@@ -112,8 +160,18 @@ def test_replanner_goes_around_and_rejoins_optimally() -> None:
     rp = Replanner(w, 0.5, cmap.grid.x0, cmap.grid.y0, lm, window_m=200.0, gain=50.0)
     uav = (float(glob[50, 0]), float(glob[50, 1]))
     ux, uy = cmap.grid.pixel_to_xy(np.array(glob[180, 1]), np.array(glob[180, 0]))
-    blobs = place(np.array([float(ux)]), np.array([float(uy)]), np.array([0.0]), np.array([0.0]),
-                  np.array([1.8]), (0.0, 0.0), 8.0, PATH, 2.0, DynamicParams())
+    blobs = place(
+        np.array([float(ux)]),
+        np.array([float(uy)]),
+        np.array([0.0]),
+        np.array([0.0]),
+        np.array([1.8]),
+        (0.0, 0.0),
+        8.0,
+        PATH,
+        2.0,
+        DynamicParams(),
+    )
     res = rp.replan(uav, glob, 50, blobs)
     assert res.join_index > 200  # re-joins beyond the obstacle
     np.testing.assert_allclose(res.path[0], uav)
@@ -127,16 +185,23 @@ def test_replanner_goes_around_and_rejoins_optimally() -> None:
     s = (round(uav[0]) - r0, round(uav[1]) - c0)
     g = (round(glob[res.join_index, 0]) - r0, round(glob[res.join_index, 1]) - c0)
     a = plan(ww, s, g, 0.5)
-    sub = Landmarks(lm.pixels, np.ascontiguousarray(lm.dist.reshape(H, W, -1)[r0:r1, c0:c1]).reshape(-1, lm.dist.shape[1]),
-                    lm.eps, lm.scale, ww.shape, 0.5)
+    sub = Landmarks(
+        lm.pixels,
+        np.ascontiguousarray(lm.dist.reshape(H, W, -1)[r0:r1, c0:c1]).reshape(-1, lm.dist.shape[1]),
+        lm.eps,
+        lm.scale,
+        ww.shape,
+        0.5,
+    )
     b = plan(ww, s, g, 0.5, sub)
     assert abs(a.cost - b.cost) <= 1e-9 * a.cost
 
 
 def _standing_pedestrian(cmap: ClassMap, at: LatLon, seconds: float = 400.0) -> Tracks:
     t = np.arange(0.0, seconds, 1.0)
-    return Tracks.from_samples(["p1"] * t.size, t, np.full(t.size, at.lat), np.full(t.size, at.lon),
-                               kind="pedestrian")
+    return Tracks.from_samples(
+        ["p1"] * t.size, t, np.full(t.size, at.lat), np.full(t.size, at.lon), kind="pedestrian"
+    )
 
 
 def test_dynamic_flight_keeps_away_from_a_person_on_the_straight_line() -> None:
@@ -148,10 +213,12 @@ def test_dynamic_flight_keeps_away_from_a_person_on_the_straight_line() -> None:
     start, goal = LatLon(lat_a, lon_a), LatLon(lat_b, lon_b)
     tracks = _standing_pedestrian(cmap, LatLon(lat_m, lon_m))
     lm = Landmarks.build(cmap.weight_array(), g.gsd_m)
-    reports = {s: run_replay(cmap, tracks, start, goal, s, ReplayConfig(speed_mps=8.0), landmarks=lm)
-               for s in ("straight", "static", "dynamic")}
+    reports = {
+        s: run_replay(cmap, tracks, start, goal, s, ReplayConfig(speed_mps=8.0), landmarks=lm)
+        for s in ("straight", "static", "dynamic")
+    }
     for r in reports.values():
-        assert REPORT_KEYS <= set(r)
+        assert set(r) >= REPORT_KEYS
         # never stalls: it reaches the goal, flying at its speed
         assert abs(r["flight_time_s"] * 8.0 - r["path_length_m"]) <= 8.0 * 0.5 + 1e-6
     st, dy = reports["straight"], reports["dynamic"]
@@ -170,7 +237,11 @@ def test_metrics_formulas() -> None:
     assert math.isclose(d["cg"], round(math.exp(-0.5) + math.exp(-7.2) + math.exp(-12.0), 4))
     assert d["objects_seen"] == 3 and d["distinct_objects"] == 2
     assert d["histogram_0_10m"] == [1, 0, 0, 0, 0, 0, 0, 1, 0, 0]
-    assert d["min_distance_m"] == 0.5 and d["time_within_5m_s"] == 0.5 and d["time_within_10m_s"] == 0.5
+    assert (
+        d["min_distance_m"] == 0.5
+        and d["time_within_5m_s"] == 0.5
+        and d["time_within_10m_s"] == 0.5
+    )
 
 
 def test_bad_replay_input() -> None:
@@ -188,15 +259,22 @@ SMALL = BBox(60.1665, 24.9380, 60.1715, 24.9480)
 def real_area(tmp_path_factory: pytest.TempPathFactory, helsinki_pbf: Path) -> tuple[Path, Path]:
     """A small part of central Helsinki: its class map and 3 minutes of SUMO traffic."""
     folder = tmp_path_factory.mktemp("replay")
-    run = traffic.simulate(helsinki_pbf, bbox=SMALL, duration_s=180, vehicles=40, pedestrians=80, seed=3)
+    run = traffic.simulate(
+        helsinki_pbf, bbox=SMALL, duration_s=180, vehicles=40, pedestrians=80, seed=3
+    )
     write_csv(run.tracks, folder / "tracks.csv")
     save(mapbuild.build_from_file(helsinki_pbf, bbox=SMALL), folder / "map.tif")
     return folder / "map.tif", folder / "tracks.csv"
 
 
 def saferoute(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "saferoute.cli", *args], capture_output=True,
-                          text=True, timeout=900, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "saferoute.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
 
 
 def test_replay_cli_on_real_traffic(real_area: tuple[Path, Path], tmp_path: Path) -> None:
@@ -204,15 +282,31 @@ def test_replay_cli_on_real_traffic(real_area: tuple[Path, Path], tmp_path: Path
     reports = {}
     for strategy in ("straight", "dynamic"):
         out = tmp_path / f"{strategy}.json"
-        args = ["replay", "--map", str(tif), "--tracks", str(csv), "--start", "60.1670,24.9390",
-                "--goal", "60.1710,24.9470", "--speed", "8", "--strategy", strategy, "--t0", "20",
-                "--out", str(out)]
+        args = [
+            "replay",
+            "--map",
+            str(tif),
+            "--tracks",
+            str(csv),
+            "--start",
+            "60.1670,24.9390",
+            "--goal",
+            "60.1710,24.9470",
+            "--speed",
+            "8",
+            "--strategy",
+            strategy,
+            "--t0",
+            "20",
+            "--out",
+            str(out),
+        ]
         if strategy == "dynamic":
             args += ["--frames", str(tmp_path / "frames")]
         done = saferoute(*args)
         assert done.returncode == 0, done.stderr
         reports[strategy] = json.loads(out.read_text())
-        assert REPORT_KEYS <= set(reports[strategy])
+        assert set(reports[strategy]) >= REPORT_KEYS
     assert reports["straight"]["objects_seen"] > 0
     assert reports["dynamic"]["replans"] > 0 and reports["dynamic"]["replan_time_median_ms"] > 0
     frames = sorted((tmp_path / "frames").glob("frame_*.png"))
@@ -220,13 +314,30 @@ def test_replay_cli_on_real_traffic(real_area: tuple[Path, Path], tmp_path: Path
     assert (tmp_path / "frames" / "replay.gif").stat().st_size > 0
 
 
-def test_experiment_cli_writes_results_table_and_plots(real_area: tuple[Path, Path], tmp_path: Path) -> None:
+def test_experiment_cli_writes_results_table_and_plots(
+    real_area: tuple[Path, Path], tmp_path: Path
+) -> None:
     tif, csv = real_area
     pairs = tmp_path / "pairs.csv"
-    pairs.write_text("start_lat,start_lon,goal_lat,goal_lon\n60.1670,24.9390,60.1710,24.9470\n"
-                     "60.1708,24.9392,60.1672,24.9468\n")
-    done = saferoute("experiment", "--map", str(tif), "--tracks", str(csv), "--pairs", str(pairs),
-                     "--speeds", "5,11", "--t0", "10", "--out", str(tmp_path / "exp"))
+    pairs.write_text(
+        "start_lat,start_lon,goal_lat,goal_lon\n60.1670,24.9390,60.1710,24.9470\n"
+        "60.1708,24.9392,60.1672,24.9468\n"
+    )
+    done = saferoute(
+        "experiment",
+        "--map",
+        str(tif),
+        "--tracks",
+        str(csv),
+        "--pairs",
+        str(pairs),
+        "--speeds",
+        "5,11",
+        "--t0",
+        "10",
+        "--out",
+        str(tmp_path / "exp"),
+    )
     assert done.returncode == 0, done.stderr
     results = json.loads((tmp_path / "exp" / "results.json").read_text())
     assert len(results["flights"]) == 2 * 2 * 3
@@ -235,6 +346,15 @@ def test_experiment_cli_writes_results_table_and_plots(real_area: tuple[Path, Pa
     assert "objects seen" in table and "C_g" in table
     for png in ("objects_vs_distance.png", "paths.png"):
         assert (tmp_path / "exp" / png).stat().st_size > 10_000
-    bad = saferoute("experiment", "--map", str(tif), "--tracks", str(csv), "--speeds", "5,20",
-                    "--out", str(tmp_path / "x"))
+    bad = saferoute(
+        "experiment",
+        "--map",
+        str(tif),
+        "--tracks",
+        str(csv),
+        "--speeds",
+        "5,20",
+        "--out",
+        str(tmp_path / "x"),
+    )
     assert bad.returncode == 2 and "speed" in bad.stderr

@@ -33,6 +33,7 @@ from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.planner import Landmarks
 from saferoute.replay import STRATEGIES, ReplayConfig, run_replay
+from saferoute.route import plan_route
 from saferoute.tracks import Timeline
 
 Pair = tuple[LatLon, LatLon]
@@ -133,7 +134,14 @@ def _fly(job: _Job) -> dict[str, Any]:
     start, goal = s["pairs"][job.pair]
     cfg = replace(s["config"], speed_mps=job.speed)
     report = run_replay(
-        s["cmap"], s["timeline"], start, goal, job.strategy, cfg, landmarks=s["landmarks"]
+        s["cmap"],
+        s["timeline"],
+        start,
+        goal,
+        job.strategy,
+        cfg,
+        landmarks=s["landmarks"],
+        route=s["routes"][job.pair],
     )
     report["pair"] = job.pair
     return report
@@ -154,7 +162,16 @@ def run_experiment(
     cfg = config or ReplayConfig()
     if landmarks is None:
         landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m)
-    _SHARED.update(cmap=cmap, timeline=timeline, pairs=list(pairs), config=cfg, landmarks=landmarks)
+    # the static route of a pair does not depend on the speed: plan it once
+    routes = [plan_route(cmap, a, b, cfg.altitude_m, cfg.speed_mps, landmarks) for a, b in pairs]
+    _SHARED.update(
+        cmap=cmap,
+        timeline=timeline,
+        pairs=list(pairs),
+        config=cfg,
+        landmarks=landmarks,
+        routes=routes,
+    )
     jobs = [_Job(p, float(v), s) for p in range(len(pairs)) for v in speeds for s in STRATEGIES]
     flights: list[dict[str, Any]] = []
     if processes > 1:
@@ -215,7 +232,7 @@ def table_markdown(results: dict[str, Any], title: str) -> str:
     cols = [s for s in STRATEGIES if s in t]
     lines = [f"| {title} | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     lines.append("| objects seen | " + " | ".join(f"{t[s]['objects_seen']:,}" for s in cols) + " |")
-    lines.append("| C_g | " + " | ".join(f"{t[s]['cg']:.2f}" for s in cols) + " |")
+    lines.append("| C_g | " + " | ".join(f"{t[s]['cg']:.3g}" for s in cols) + " |")
     lines.append(
         "| time with an object < 5 m [s] | "
         + " | ".join(f"{t[s]['time_within_5m_s']:.1f}" for s in cols)
@@ -226,7 +243,7 @@ def table_markdown(results: dict[str, Any], title: str) -> str:
     )
     if "straight" in t and t["straight"]["cg"] > 0:
         ratios = [
-            f"{t['straight']['cg'] / t[s]['cg']:.1f}x" if t[s]["cg"] > 0 else "inf" for s in cols
+            f"{t['straight']['cg'] / t[s]['cg']:.3g}x" if t[s]["cg"] > 0 else "inf" for s in cols
         ]
         lines.append("| C_g straight / strategy | " + " | ".join(ratios) + " |")
     return "\n".join(lines) + "\n"

@@ -28,7 +28,7 @@ from saferoute.metrics import FlightMetrics
 from saferoute.mission import check_altitude, check_speed
 from saferoute.planner import Landmarks
 from saferoute.replan import Replanner
-from saferoute.route import plan_route
+from saferoute.route import Route, plan_route
 from saferoute.tracks import Timeline, Tracks
 
 FloatArray = npt.NDArray[np.float64]
@@ -119,10 +119,14 @@ def run_replay(  # noqa: PLR0913, PLR0915
     config: ReplayConfig | None = None,
     *,
     landmarks: Landmarks | None = None,
+    route: Route | None = None,
     progress: Progress | None = None,
     on_frame: Callable[[Frame], None] | None = None,
 ) -> dict[str, Any]:
-    """Fly one replay; returns the report (metrics, the path flown, the settings)."""
+    """Fly one replay; returns the report (metrics, the path flown, the settings).
+
+    ``route`` is the static route from ``start`` to ``goal`` when it is already planned.
+    """
     cfg = config or ReplayConfig()
     if strategy not in STRATEGIES:
         raise InputError(f"strategy must be one of {', '.join(STRATEGIES)}, got {strategy!r}")
@@ -142,7 +146,8 @@ def run_replay(  # noqa: PLR0913, PLR0915
     if strategy == "straight":
         flown = np.array([[s_row, s_col], [g_row, g_col]])
     else:
-        route = plan_route(cmap, start, goal, cfg.altitude_m, cfg.speed_mps, landmarks)
+        if route is None:
+            route = plan_route(cmap, start, goal, cfg.altitude_m, cfg.speed_mps, landmarks)
         flown = route.waypoint_pixels.copy()
     global_path = densify(flown)
     path = global_path.copy()

@@ -1,0 +1,104 @@
+"""Replanning benchmark: one replan in a 200 m x 200 m window at 0.5 m/px (target <= 20 ms).
+
+On the Helsinki sample map, 60 UAV positions along the static route; around each, 20 objects
+(cars and pedestrians, random speeds and headings) in the camera footprint. Each replan is
+timed in full (weights raised, landmark slice, A*, simplification) with saferoute's ALT
+replanner, with the same replanner without landmarks, and, for the A* alone on the same raised
+window, with skimage's MCP_Geometric. Run: ``python benchmarks/replan.py``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from skimage.graph import MCP_Geometric
+
+from saferoute import mapbuild
+from saferoute.dynamic import DynamicParams, place, raise_weights
+from saferoute.geo import LatLon
+from saferoute.planner import Landmarks
+from saferoute.replan import Replanner
+from saferoute.replay import densify
+from saferoute.route import plan_route
+from saferoute.samples import sample_extract
+
+
+def main() -> None:
+    cmap = mapbuild.build_from_file(sample_extract("helsinki"), gsd_m=0.5)
+    g = cmap.grid
+    w = cmap.weight_array()
+    t = time.perf_counter()
+    lm = Landmarks.build(w, g.gsd_m)
+    build_s = time.perf_counter() - t
+    route = plan_route(cmap, LatLon(60.16620, 24.93780), LatLon(60.17720, 24.95150), landmarks=lm)
+    glob = densify(route.waypoint_pixels)
+    rng = np.random.default_rng(0)
+    params = DynamicParams()
+    with_lm = Replanner(w, g.gsd_m, g.x0, g.y0, lm, 200.0, params.gain)
+    without = Replanner(w, g.gsd_m, g.x0, g.y0, None, 200.0, params.gain)
+    times: dict[str, list[float]] = {
+        "saferoute ALT": [],
+        "saferoute no landmarks": [],
+        "MCP_Geometric (A* only)": [],
+    }
+    expanded: dict[str, list[int]] = {"saferoute ALT": [], "saferoute no landmarks": []}
+    with_lm.replan(
+        (float(glob[10, 0]), float(glob[10, 1])),
+        glob,
+        10,
+        place(
+            np.zeros(0),
+            np.zeros(0),
+            np.zeros(0),
+            np.zeros(0),
+            np.zeros(0),
+            (0, 0),
+            8,
+            np.zeros((2, 2)),
+            2,
+            params,
+        ),
+    )
+    for k in np.linspace(20, len(glob) - 400, 60).astype(int):
+        uav = (float(glob[k, 0]), float(glob[k, 1]))
+        ux, uy = g.pixel_to_xy(np.array(uav[1]), np.array(uav[0]))
+        n = 20
+        x = float(ux) + rng.uniform(-40, 40, n)
+        y = float(uy) + rng.uniform(-55, 55, n)
+        speed = rng.choice([0.0, 1.3, 5.0, 10.0], n)
+        ang = rng.uniform(0, 2 * np.pi, n)
+        vx, vy = speed * np.sin(ang), speed * np.cos(ang)
+        width = np.where(speed > 2, 1.8, 0.6)
+        ahead = np.stack(g.pixel_to_xy(glob[k:, 1], glob[k:, 0]), axis=1)
+        blobs = place(x, y, vx, vy, width, (float(ux), float(uy)), 8.0, ahead, 2.0, params)
+        for name, rp in (("saferoute ALT", with_lm), ("saferoute no landmarks", without)):
+            res = rp.replan(uav, glob, k, blobs)
+            times[name].append(res.seconds)
+            expanded[name].append(res.expanded)
+        r0, r1, c0, c1 = with_lm.window(*uav)
+        ww = raise_weights(w[r0:r1, c0:c1], blobs, c0, r0, (g.x0, g.y0, g.gsd_m), params.gain)
+        j = min(k + 200, len(glob) - 1)
+        s = (round(uav[0]) - r0, round(uav[1]) - c0)
+        e = (
+            int(np.clip(round(glob[j, 0]) - r0, 0, r1 - r0 - 1)),
+            int(np.clip(round(glob[j, 1]) - c0, 0, c1 - c0 - 1)),
+        )
+        t = time.perf_counter()
+        MCP_Geometric(ww).find_costs([s], [e])
+        times["MCP_Geometric (A* only)"].append(time.perf_counter() - t)
+    ref = float(np.median(times["MCP_Geometric (A* only)"]))
+    print(f"landmarks for the whole map: {build_s:.1f} s once ({lm.dist.nbytes / 2**20:.0f} MB)")
+    print("| replanner | median [ms] | p95 [ms] | max [ms] | median expanded | vs MCP |")
+    print("|---|---|---|---|---|---|")
+    for name, ts in times.items():
+        a = np.array(ts) * 1e3
+        ex = f"{int(np.median(expanded[name])):,}" if name in expanded else "-"
+        print(
+            f"| {name} | {np.median(a):.1f} | {np.percentile(a, 95):.1f} | {a.max():.1f} | "
+            f"{ex} | {ref / np.median(ts):.1f}x |"
+        )
+
+
+if __name__ == "__main__":
+    main()
