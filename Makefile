@@ -13,8 +13,10 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
+# the demo's files and receipt, then the service on the sample area until Ctrl-C
 demo: setup
 	$(VENV)/bin/saferoute demo --out out/demo
+	$(VENV)/bin/saferoute up
 
 # the HTTP service on http://127.0.0.1:8000 with a private Redis (Ctrl-C stops it)
 up: setup

@@ -225,7 +225,7 @@ def cmd_experiment(args: argparse.Namespace) -> None:
         landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m, progress)
     with _bar("experiment") as progress:
         results = run_experiment(cmap, timeline, pairs, speeds, cfg, landmarks, progress=progress)
-    title = str(cmap.meta.get("source", args.map.name)).split(".")[0]
+    title = args.title or args.map.stem
     written = write_outputs(results, cmap, args.out, title)
     print(table_markdown(results, title))
     print("wrote " + " ".join(str(p) for p in written), file=sys.stderr)
@@ -309,6 +309,7 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("--speeds", default="5,8,11", help="comma-separated m/s")
     ex.add_argument("--t0", type=float, help="take-off time on the tracks' clock [s]")
     ex.add_argument("--fps", type=float, default=2.0)
+    ex.add_argument("--title", help="name of the area in tables and plots (default: map file name)")
     ex.add_argument("--out", type=Path, required=True, help="output folder")
 
     u = sub.add_parser(

@@ -226,6 +226,13 @@ def totals(flights: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _ratio(a: float, b: float) -> str:
+    if b <= 0:
+        return "inf"
+    r = a / b
+    return f"{r:,.0f}x" if r >= 100 else f"{r:.3g}x"
+
+
 def table_markdown(results: dict[str, Any], title: str) -> str:
     """The paper's layout: objects seen and C_g per strategy, plus what they cost."""
     t = results["totals"]
@@ -242,9 +249,7 @@ def table_markdown(results: dict[str, Any], title: str) -> str:
         "| detour vs straight | " + " | ".join(f"{t[s]['detour_pct']:+.1f} %" for s in cols) + " |"
     )
     if "straight" in t and t["straight"]["cg"] > 0:
-        ratios = [
-            f"{t['straight']['cg'] / t[s]['cg']:.3g}x" if t[s]["cg"] > 0 else "inf" for s in cols
-        ]
+        ratios = [_ratio(t["straight"]["cg"], t[s]["cg"]) for s in cols]
         lines.append("| C_g straight / strategy | " + " | ".join(ratios) + " |")
     return "\n".join(lines) + "\n"
 
