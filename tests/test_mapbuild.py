@@ -11,12 +11,12 @@ import pytest
 import scipy.ndimage
 import shapely
 
-from conftest import TinyOsm, tiny_at
 from saferoute import mapbuild, osm
 from saferoute.classes import DANGER, NEUTRAL, NODATA, SAFE, Weights
 from saferoute.errors import InputError
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap
+from tinyosm import TinyOsm, tiny_at
 
 
 @pytest.fixture(scope="module")

@@ -12,11 +12,11 @@ import pytest
 import rasterio
 from affine import Affine
 
-from conftest import TinyOsm
 from saferoute import mapbuild, mapfile
 from saferoute.classes import CLASS_NAMES, Weights
 from saferoute.errors import DataError, InputError
 from saferoute.mapfile import ClassMap
+from tinyosm import TinyOsm
 
 RIO = Path(sys.executable).with_name("rio")
 

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 import shapely
 
-from conftest import TinyOsm, tiny_at
 from saferoute import osm
 from saferoute.errors import DataError, InputError
 from saferoute.geo import BBox
+from tinyosm import TinyOsm, tiny_at
 
 
 @pytest.fixture(scope="module")
