@@ -17,47 +17,60 @@ import numpy as np
 import numpy.typing as npt
 
 
+@nb.njit(cache=True, inline="always")
+def _start_cell(x0: float, dx: float) -> int:
+    """The cell a segment starts in along one axis (a start on a boundary goes the way it heads)."""
+    k = math.floor(x0 + 0.5)
+    if dx < 0.0 and x0 + 0.5 == k:
+        k -= 1
+    return int(k)
+
+
 @nb.njit(cache=True)
 def _segment(
     r0: float, c0: float, r1: float, c1: float, values: npt.NDArray[np.float64], H: int, W: int
 ) -> tuple[float, float, bool]:
-    """(length [px], integral of values [px x value], stays on the map) for one segment."""
+    """(length [px], integral of values [px x value], stays on the map) for one segment.
+
+    A grid walk (Amanatides & Woo): from cell to cell, at the parameter ``t`` where the segment
+    crosses the next row or column boundary; a crossing through a corner steps both at once.
+    """
     dr = r1 - r0
     dc = c1 - c0
     length = math.sqrt(dr * dr + dc * dc)
     if length == 0.0:
         return 0.0, 0.0, True
-    ts = [0.0, 1.0]
-    if dc != 0.0:
-        lo, hi = min(c0, c1), max(c0, c1)
-        k = math.floor(lo - 0.5) + 1
-        while k + 0.5 < hi:
-            t = (k + 0.5 - c0) / dc
-            if 0.0 < t < 1.0:
-                ts.append(t)
-            k += 1
-    if dr != 0.0:
-        lo, hi = min(r0, r1), max(r0, r1)
-        k = math.floor(lo - 0.5) + 1
-        while k + 0.5 < hi:
-            t = (k + 0.5 - r0) / dr
-            if 0.0 < t < 1.0:
-                ts.append(t)
-            k += 1
-    ts.sort()
+    r = _start_cell(r0, dr)
+    c = _start_cell(c0, dc)
+    inf = np.inf
+    step_r = 1 if dr > 0 else -1
+    step_c = 1 if dc > 0 else -1
+    t_max_r = ((r + 0.5 * step_r) - r0) / dr if dr != 0.0 else inf
+    t_max_c = ((c + 0.5 * step_c) - c0) / dc if dc != 0.0 else inf
+    t_dr = 1.0 / abs(dr) if dr != 0.0 else inf
+    t_dc = 1.0 / abs(dc) if dc != 0.0 else inf
+    t = 0.0
     total = 0.0
     inside = True
-    for i in range(len(ts) - 1):
-        ta, tb = ts[i], ts[i + 1]
-        if tb <= ta:
-            continue
-        tm = 0.5 * (ta + tb)
-        r = int(math.floor(r0 + tm * dr + 0.5))
-        c = int(math.floor(c0 + tm * dc + 0.5))
-        if r < 0 or r >= H or c < 0 or c >= W:
-            inside = False
-            continue
-        total += (tb - ta) * length * values[r, c]
+    while t < 1.0:
+        t_next = min(t_max_r, t_max_c, 1.0)
+        if t_next > t:
+            if 0 <= r < H and 0 <= c < W:
+                total += (t_next - t) * length * values[r, c]
+            else:
+                inside = False
+        t = t_next
+        if t >= 1.0:
+            break
+        if t_max_r <= t_max_c:
+            if t_max_c == t_max_r:
+                c += step_c
+                t_max_c += t_dc
+            r += step_r
+            t_max_r += t_dr
+        else:
+            c += step_c
+            t_max_c += t_dc
     return length, total, inside
 
 
