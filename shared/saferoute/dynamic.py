@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 import numpy.typing as npt
 
@@ -128,6 +129,37 @@ def place(
     return Blobs(arr["x"], arr["y"], arr["ux"], arr["uy"], arr["sa"], arr["sl"], arr["col"] > 0)
 
 
+@nb.njit(cache=True)
+def _raise(
+    out: FloatArray,
+    cols: FloatArray,
+    rows: FloatArray,
+    ux: FloatArray,
+    uy: FloatArray,
+    sa: FloatArray,
+    sl: FloatArray,
+    gsd: float,
+    gain: float,
+) -> None:
+    H, W = out.shape
+    for i in range(cols.size):
+        # the bounding box of the ellipse phi = 1.2e-4 (q = 18, 4.24 sigma), rotated [px]
+        ex = 4.25 * math.sqrt((sa[i] * uy[i]) ** 2 + (sl[i] * ux[i]) ** 2) / gsd
+        ey = 4.25 * math.sqrt((sa[i] * ux[i]) ** 2 + (sl[i] * uy[i]) ** 2) / gsd
+        c_lo, c_hi = max(0, int(cols[i] - ex)), min(W, int(cols[i] + ex) + 2)
+        r_lo, r_hi = max(0, int(rows[i] - ey)), min(H, int(rows[i] + ey) + 2)
+        ia, il = 1.0 / (sa[i] * sa[i]), 1.0 / (sl[i] * sl[i])
+        for r in range(r_lo, r_hi):
+            dy = (rows[i] - r) * gsd  # metres north
+            for c in range(c_lo, c_hi):
+                dx = (c - cols[i]) * gsd  # metres east
+                along = dx * ux[i] + dy * uy[i]
+                across = dx * uy[i] - dy * ux[i]
+                q = across * across * ia + along * along * il
+                if q < 18.0:  # beyond, phi < 1.2e-4: the factor is 1 to 0.6 %
+                    out[r, c] *= 1.0 + gain * math.exp(-0.5 * q)
+
+
 def raise_weights(
     weights: FloatArray,
     blobs: Blobs,
@@ -139,26 +171,12 @@ def raise_weights(
     """``weights`` (a window) multiplied by ``prod (1 + gain x phi)`` for every blob.
 
     ``pixel_of_xy = (x0, y0, gsd)`` maps metres to the full map's continuous pixels
-    (``col = (x - x0)/gsd - 0.5``); ``col0, row0`` is the window's top-left pixel.
+    (``col = (x - x0)/gsd - 0.5``); ``col0, row0`` is the window's top-left pixel. Each
+    Gaussian is cut where phi < 1.2e-4 (4.24 sigma).
     """
-    out = weights.copy()
-    H, W = out.shape
+    out = np.array(weights, dtype=np.float64, copy=True, order="C")
     x0, y0, gsd = pixel_of_xy
-    for i in range(len(blobs)):
-        c = (blobs.x[i] - x0) / gsd - 0.5 - col0
-        r = (y0 - blobs.y[i]) / gsd - 0.5 - row0
-        reach = 3.0 * max(blobs.sigma_across[i], blobs.sigma_along[i]) / gsd
-        c_lo, c_hi = max(0, int(c - reach)), min(W, int(c + reach) + 2)
-        r_lo, r_hi = max(0, int(r - reach)), min(H, int(r + reach) + 2)
-        if c_lo >= c_hi or r_lo >= r_hi:
-            continue
-        cc = (np.arange(c_lo, c_hi) - c) * gsd  # metres east
-        rr = (r - np.arange(r_lo, r_hi)) * gsd  # metres north
-        dx, dy = cc[None, :], rr[:, None]
-        along = dx * blobs.ux[i] + dy * blobs.uy[i]
-        across = dx * blobs.uy[i] - dy * blobs.ux[i]
-        phi = np.exp(
-            -0.5 * ((across / blobs.sigma_across[i]) ** 2 + (along / blobs.sigma_along[i]) ** 2)
-        )
-        out[r_lo:r_hi, c_lo:c_hi] *= 1.0 + gain * phi
+    cols = (blobs.x - x0) / gsd - 0.5 - col0
+    rows = (y0 - blobs.y) / gsd - 0.5 - row0
+    _raise(out, cols, rows, blobs.ux, blobs.uy, blobs.sigma_across, blobs.sigma_along, gsd, gain)
     return out
