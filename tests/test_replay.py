@@ -229,6 +229,34 @@ def test_dynamic_flight_keeps_away_from_a_person_on_the_straight_line() -> None:
     assert dy["distinct_objects"] == 1 and dy["objects_seen"] > 10
 
 
+def test_take_off_outside_the_tracks_clock_is_refused() -> None:
+    cmap = _flat_map()
+    g = cmap.grid
+    lat, lon = g.to_latlon(g.width / 2, g.height / 2)
+    tracks = _standing_pedestrian(cmap, LatLon(lat, lon), seconds=100.0)
+    s_lat, s_lon = g.to_latlon(g.width / 2, g.height - 20.0)
+    e_lat, e_lon = g.to_latlon(g.width / 2, 20.0)
+    with pytest.raises(InputError, match="outside the tracks' clock"):
+        run_replay(
+            cmap,
+            tracks,
+            LatLon(s_lat, s_lon),
+            LatLon(e_lat, e_lon),
+            "straight",
+            ReplayConfig(t0_s=500.0),
+        )
+    # a flight that outlives the tracks says how many frames had none
+    r = run_replay(
+        cmap,
+        tracks,
+        LatLon(s_lat, s_lon),
+        LatLon(e_lat, e_lon),
+        "straight",
+        ReplayConfig(t0_s=90.0),
+    )
+    assert r["frames_without_tracks"] > 0
+
+
 def test_metrics_formulas() -> None:
     m = FlightMetrics(dt_s=0.5)
     m.observe(np.array(["a", "b"]), np.array([0.5, 7.2]))
@@ -308,6 +336,8 @@ def test_replay_cli_on_real_traffic(real_area: tuple[Path, Path], tmp_path: Path
         reports[strategy] = json.loads(out.read_text())
         assert set(reports[strategy]) >= REPORT_KEYS
     assert reports["straight"]["objects_seen"] > 0
+    assert reports["dynamic"]["cg"] <= reports["straight"]["cg"]
+    assert reports["dynamic"]["frames_without_tracks"] == 0
     assert reports["dynamic"]["replans"] > 0 and reports["dynamic"]["replan_time_median_ms"] > 0
     frames = sorted((tmp_path / "frames").glob("frame_*.png"))
     assert len(frames) == reports["dynamic"]["frames"]

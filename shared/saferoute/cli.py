@@ -215,6 +215,8 @@ def cmd_experiment(args: argparse.Namespace) -> None:
         speeds = [float(v) for v in args.speeds.split(",") if v.strip()]
     except ValueError:
         raise InputError(f"--speeds must be comma-separated m/s, got {args.speeds!r}") from None
+    if not speeds:
+        raise InputError("--speeds needs at least one speed in m/s, e.g. 5,8,11")
     for v in speeds:
         check_speed(v)
     cfg = ReplayConfig(fps=args.fps, t0_s=args.t0)

@@ -204,11 +204,7 @@ def totals(flights: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             continue
         straight = sum(f["straight_length_m"] for f in fl)
         flown = sum(f["path_length_m"] for f in fl)
-        times = [
-            t
-            for f in fl
-            for t in ([f["replan_time_median_ms"]] if f["replan_time_median_ms"] else [])
-        ]
+        times = [t for f in fl for t in f["replan_times_ms"]]
         out[s] = {
             "objects_seen": sum(f["objects_seen"] for f in fl),
             "cg": round(sum(f["cg"] for f in fl), 3),
@@ -222,6 +218,7 @@ def totals(flights: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "flight_time_s": round(sum(f["flight_time_s"] for f in fl), 1),
             "replans": sum(f["replans"] for f in fl),
             "replan_time_median_ms": round(float(np.median(times)), 2) if times else None,
+            "replan_time_p95_ms": round(float(np.percentile(times, 95)), 2) if times else None,
         }
     return out
 

@@ -133,3 +133,13 @@ def simplify(
         keep.append(best)
         i = best
     return np.array(keep, dtype=np.int64)
+
+
+def densify(path: npt.NDArray[np.float64], step: float = 1.0) -> npt.NDArray[np.float64]:
+    """Points every ``step`` pixels along a polyline (its vertices kept)."""
+    out = [path[:1]]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        n = max(1, int(math.ceil(float(np.hypot(*(b - a))) / step)))
+        t = np.arange(1, n + 1)[:, None] / n
+        out.append(a + t * (b - a))
+    return np.vstack(out)

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from saferoute.dynamic import Blobs, raise_weights
-from saferoute.lines import simplify
+from saferoute.lines import densify, simplify
 from saferoute.planner import Landmarks, plan
 from saferoute.route import SIMPLIFY_TOLERANCE
 
@@ -88,6 +88,11 @@ class Replanner:
         )
         # the first run of points inside the window; re-join at its last point that no object
         # has raised (re-joining inside a blob would lead the UAV straight to the object)
+        # (if the UAV was pushed off it, the path ahead may enter the window further on)
+        first_in = int(np.argmax(inside)) if inside.any() else 0
+        progress += first_in
+        ahead = ahead[first_in:]
+        inside = inside[first_in:]
         first_out = int(np.argmin(inside)) if not inside.all() else len(inside)
         w = raise_weights(
             self.weights[r0:r1, c0:c1], blobs, c0, r0, (self.x0, self.y0, self.gsd_m), self.gain
@@ -120,6 +125,8 @@ class Replanner:
         local = local[simplify(local, w, SIMPLIFY_TOLERANCE, 200)] + np.array(
             [r0, c0], dtype=np.float64
         )
+        # points every pixel, so that checks against the path ahead see every leg's middle
+        local = densify(local)
         path = np.vstack([local, global_path[j + 1 :]]) if j + 1 < len(global_path) else local
         if j + 1 >= len(global_path):
             path[-1] = global_path[-1]

@@ -11,7 +11,6 @@ current path.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -23,6 +22,7 @@ from saferoute.camera import Camera, in_rectangle
 from saferoute.dynamic import Blobs, DynamicParams, place
 from saferoute.errors import InputError
 from saferoute.geo import LatLon
+from saferoute.lines import densify
 from saferoute.mapfile import ClassMap
 from saferoute.metrics import FlightMetrics
 from saferoute.mission import check_altitude, check_speed
@@ -71,16 +71,6 @@ class Frame:
     in_fov: npt.NDArray[np.bool_]
     blobs: Blobs | None
     replanned: bool
-
-
-def densify(path: FloatArray, step: float = 1.0) -> FloatArray:
-    """Points every ``step`` pixels along a polyline (its vertices kept)."""
-    out = [path[:1]]
-    for a, b in zip(path[:-1], path[1:], strict=True):
-        n = max(1, int(math.ceil(float(np.hypot(*(b - a))) / step)))
-        t = np.arange(1, n + 1)[:, None] / n
-        out.append(a + t * (b - a))
-    return np.vstack(out)
 
 
 def _advance(
@@ -174,12 +164,24 @@ def run_replay(  # noqa: PLR0913, PLR0915
     in_danger = 0
     predicted = 0
     trajectory = [pos.copy()]
+    last_heading = (0.0, 1.0)
+    if not (timeline.t0_s - 1e-9 <= t <= timeline.t1_s + 1e-9):
+        raise InputError(
+            f"take-off time {t:g} s is outside the tracks' clock "
+            f"({timeline.t0_s:g}..{timeline.t1_s:g} s)"
+        )
+    without_tracks = 0
     est_total = max(1, int(metrics.straight_length_m * 1.5 / (cfg.speed_mps * dt)))
     while True:
         snap = timeline.at(t)
         nxt_i = min(seg + 1, len(path) - 1)
         head_rc = path[nxt_i] - pos
         heading = (float(head_rc[1]), float(-head_rc[0]))  # east, north
+        if heading == (0.0, 0.0):  # at the goal: keep facing the way it flew
+            heading = last_heading
+        last_heading = heading
+        if t > timeline.t1_s + 1e-9:
+            without_tracks += 1
         uav_xy = to_xy(pos)
         fov = in_rectangle(snap.x, snap.y, (uav_xy[0], uav_xy[1]), heading, fov_long, fov_short)
         dist = np.hypot(snap.x[fov] - uav_xy[0], snap.y[fov] - uav_xy[1])
@@ -261,6 +263,8 @@ def run_replay(  # noqa: PLR0913, PLR0915
     report.update(
         strategy=strategy,
         objects_in_danger_area=in_danger,
+        frames_without_tracks=without_tracks,
+        replan_times_ms=[round(1e3 * v, 3) for v in metrics.replan_times_s],
         collisions_predicted=predicted,
         start={"lat": start.lat, "lon": start.lon},
         goal={"lat": goal.lat, "lon": goal.lon},
