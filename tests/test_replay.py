@@ -262,7 +262,7 @@ def test_metrics_formulas() -> None:
     m.observe(np.array(["a", "b"]), np.array([0.5, 7.2]))
     m.observe(np.array(["a"]), np.array([12.0]))
     d = m.to_dict()
-    assert math.isclose(d["cg"], round(math.exp(-0.5) + math.exp(-7.2) + math.exp(-12.0), 4))
+    assert math.isclose(d["cg"], math.exp(-0.5) + math.exp(-7.2) + math.exp(-12.0), rel_tol=1e-8)
     assert d["objects_seen"] == 3 and d["distinct_objects"] == 2
     assert d["histogram_0_10m"] == [1, 0, 0, 0, 0, 0, 0, 1, 0, 0]
     assert (

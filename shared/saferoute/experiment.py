@@ -207,7 +207,7 @@ def totals(flights: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         times = [t for f in fl for t in f["replan_times_ms"]]
         out[s] = {
             "objects_seen": sum(f["objects_seen"] for f in fl),
-            "cg": round(sum(f["cg"] for f in fl), 3),
+            "cg": round(sum(f["cg"] for f in fl), 9),
             "histogram_0_10m": [sum(f["histogram_0_10m"][i] for f in fl) for i in range(10)],
             "min_distance_m": min(
                 (f["min_distance_m"] for f in fl if f["min_distance_m"] is not None), default=None

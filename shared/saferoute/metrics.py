@@ -55,7 +55,7 @@ class FlightMetrics:
         times = np.array(self.replan_times_s) if self.replan_times_s else np.zeros(0)
         s = self.straight_length_m
         return {
-            "cg": round(self.cg, 4),
+            "cg": round(self.cg, 9),
             "objects_seen": self.objects_seen,
             "distinct_objects": len(self._distinct),
             "histogram_0_10m": self.histogram_0_10m,
