@@ -176,7 +176,9 @@ def test_replanner_goes_around_and_rejoins_optimally() -> None:
     assert res.join_index > 200  # re-joins beyond the obstacle
     np.testing.assert_allclose(res.path[0], uav)
     np.testing.assert_allclose(res.path[-1], glob[-1])
-    local = res.path[: len(res.path) - (len(glob) - res.join_index - 1)]
+    local = res.local
+    np.testing.assert_array_equal(res.path[: len(local)], local)
+    np.testing.assert_array_equal(res.path[len(local) :], glob[res.join_index + 1 :])
     d = np.hypot(local[:, 0] - glob[180, 0], local[:, 1] - glob[180, 1]) * 0.5
     assert d.min() > 3.0  # metres from the blob's centre
     # the same window solved without landmarks costs the same

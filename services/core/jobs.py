@@ -73,6 +73,15 @@ class AllowlistJob(Job):
         return super().stopped_callback
 
 
+def final_failure(
+    job: Job, exc_type: type[BaseException] | None, exc: BaseException | None
+) -> tuple[str, str] | None:
+    """For an RQ failure callback: ``(record id, reason)`` once no retry is left, else None."""
+    if job.should_retry or not job.args:
+        return None
+    return str(job.args[0]), f"{getattr(exc_type, '__name__', 'error')}: {exc}"
+
+
 def queue(connection: Redis, name: str) -> Queue:
     return Queue(name, connection=connection, serializer=JSONSerializer, job_class=AllowlistJob)
 

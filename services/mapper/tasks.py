@@ -24,7 +24,7 @@ from saferoute import mapbuild, mapfile
 from saferoute.classes import Weights
 from saferoute.errors import DataError, SafeRouteError
 from saferoute.planner import Landmarks
-from services.core import blobs, keys, maps, metrics
+from services.core import blobs, jobs, keys, maps, metrics
 from services.core.missions import drain_waiting
 from services.core.settings import Settings, get_settings
 from services.core.sources import MapSpec, file_sha256
@@ -170,7 +170,5 @@ def on_map_failure(
     tb: TracebackType | None,
 ) -> None:
     """RQ failure callback: once retries are exhausted, fail the map and its missions."""
-    if job.should_retry or not job.args:
-        return
-    reason = f"{getattr(exc_type, '__name__', 'error')}: {exc}"
-    maps.fail(connection, str(job.args[0]), reason, permanent=False)
+    if failed := jobs.final_failure(job, exc_type, exc):
+        maps.fail(connection, *failed, permanent=False)

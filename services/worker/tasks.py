@@ -25,7 +25,7 @@ from saferoute.export import geojson, kml, preview, qgc_plan, waypoints_file
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.route import Route, plan_route
-from services.core import keys, maps, metrics
+from services.core import jobs, keys, maps, metrics
 from services.core.missions import mark_failed
 from services.core.settings import get_settings
 from services.core.sources import MapSpec
@@ -188,9 +188,8 @@ def on_mission_failure(
     tb: TracebackType | None,
 ) -> None:
     """RQ failure callback: record the failure once no retry is left."""
-    if job.should_retry or not job.args:
-        return
-    mark_failed(connection, [str(job.args[0])], f"{getattr(exc_type, '__name__', 'error')}: {exc}")
+    if failed := jobs.final_failure(job, exc_type, exc):
+        mark_failed(connection, [failed[0]], failed[1])
 
 
 def _observe(conn: Redis, name: str, seconds: float) -> None:
@@ -312,6 +311,5 @@ def on_replay_failure(
     exc: BaseException | None,
     tb: TracebackType | None,
 ) -> None:
-    if job.should_retry or not job.args:
-        return
-    _replay_failed(connection, str(job.args[0]), f"{getattr(exc_type, '__name__', 'error')}: {exc}")
+    if failed := jobs.final_failure(job, exc_type, exc):
+        _replay_failed(connection, *failed)

@@ -34,6 +34,8 @@ FloatArray = npt.NDArray[np.float64]
 class Replan:
     path: FloatArray
     """The new path: continuous (row, col) pixels from the UAV to the goal."""
+    local: FloatArray
+    """Its first part, from the UAV to the re-join point (1 px spacing)."""
     join_index: int
     """Index in the global path where the local path re-joins it."""
     seconds: float
@@ -127,7 +129,7 @@ class Replanner:
         )
         # points every pixel, so that checks against the path ahead see every leg's middle
         local = densify(local)
-        path = np.vstack([local, global_path[j + 1 :]]) if j + 1 < len(global_path) else local
         if j + 1 >= len(global_path):
-            path[-1] = global_path[-1]
-        return Replan(path, j, time.perf_counter() - t0, res.expanded)
+            local[-1] = global_path[-1]  # the goal itself, not its pixel centre
+        path = np.vstack([local, global_path[j + 1 :]])
+        return Replan(path, local, j, time.perf_counter() - t0, res.expanded)

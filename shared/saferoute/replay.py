@@ -216,9 +216,8 @@ def run_replay(  # noqa: PLR0913, PLR0915
                 )
                 metrics.replans += 1
                 metrics.replan_times_s.append(rp.seconds)
-                n_local = len(rp.path) - (len(global_path) - rp.join_index - 1)
-                local = rp.path[:n_local]
-                path = np.vstack([local, global_path[rp.join_index + 1 :]])
+                local = rp.local
+                path = rp.path
                 gidx = np.concatenate(
                     [
                         np.full(len(local), rp.join_index),

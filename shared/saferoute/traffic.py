@@ -25,6 +25,7 @@ byte once written. ``PROJ_DATA``/``PROJ_LIB`` point at SUMO's own PROJ data for 
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 import importlib.util
 import math
@@ -246,13 +247,18 @@ def simulate(
     report = progress or (lambda _f, _s: None)
     timings: dict[str, float] = {}
 
+    folder: contextlib.AbstractContextManager[str]
     if keep_dir is not None:
-        work = Path(keep_dir).resolve()
-        work.mkdir(parents=True, exist_ok=True)
+        kept = Path(keep_dir).resolve()
+        kept.mkdir(parents=True, exist_ok=True)
+        folder = contextlib.nullcontext(str(kept))
+    else:
+        folder = tempfile.TemporaryDirectory(prefix="saferoute-sumo-")
+    with folder as work:
         return _run(
             osm_path,
             area,
-            work,
+            Path(work),
             home,
             duration_s,
             vehicles,
@@ -263,24 +269,7 @@ def simulate(
             report,
             timings,
             timeout_s,
-            keep=True,
-        )
-    with tempfile.TemporaryDirectory(prefix="saferoute-sumo-") as tmp:
-        return _run(
-            osm_path,
-            area,
-            Path(tmp),
-            home,
-            duration_s,
-            vehicles,
-            pedestrians,
-            seed,
-            step_s,
-            mix,
-            report,
-            timings,
-            timeout_s,
-            keep=False,
+            keep=keep_dir is not None,
         )
 
 
