@@ -6,6 +6,8 @@ saferoute plan --map MAP.tif --start LAT,LON --goal LAT,LON [--altitude 50] [--s
 saferoute demo [--out DIR]
 saferoute traffic --osm PATH [--bbox SOUTH,WEST,NORTH,EAST] --duration S --vehicles N
                   --pedestrians M --seed K --out TRACKS.csv [--step 1]
+saferoute upload --mission FILE --connect URL [--fence] [--fence-buffer 20] [--baud 57600]
+saferoute check --map MAP.tif --mission FILE [--out REPORT.json]
 saferoute up   [--host 127.0.0.1] [--port 8000]
 """
 
@@ -16,12 +18,14 @@ import json
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, TypeVar
 
 from tqdm import tqdm
 
-from saferoute import export, mapbuild, mapfile, tracks, traffic
+from saferoute import export, mapbuild, mapfile, missionfile, tracks, traffic, transfer
+from saferoute.check import check_mission
 from saferoute.classes import Weights
 from saferoute.errors import InputError, SafeRouteError
 from saferoute.experiment import (
@@ -31,6 +35,8 @@ from saferoute.experiment import (
     table_markdown,
     write_outputs,
 )
+from saferoute.export.items import fence_items
+from saferoute.fence import DEFAULT_BUFFER_M, check_buffer, corridor
 from saferoute.fileio import write_json
 from saferoute.frames import FrameWriter
 from saferoute.geo import BBox, LatLon
@@ -118,16 +124,41 @@ def cmd_plan(
     altitude_m: float,
     speed_mps: float,
     outs: Sequence[Path],
+    fence_buffer_m: float = DEFAULT_BUFFER_M,
 ) -> Route:
     for out in outs:
         export.check_path(out, with_map=True)
+    check_buffer(fence_buffer_m)
     with _bar("plan") as progress:
         progress(0.05, "A*")
         route = plan_route(cmap, start, goal, altitude_m, speed_mps)
+        fence = corridor(route.mission.waypoints, fence_buffer_m)
         for i, out in enumerate(outs):
             progress(0.8 + 0.2 * i / max(len(outs), 1), f"write {out.name}")
-            export.write(route.mission, out, cmap=cmap, pixel_path=route.pixel_path)
+            export.write(route.mission, out, cmap=cmap, pixel_path=route.pixel_path, fence=fence)
     return route
+
+
+def cmd_upload(args: argparse.Namespace) -> transfer.UploadReport:
+    mission = missionfile.read(args.mission)
+    fence = []
+    if args.fence:
+        fence = fence_items(mission.fence or [corridor(mission.route(), args.fence_buffer)])
+    with _bar("upload") as progress:
+        return transfer.send_mission(
+            args.connect, mission.items, fence, baud=args.baud, progress=progress
+        )
+
+
+def cmd_check(args: argparse.Namespace) -> dict[str, Any]:
+    mission = missionfile.read(args.mission)
+    cmap = mapfile.load(args.map)
+    with _bar("check") as progress:
+        progress(0.1, "legs")
+        report = check_mission(cmap, mission).to_dict()
+    if args.out is not None:
+        write_json(args.out, report)
+    return report
 
 
 def cmd_traffic(
@@ -267,6 +298,41 @@ def _parser() -> argparse.ArgumentParser:
         required=True,
         help=f"output file, format by extension: {' '.join(export.FORMATS)}; repeatable",
     )
+    pl.add_argument(
+        "--fence-buffer",
+        type=float,
+        default=DEFAULT_BUFFER_M,
+        help="half-width [m] of the geofence corridor written into a .plan (default 20)",
+    )
+
+    up = sub.add_parser("upload", help="upload a mission to a vehicle over MAVLink and verify it")
+    up.add_argument(
+        "--mission", type=Path, required=True, help=" ".join(missionfile.FORMATS) + " file"
+    )
+    up.add_argument(
+        "--connect",
+        required=True,
+        help="pymavlink connection: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, /dev/tty...",
+    )
+    up.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600)")
+    up.add_argument(
+        "--fence",
+        action="store_true",
+        help="also upload a geofence: the .plan's, or a corridor around the route",
+    )
+    up.add_argument(
+        "--fence-buffer",
+        type=float,
+        default=DEFAULT_BUFFER_M,
+        help="corridor half-width [m] when the file has no fence (default 20)",
+    )
+
+    ck = sub.add_parser("check", help="check a mission file against a map, leg by leg")
+    ck.add_argument("--map", type=Path, required=True)
+    ck.add_argument(
+        "--mission", type=Path, required=True, help=" ".join(missionfile.FORMATS) + " file"
+    )
+    ck.add_argument("--out", type=Path, help="also write the report as JSON")
 
     d = sub.add_parser("demo", help="the whole thing on the Helsinki sample")
     d.add_argument("--out", type=Path, default=Path("out/demo"))
@@ -357,9 +423,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             cmd_experiment(args)
         elif args.command == "plan":
             route = cmd_plan(
-                mapfile.load(args.map), args.start, args.goal, args.altitude, args.speed, args.out
+                mapfile.load(args.map),
+                args.start,
+                args.goal,
+                args.altitude,
+                args.speed,
+                args.out,
+                args.fence_buffer,
             )
             print(json.dumps(route.receipt.to_dict(), indent=2))
+        elif args.command == "upload":
+            print(json.dumps(asdict(cmd_upload(args)), indent=2))
+        elif args.command == "check":
+            print(json.dumps(cmd_check(args), indent=2))
         else:
             out: Path = args.out
             out.mkdir(parents=True, exist_ok=True)

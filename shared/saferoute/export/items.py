@@ -17,17 +17,25 @@ way.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
+from saferoute.errors import InputError
 from saferoute.geo import LatLon
 from saferoute.mission import Mission
 
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
+MAV_MISSION_TYPE_MISSION = 0
+MAV_MISSION_TYPE_FENCE = 1
+NAV_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF})
+"""The navigation commands saferoute writes and reads; their x, y, z are a position."""
 SPEED_TYPE_GROUND = 1
 """DO_CHANGE_SPEED param1: 1 = ground speed (0 would be airspeed)."""
 THROTTLE_NO_CHANGE = -1
@@ -43,7 +51,8 @@ class MissionItem:
     """One MAVLink ``MISSION_ITEM_INT``.
 
     ``x``, ``y`` are latitude and longitude in integer degrees x 1e7 (0 for commands without a
-    position); ``z`` is the altitude [m] in ``frame``; ``param1..4`` depend on ``command``.
+    position); ``z`` is the altitude [m] in ``frame``; ``param1..4`` depend on ``command``;
+    ``mission_type`` is 0 for the mission, 1 for geofence items.
     """
 
     seq: int
@@ -58,6 +67,7 @@ class MissionItem:
     y: int
     z: float
     autocontinue: int = 1
+    mission_type: int = MAV_MISSION_TYPE_MISSION
 
     @property
     def params(self) -> tuple[float, float, float, float]:
@@ -73,32 +83,90 @@ def _nav(
 
 
 def mission_items(mission: Mission) -> list[MissionItem]:
-    """The items to fly ``mission``, ``seq`` 0 being home (see the module docstring).
+    """The items to fly ``mission``, ``seq`` 0 being home (see the module docstring)."""
+    return flight_items([(p, mission.altitude_m) for p in mission.waypoints], mission.speed_mps)
+
+
+def flight_items(
+    points: Sequence[tuple[LatLon, float]], speed_mps: float | None
+) -> list[MissionItem]:
+    """The items to fly through ``points`` ``(position, altitude above home [m])``.
+
+    ``points[0]`` is home; the take-off climbs to the altitude of ``points[1]``; each later
+    point is a waypoint at its own altitude; the vehicle lands at the last one. Without
+    ``speed_mps`` there is no DO_CHANGE_SPEED (the vehicle keeps its configured speed).
 
     Every navigation item carries a real position: ArduCopter reads latitude/longitude 0 as
     "here", so 0,0 is never written for one. DO_CHANGE_SPEED has no position and carries 0.
     """
+    if len(points) < 2:
+        raise InputError(f"a mission needs at least 2 waypoints, got {len(points)}")
     rel = MAV_FRAME_GLOBAL_RELATIVE_ALT
-    alt = mission.altitude_m
+    home = points[0][0]
     items = [
         # Mission Planner marks home as the current item; readers reset it anyway.
-        _nav(0, MAV_CMD_NAV_WAYPOINT, mission.home, 0.0, MAV_FRAME_GLOBAL, current=1),
-        _nav(1, MAV_CMD_NAV_TAKEOFF, mission.home, alt, rel),
-        MissionItem(
-            2,
-            rel,
-            MAV_CMD_DO_CHANGE_SPEED,
-            0,
-            float(SPEED_TYPE_GROUND),
-            mission.speed_mps,
-            float(THROTTLE_NO_CHANGE),
-            0.0,
-            0,
-            0,
-            0.0,
-        ),
+        _nav(0, MAV_CMD_NAV_WAYPOINT, home, 0.0, MAV_FRAME_GLOBAL, current=1),
+        _nav(1, MAV_CMD_NAV_TAKEOFF, home, points[1][1], rel),
     ]
-    for p in mission.waypoints[1:]:
+    if speed_mps is not None:
+        items.append(
+            MissionItem(
+                2,
+                rel,
+                MAV_CMD_DO_CHANGE_SPEED,
+                0,
+                float(SPEED_TYPE_GROUND),
+                speed_mps,
+                float(THROTTLE_NO_CHANGE),
+                0.0,
+                0,
+                0,
+                0.0,
+            )
+        )
+    for p, alt in points[1:]:
         items.append(_nav(len(items), MAV_CMD_NAV_WAYPOINT, p, alt, rel))
-    items.append(_nav(len(items), MAV_CMD_NAV_LAND, mission.waypoints[-1], 0.0, rel))
+    items.append(_nav(len(items), MAV_CMD_NAV_LAND, points[-1][0], 0.0, rel))
+    return items
+
+
+def fence_vertices(polygon: Sequence[LatLon]) -> list[LatLon]:
+    """The vertices of a geofence polygon, ring not closed (as QGC and MAVLink store it)."""
+    vertices = list(polygon)
+    if len(vertices) > 1 and vertices[0] == vertices[-1]:
+        vertices.pop()
+    if len(set(vertices)) < 3:
+        raise InputError(
+            f"a geofence polygon needs at least 3 distinct vertices, got {len(set(vertices))}"
+        )
+    return vertices
+
+
+def fence_items(polygons: Sequence[Sequence[LatLon]]) -> list[MissionItem]:
+    """Inclusion polygons as MAVLink fence items (mission_type FENCE), numbered across all.
+
+    One MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION per vertex, param1 = its polygon's vertex
+    count (how the vehicle knows where one polygon ends), frame GLOBAL.
+    """
+    items: list[MissionItem] = []
+    for polygon in polygons:
+        vertices = fence_vertices(polygon)
+        n = float(len(vertices))
+        items += [
+            MissionItem(
+                len(items) + k,
+                MAV_FRAME_GLOBAL,
+                MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                0,
+                n,
+                0.0,
+                0.0,
+                0.0,
+                to_e7(p.lat),
+                to_e7(p.lon),
+                0.0,
+                mission_type=MAV_MISSION_TYPE_FENCE,
+            )
+            for k, p in enumerate(vertices)
+        ]
     return items

@@ -15,8 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from saferoute.errors import InputError
-from saferoute.export.items import MissionItem, mission_items
+from saferoute.export.items import MissionItem, fence_vertices, mission_items
 from saferoute.fileio import atomic_write
 from saferoute.geo import LatLon
 from saferoute.mission import Mission
@@ -48,14 +47,8 @@ def _item(item: MissionItem, jump_id: int) -> dict[str, Any]:
 
 
 def _fence_polygon(fence: Sequence[LatLon]) -> dict[str, Any]:
-    vertices = list(fence)
-    # QGC stores a polygon without repeating the first vertex; accept a closed ring too.
-    if len(vertices) > 1 and vertices[0] == vertices[-1]:
-        vertices.pop()
-    if len(set(vertices)) < 3:
-        raise InputError(
-            f"a geofence polygon needs at least 3 distinct vertices, got {len(set(vertices))}"
-        )
+    # QGC stores a polygon without repeating the first vertex; a closed ring is accepted too.
+    vertices = fence_vertices(fence)
     return {
         "inclusion": True,
         "polygon": [[round(p.lat, 7), round(p.lon, 7)] for p in vertices],

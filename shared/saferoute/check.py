@@ -1,0 +1,219 @@
+"""Check a mission against the risk map, leg by leg.
+
+A leg is the straight flight between two consecutive positioned navigation items (take-off and
+landing are vertical and have no leg). Each leg is integrated over the weight map exactly as the
+planner's routes are (:func:`saferoute.receipt.measure`, every pixel the leg crosses, not only
+its ends), then ranked by cost. The report adds the altitude and speed limits and what the
+least-risk route between the same home and goal would cost.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from saferoute.errors import InputError, NoRouteError
+from saferoute.export.items import (
+    MAV_CMD_DO_CHANGE_SPEED,
+    MAV_CMD_NAV_LAND,
+    MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_FRAME_GLOBAL,
+    NAV_COMMANDS,
+    MissionItem,
+)
+from saferoute.geo import LatLon
+from saferoute.mapfile import ClassMap
+from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, MAX_ALTITUDE_M, MAX_SPEED_MPS
+from saferoute.missionfile import MissionFile
+from saferoute.planner import Landmarks
+from saferoute.receipt import measure
+from saferoute.route import plan_route
+
+MAV_FRAME_GLOBAL_INT = 5
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
+MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
+_ABOVE_GROUND = {3, 6, 10, 11}
+"""Frames whose altitude is above home or terrain: comparable with the 120 m limit."""
+
+
+@dataclass(frozen=True)
+class Leg:
+    index: int
+    """0 for the first leg after take-off."""
+    from_item: int
+    to_item: int
+    """``seq`` of the items the leg joins."""
+    start: tuple[float, float]
+    end: tuple[float, float]
+    """(lat, lon) [deg]."""
+    altitude_m: float
+    """Altitude of the item the leg flies to, in that item's frame."""
+    speed_mps: float | None
+    """The DO_CHANGE_SPEED in force; None when the mission sets none."""
+    length_m: float
+    cost: float
+    """Line integral of the weight map over the leg [m x weight]."""
+    cost_per_m: float
+    share: dict[str, float]
+    """Fraction of the leg's length over each class."""
+
+
+@dataclass(frozen=True)
+class Check:
+    legs: list[Leg]
+    riskiest: list[int]
+    """Leg indexes, highest cost first (at most 10)."""
+    length_m: float
+    cost: float
+    share: dict[str, float]
+    """Length-weighted over all legs."""
+    violations: list[str]
+    notes: list[str]
+    optimum: dict[str, Any] | None
+    """The least-risk route home -> goal: its length, cost and the saving in % of the cost."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _position(item: MissionItem) -> LatLon:
+    return LatLon(item.x / 1e7, item.y / 1e7)
+
+
+def _limits(items: tuple[MissionItem, ...]) -> tuple[list[str], list[str]]:
+    violations: list[str] = []
+    notes: list[str] = []
+    for item in items[1:]:
+        if item.command in NAV_COMMANDS and item.command != MAV_CMD_NAV_LAND:
+            if item.frame in _ABOVE_GROUND:
+                if item.z > MAX_ALTITUDE_M:
+                    violations.append(
+                        f"item {item.seq}: altitude {item.z:g} m is above the "
+                        f"{MAX_ALTITUDE_M:g} m limit"
+                    )
+                elif item.z <= 0 and item.command != MAV_CMD_NAV_TAKEOFF:
+                    violations.append(f"item {item.seq}: altitude {item.z:g} m is not above home")
+            elif item.frame in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):
+                notes.append(
+                    f"item {item.seq}: altitude {item.z:g} m is above sea level (frame "
+                    f"{item.frame}); the {MAX_ALTITUDE_M:g} m limit above ground is not checked"
+                )
+            else:
+                notes.append(f"item {item.seq}: frame {item.frame} is not a global frame")
+        if item.command == MAV_CMD_DO_CHANGE_SPEED and item.param2 > MAX_SPEED_MPS:
+            violations.append(
+                f"item {item.seq}: speed {item.param2:g} m/s is above the "
+                f"{MAX_SPEED_MPS:g} m/s limit"
+            )
+    return violations, notes
+
+
+def check_mission(
+    cmap: ClassMap,
+    mission: MissionFile,
+    *,
+    landmarks: Landmarks | None = None,
+    with_optimum: bool = True,
+) -> Check:
+    """Evaluate every leg of ``mission`` on ``cmap``; see the module docstring.
+
+    Raises
+    ------
+    InputError
+        A position of the mission lies off the map (the message names the item).
+    """
+    grid = cmap.grid
+    weights = cmap.weight_array()
+    violations, notes = _limits(mission.items)
+    notes = [*mission.notes, *notes]
+    legs: list[Leg] = []
+    speed: float | None = None
+    prev = mission.items[0]
+    for item in mission.items:
+        if item.command == MAV_CMD_DO_CHANGE_SPEED and item.param2 > 0:
+            speed = item.param2
+        if item.command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            # flies back to home at its current altitude: a leg to home's position
+            item = replace(item, x=mission.items[0].x, y=mission.items[0].y, z=prev.z)
+        elif item.command not in NAV_COMMANDS or item.seq == 0:
+            continue
+        a, b = _position(prev), _position(item)
+        grid.pixel_of(a, f"item {prev.seq}")
+        grid.pixel_of(b, f"item {item.seq}")
+        if (item.x, item.y) != (prev.x, prev.y):
+            (c0, r0), (c1, r1) = grid.to_pixel(a.lat, a.lon), grid.to_pixel(b.lat, b.lon)
+            stats = measure(np.array([[r0, c0], [r1, c1]]), cmap.classes, weights, grid.gsd_m)
+            legs.append(
+                Leg(
+                    index=len(legs),
+                    from_item=prev.seq,
+                    to_item=item.seq,
+                    start=(a.lat, a.lon),
+                    end=(b.lat, b.lon),
+                    altitude_m=item.z,
+                    speed_mps=speed,
+                    length_m=round(stats.length_m, 3),
+                    cost=round(stats.cost, 3),
+                    cost_per_m=round(stats.cost / stats.length_m, 3) if stats.length_m else 0.0,
+                    share=stats.share,
+                )
+            )
+        prev = item
+    if not legs:
+        raise InputError("the mission has no leg: every navigation item is at the same place")
+    length = sum(leg.length_m for leg in legs)
+    cost = sum(leg.cost for leg in legs)
+    share = {
+        k: round(sum(leg.share.get(k, 0.0) * leg.length_m for leg in legs) / length, 4)
+        if length
+        else 0.0
+        for k in legs[0].share
+    }
+    riskiest = [leg.index for leg in sorted(legs, key=lambda leg: -leg.cost)[:10]]
+    optimum = None
+    if with_optimum:
+        optimum = _optimum(cmap, mission, legs, cost, landmarks, speed)
+    return Check(
+        legs, riskiest, round(length, 3), round(cost, 3), share, violations, notes, optimum
+    )
+
+
+def _optimum(
+    cmap: ClassMap,
+    mission: MissionFile,
+    legs: list[Leg],
+    cost: float,
+    landmarks: Landmarks | None,
+    speed: float | None,
+) -> dict[str, Any] | None:
+    home = LatLon(*legs[0].start)
+    goal = LatLon(*legs[-1].end)
+    if home == goal:
+        return {"note": "the mission ends where it starts: no least-risk route to compare"}
+    altitude = min(max(legs[-1].altitude_m, 1.0), MAX_ALTITUDE_M)
+    if not math.isfinite(altitude):
+        altitude = DEFAULT_ALTITUDE_M
+    try:
+        route = plan_route(
+            cmap,
+            home,
+            goal,
+            altitude,
+            min(speed or DEFAULT_SPEED_MPS, MAX_SPEED_MPS),
+            landmarks=landmarks,
+        )
+    except NoRouteError as exc:
+        return {"note": str(exc)}
+    best = route.receipt.route
+    return {
+        "length_m": round(best.length_m, 3),
+        "cost": round(best.cost, 3),
+        "share": best.share,
+        "waypoints": [[p.lat, p.lon] for p in route.mission.waypoints],
+        "saving_pct": round(100.0 * (cost - best.cost) / cost, 2) if cost > 0 else 0.0,
+    }
