@@ -14,6 +14,8 @@ x-saferoute-env: &saferoute-env
   SAFEROUTE_EXTRACTS_DIR: ${SAFEROUTE_EXTRACTS_DIR:-}
   SAFEROUTE_OVERPASS_URL: ${SAFEROUTE_OVERPASS_URL:-}
   SAFEROUTE_TRACKS_DIR: /data/tracks
+  # vehicles missions may be uploaded to, JSON: {"hexa-1": "udpout:10.0.0.7:14550"}
+  SAFEROUTE_VEHICLES: ${SAFEROUTE_VEHICLES:-}
   SAFEROUTE_MAX_MAP_PIXELS: ${SAFEROUTE_MAX_MAP_PIXELS:-16000000}
 
 x-saferoute-service: &saferoute-service
@@ -121,6 +123,24 @@ services:
     stop_grace_period: 5m
     healthcheck:
       test: ["CMD", "python", "-m", "services.core.healthcheck", "replays"]
+      interval: 30s
+      timeout: 10s
+      start_period: 60s
+      retries: 3
+
+  # one uploads worker: transfers to one vehicle never interleave (a lock per vehicle too)
+  uploads-worker:
+    <<: *saferoute-service
+    build:
+      context: .
+      dockerfile: services/worker/Dockerfile
+    image: saferoute-worker
+    environment:
+      <<: *saferoute-env
+      SAFEROUTE_QUEUE: uploads
+    stop_grace_period: 5m
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.core.healthcheck", "uploads"]
       interval: 30s
       timeout: 10s
       start_period: 60s

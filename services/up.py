@@ -43,6 +43,7 @@ def children(host: str, port: int, plans_workers: int = 1) -> list[Child]:
         Child("api", [py, "-m", "services.api", "--host", host, "--port", str(port)], False),
         Child("mapper", [py, "-m", "services.mapper"], True),
         Child("replays", [py, "-m", "services.worker", "replays"], True),
+        Child("uploads", [py, "-m", "services.worker", "uploads"], True),
     ]
     out += [
         Child(f"plans-{i + 1}", [py, "-m", "services.worker", "plans"], True)

@@ -13,7 +13,7 @@ from starlette.middleware.body_limit import RequestBodyLimitMiddleware
 from saferoute import __version__
 from services.api import errors
 from services.api.deps import require_api_key
-from services.api.routes import batches, health, maps, missions, replays
+from services.api.routes import batches, checks, health, maps, missions, replays, uploads
 from services.core.connection import connect
 from services.core.metrics import RedisCollector
 from services.core.settings import Settings, get_settings
@@ -51,7 +51,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST"]
         )
     v1 = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)])
-    for module in (maps, missions, batches, replays):
+    for module in (maps, missions, batches, replays, uploads, checks):
         v1.include_router(module.router)
     app.include_router(v1)
     app.include_router(health.router)

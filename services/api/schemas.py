@@ -251,3 +251,62 @@ class Ready(BaseModel):
     redis: bool
     workers: dict[str, int]
     detail: str | None = None
+
+
+class UploadRequest(Strict):
+    vehicle: Annotated[
+        str,
+        Field(
+            pattern=r"^[a-z0-9][a-z0-9_-]{0,31}$",
+            description="a vehicle named in the server's settings (GET /v1/vehicles)",
+        ),
+    ]
+    fence: Annotated[bool, Field(strict=True)] = True
+    """Also upload the geofence corridor (inclusion polygon, mission_type FENCE)."""
+    fence_buffer_m: Annotated[float, Field(strict=True, ge=5.0, le=1000.0)] = 20.0
+    """Half-width of the corridor around the route [m]."""
+
+
+class UploadAccepted(BaseModel):
+    upload_id: str
+    mission_id: str
+    vehicle: str
+    status: Status
+    created: bool
+    links: dict[str, str]
+
+
+class JobView(BaseModel):
+    """A request that is one job: its status, and its result once finished."""
+
+    status: Status
+    stage: str | None
+    progress: float
+    error: str | None
+    request: dict[str, Any]
+    result: dict[str, Any] | None
+    created_at: float | None
+    finished_at: float | None
+
+
+class UploadView(JobView):
+    upload_id: str
+    """``result``: the vehicle (ids, autopilot), items uploaded and verified by read-back."""
+
+
+class VehicleList(BaseModel):
+    vehicles: list[str]
+
+
+class CheckAccepted(BaseModel):
+    check_id: str
+    map_id: str
+    status: Status
+    created: bool
+    links: dict[str, str]
+
+
+class CheckView(JobView):
+    check_id: str
+    """``result``: legs (cost, length, share per class), riskiest legs, totals, limit
+    violations, and the least-risk route between the same home and goal with the saving."""

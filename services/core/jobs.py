@@ -26,11 +26,16 @@ PLAN_MISSION = "services.worker.tasks.plan_mission"
 ON_MISSION_FAILURE = "services.worker.tasks.on_mission_failure"
 RUN_REPLAY = "services.worker.tasks.run_replay"
 ON_REPLAY_FAILURE = "services.worker.tasks.on_replay_failure"
+RUN_CHECK = "services.worker.tasks.run_check"
+ON_CHECK_FAILURE = "services.worker.tasks.on_check_failure"
+UPLOAD_MISSION = "services.worker.tasks.upload_mission"
+ON_UPLOAD_FAILURE = "services.worker.tasks.on_upload_failure"
 
 TASKS_BY_QUEUE: dict[str, frozenset[str]] = {
     keys.QUEUE_MAPS: frozenset({BUILD_MAP, ON_MAP_FAILURE}),
-    keys.QUEUE_PLANS: frozenset({PLAN_MISSION, ON_MISSION_FAILURE}),
+    keys.QUEUE_PLANS: frozenset({PLAN_MISSION, ON_MISSION_FAILURE, RUN_CHECK, ON_CHECK_FAILURE}),
     keys.QUEUE_REPLAYS: frozenset({RUN_REPLAY, ON_REPLAY_FAILURE}),
+    keys.QUEUE_UPLOADS: frozenset({UPLOAD_MISSION, ON_UPLOAD_FAILURE}),
 }
 ALLOWED: frozenset[str] = frozenset().union(*TASKS_BY_QUEUE.values())
 
@@ -128,6 +133,8 @@ _FAILURE_CALLBACKS = {
     BUILD_MAP: ON_MAP_FAILURE,
     PLAN_MISSION: ON_MISSION_FAILURE,
     RUN_REPLAY: ON_REPLAY_FAILURE,
+    RUN_CHECK: ON_CHECK_FAILURE,
+    UPLOAD_MISSION: ON_UPLOAD_FAILURE,
 }
 
 

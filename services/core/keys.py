@@ -15,7 +15,8 @@ PREFIX = "sr"
 QUEUE_MAPS = "maps"
 QUEUE_PLANS = "plans"
 QUEUE_REPLAYS = "replays"
-QUEUES = (QUEUE_MAPS, QUEUE_PLANS, QUEUE_REPLAYS)
+QUEUE_UPLOADS = "uploads"
+QUEUES = (QUEUE_MAPS, QUEUE_PLANS, QUEUE_REPLAYS, QUEUE_UPLOADS)
 
 
 def canonical_json(value: Any) -> str:
@@ -111,6 +112,29 @@ def replay_metrics(replay_id: str) -> str:
 def tracks_blob(sha256: str) -> str:
     """String: an uploaded tracks CSV, content addressed."""
     return f"{PREFIX}:tracks:{sha256}"
+
+
+# ---------------------------------------------------------------------------- uploads, checks
+
+
+def upload_record(upload_id: str) -> str:
+    """Hash: request, mission_id, vehicle, status, stage, error, report (JSON), times."""
+    return f"{PREFIX}:upload:{upload_id}"
+
+
+def vehicle_lock(name: str) -> str:
+    """Lock held while a mission transfer talks to vehicle ``name``: one at a time."""
+    return f"{PREFIX}:vehicle:{name}:lock"
+
+
+def check_record(check_id: str) -> str:
+    """Hash: request, map_id, status, stage, error, report (JSON), times."""
+    return f"{PREFIX}:check:{check_id}"
+
+
+def mission_file_blob(sha256: str) -> str:
+    """String: an uploaded mission file, content addressed."""
+    return f"{PREFIX}:missionfile:{sha256}"
 
 
 # ---------------------------------------------------------------------------- metrics

@@ -6,15 +6,19 @@ process refuses to start on a placeholder secret rather than run with one.
 
 from __future__ import annotations
 
+import json
+import re
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
 from pydantic import AliasChoices, Field, SecretStr, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 Source = Literal["osm-extracts", "overpass"]
+VEHICLE_NAME = re.compile(r"[a-z0-9][a-z0-9_-]{0,31}")
+VEHICLE_SCHEMES = ("udpout", "udpin", "tcp")
 
 PLACEHOLDER_SECRETS = frozenset(
     {"changeme", "change-me", "changethis", "password", "secret", "xxx"}
@@ -50,6 +54,11 @@ class Settings(BaseSettings):
     overpass_max_bytes: int = Field(default=512 * 1024 * 1024, ge=1024)
     tracks_dir: Path | None = None
     """Server-side folder of track datasets ``NAME.csv`` for replays."""
+    vehicles: Annotated[dict[str, str], NoDecode] = {}
+    """Vehicles missions may be uploaded to: name -> pymavlink connection string, as JSON
+    (``SAFEROUTE_VEHICLES='{"hexa-1": "udpout:10.0.0.7:14550"}'``). Clients name a vehicle;
+    they never give an address."""
+    upload_timeout_s: int = Field(default=300, ge=10)
 
     default_source: Source = "osm-extracts"
     default_gsd_m: float = Field(default=1.0, ge=0.05, le=100.0)
@@ -85,6 +94,37 @@ class Settings(BaseSettings):
     def _empty_is_unset(cls, value: object) -> object:
         # docker-compose passes `VAR: ${VAR:-}` as an empty string: that means "not set"
         return None if value == "" else value
+
+    @field_validator("vehicles", mode="before")
+    @classmethod
+    def _vehicles_json(cls, value: object) -> object:
+        # docker-compose passes an unset variable as "": no vehicles
+        if isinstance(value, str):
+            try:
+                return json.loads(value) if value.strip() else {}
+            except json.JSONDecodeError as exc:
+                raise ValueError(
+                    'SAFEROUTE_VEHICLES must be a JSON object {"name": "udpout:HOST:PORT"}, '
+                    f"got {value!r} ({exc.msg})"
+                ) from None
+        return value
+
+    @field_validator("vehicles")
+    @classmethod
+    def _vehicle_names(cls, value: dict[str, str]) -> dict[str, str]:
+        for name, url in value.items():
+            if not VEHICLE_NAME.fullmatch(name):
+                raise ValueError(
+                    f"vehicle name {name!r}: use 1-32 of a-z, 0-9, '-' and '_', starting with a "
+                    "letter or digit"
+                )
+            scheme = url.split(":", 1)[0]
+            if scheme not in VEHICLE_SCHEMES and not url.startswith("/dev/"):
+                raise ValueError(
+                    f"vehicle {name!r}: connection {url!r} is not one of "
+                    f"{', '.join(s + ':HOST:PORT' for s in VEHICLE_SCHEMES)} or a /dev/ serial port"
+                )
+        return value
 
     @field_validator("overpass_url")
     @classmethod

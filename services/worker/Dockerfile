@@ -16,7 +16,7 @@ RUN pip install '.[service]' \
     && useradd --system --uid 10001 --home-dir /nonexistent saferoute
 
 USER saferoute
-# SAFEROUTE_QUEUE picks the queue: plans (default) or replays; one queue per container
+# SAFEROUTE_QUEUE picks the queue: plans (default), replays or uploads; one queue per container
 ENV SAFEROUTE_QUEUE=plans
 HEALTHCHECK --interval=30s --timeout=10s --start-period=60s --retries=3 \
     CMD ["sh", "-c", "python -m services.core.healthcheck \"$SAFEROUTE_QUEUE\""]

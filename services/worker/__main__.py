@@ -1,4 +1,4 @@
-"""``python -m services.worker plans|replays``: one RQ worker on one queue."""
+"""``python -m services.worker plans|replays|uploads``: one RQ worker on one queue."""
 
 from __future__ import annotations
 
@@ -36,13 +36,13 @@ def warm_up() -> None:
 
 
 def preload(job: Job) -> None:
-    if job.func_name in (jobs.PLAN_MISSION, jobs.RUN_REPLAY) and len(job.args) >= 2:
+    if job.func_name in (jobs.PLAN_MISSION, jobs.RUN_REPLAY, jobs.RUN_CHECK) and len(job.args) >= 2:
         CACHE.get(job.connection, str(job.args[1]))
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.worker")
-    p.add_argument("queue", choices=[keys.QUEUE_PLANS, keys.QUEUE_REPLAYS])
+    p.add_argument("queue", choices=[keys.QUEUE_PLANS, keys.QUEUE_REPLAYS, keys.QUEUE_UPLOADS])
     p.add_argument("--burst", action="store_true", help="quit when the queue is empty")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")

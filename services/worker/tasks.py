@@ -1,4 +1,5 @@
-"""The task functions of the ``plans`` and ``replays`` queues (allowlisted in core.jobs).
+"""The task functions of the ``plans``, ``replays`` and ``uploads`` queues (allowlisted in
+core.jobs).
 
 Every task takes ids only, reads its request from our record, and writes its result with
 the record's new status in one MULTI, so a re-delivered job (retry after a crash) finds
@@ -11,6 +12,7 @@ import json
 import logging
 import tempfile
 import time
+from dataclasses import asdict
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -20,12 +22,18 @@ from redis import Redis
 from rq import get_current_job
 from rq.job import Job
 
+from saferoute import missionfile
+from saferoute.check import check_mission
 from saferoute.errors import SafeRouteError
 from saferoute.export import geojson, kml, preview, qgc_plan, waypoints_file
+from saferoute.export.items import fence_items, mission_items
+from saferoute.fence import DEFAULT_BUFFER_M, corridor
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
+from saferoute.mission import Mission
 from saferoute.route import Route, plan_route
-from services.core import jobs, keys, maps, metrics
+from saferoute.transfer import TransferError, send_mission
+from services.core import jobs, keys, maps, metrics, records
 from services.core.missions import mark_failed
 from services.core.settings import get_settings
 from services.core.sources import MapSpec
@@ -175,7 +183,7 @@ def render_files(route: Route, cmap: ClassMap) -> dict[str, bytes]:
         ".geojson": geojson.to_string(m).encode(),
         ".kml": kml.to_bytes(m),
         ".waypoints": waypoints_file.to_string(m).encode(),
-        ".plan": qgc_plan.to_string(m).encode(),
+        ".plan": qgc_plan.to_string(m, corridor(m.waypoints, DEFAULT_BUFFER_M)).encode(),
         ".png": preview.to_bytes(m, cmap, route.pixel_path),
     }
 
@@ -313,3 +321,98 @@ def on_replay_failure(
 ) -> None:
     if failed := jobs.final_failure(job, exc_type, exc):
         _replay_failed(connection, *failed)
+
+
+# ---------------------------------------------------------------------------- checks
+
+
+def run_check(check_id: str, map_id: str) -> None:
+    """Check an uploaded mission file leg by leg on a cached map (``saferoute.check``)."""
+    job, conn = _current()
+    settings = get_settings()
+    record = keys.check_record(check_id)
+    req = records.start(conn, record)
+    if req is None:
+        return
+    report = Reporter(job)
+    report(0.05, "load map", force=True)
+    loaded = CACHE.get(conn, map_id)
+    data = conn.get(keys.mission_file_blob(req["sha256"]))
+    if loaded is None or data is None:
+        records.fail(conn, record, "the map or the uploaded file expired; check again")
+        return
+    try:
+        report(0.2, "read file", force=True)
+        mission = missionfile.parse(data, req["format"], req["name"])  # type: ignore[arg-type]
+        report(0.3, "legs and optimum", force=True)
+        result = check_mission(loaded.cmap, mission, landmarks=loaded.landmarks).to_dict()
+    except SafeRouteError as exc:
+        records.fail(conn, record, str(exc))  # the file's answer: a retry would say the same
+        return
+    records.finish(conn, record, result, settings.record_ttl_s)
+
+
+def on_check_failure(
+    job: Job,
+    connection: Redis,
+    exc_type: type[BaseException] | None,
+    exc: BaseException | None,
+    tb: TracebackType | None,
+) -> None:
+    if failed := jobs.final_failure(job, exc_type, exc):
+        records.fail(connection, keys.check_record(failed[0]), failed[1])
+
+
+# ---------------------------------------------------------------------------- uploads
+
+
+def upload_mission(upload_id: str) -> None:
+    """Upload a finished mission (and its geofence corridor) to a configured vehicle, read it
+    back and compare (``saferoute.transfer.send_mission``)."""
+    job, conn = _current()
+    settings = get_settings()
+    record = keys.upload_record(upload_id)
+    req = records.start(conn, record)
+    if req is None:
+        return
+    url = settings.vehicles.get(req["vehicle"])
+    doc: bytes | None = conn.get(keys.mission_route(req["mission_id"]))  # type: ignore[assignment]
+    if url is None:
+        records.fail(conn, record, f"vehicle {req['vehicle']!r} is no longer configured")
+        return
+    if doc is None:
+        records.fail(conn, record, f"the route of {req['mission_id']} expired; plan it again")
+        return
+    m = json.loads(doc)["mission"]
+    waypoints = tuple(LatLon(p["lat"], p["lon"]) for p in m["waypoints"])
+    items = mission_items(Mission(waypoints, m["altitude_m"], m["speed_mps"]))
+    fence = fence_items([corridor(waypoints, req["fence_buffer_m"])]) if req["fence"] else []
+    report = Reporter(job)
+    report(0.02, f"waiting for vehicle {req['vehicle']}", force=True)
+    lock = conn.lock(keys.vehicle_lock(req["vehicle"]), timeout=settings.upload_timeout_s)
+    if not lock.acquire(blocking_timeout=settings.upload_timeout_s / 2):
+        records.fail(conn, record, f"vehicle {req['vehicle']!r} stayed busy with another upload")
+        return
+    try:
+        report(0.05, "connect", force=True)
+        result = send_mission(
+            url, items, fence, progress=lambda f, stage: report(0.05 + 0.9 * f, stage)
+        )
+    except TransferError as exc:
+        # the vehicle's answer (rejected, silent, different read-back): final, not retried
+        records.fail(conn, record, str(exc))
+        return
+    finally:
+        lock.release()
+    records.finish(conn, record, asdict(result), settings.record_ttl_s)
+
+
+def on_upload_failure(
+    job: Job,
+    connection: Redis,
+    exc_type: type[BaseException] | None,
+    exc: BaseException | None,
+    tb: TracebackType | None,
+) -> None:
+    if failed := jobs.final_failure(job, exc_type, exc):
+        records.fail(connection, keys.upload_record(failed[0]), failed[1])

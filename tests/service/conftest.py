@@ -8,6 +8,7 @@ asks for maps with weights of its own (``weights_for``), so its map ids are its 
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -25,6 +26,7 @@ from redis import Redis
 
 from service_helpers import REPO, OverpassStub, Service
 from services.core.redis_server import RedisServer, free_port
+from vehicles import MavsdkVehicle, StrictAutopilot, free_udp_port
 
 
 @pytest.fixture(scope="session")
@@ -61,7 +63,7 @@ def overpass_stub(tiny_osm: Any) -> Iterator[OverpassStub]:
     server.server_close()
 
 
-EXPECTED_WORKERS = {"maps": 1, "plans": 2, "replays": 1}
+EXPECTED_WORKERS = {"maps": 1, "plans": 2, "replays": 1, "uploads": 1}
 
 
 def _wait_ready(url: str, procs: dict[str, subprocess.Popen[bytes]], logs: Path) -> None:
@@ -83,9 +85,18 @@ def _wait_ready(url: str, procs: dict[str, subprocess.Popen[bytes]], logs: Path)
 
 
 @pytest.fixture(scope="session")
+def vehicle_peers() -> Iterator[dict[str, Any]]:
+    """The vehicles the service may upload to: MAVSDK as an autopilot ("sim"), a strict
+    autopilot with room for 5 items ("tiny"), and an address where nothing answers ("ghost")."""
+    with MavsdkVehicle() as sim, StrictAutopilot(capacity=5) as tiny:
+        yield {"sim": sim, "tiny": tiny, "ghost": f"udpout:127.0.0.1:{free_udp_port()}"}
+
+
+@pytest.fixture(scope="session")
 def service(
     redis_server: RedisServer,
     overpass_stub: OverpassStub,
+    vehicle_peers: dict[str, Any],
     tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[Service]:
     logs = tmp_path_factory.mktemp("service-logs")
@@ -96,6 +107,9 @@ def service(
         "REDIS_URL": redis_server.url,
         "SAFEROUTE_OVERPASS_URL": overpass_stub.url,
         "SAFEROUTE_TRACKS_DIR": str(tracks_dir),
+        "SAFEROUTE_VEHICLES": json.dumps(
+            {k: v if isinstance(v, str) else v.url for k, v in vehicle_peers.items()}
+        ),
         "PYTHONUNBUFFERED": "1",
     }
     py = sys.executable
@@ -105,6 +119,7 @@ def service(
         "plans-1": [py, "-m", "services.worker", "plans"],
         "plans-2": [py, "-m", "services.worker", "plans"],
         "replays": [py, "-m", "services.worker", "replays"],
+        "uploads": [py, "-m", "services.worker", "uploads"],
     }
     procs: dict[str, subprocess.Popen[bytes]] = {}
     try:
@@ -117,7 +132,9 @@ def service(
         _wait_ready(url, procs, logs)
         conn = Redis.from_url(redis_server.url)
         with httpx.Client(base_url=url, timeout=30) as client:
-            yield Service(url, redis_server.url, conn, client, logs, overpass_stub, tracks_dir)
+            yield Service(
+                url, redis_server.url, conn, client, logs, overpass_stub, tracks_dir, vehicle_peers
+            )
         conn.close()
     finally:
         for p in procs.values():

@@ -42,6 +42,8 @@ class Service:
     logs: Path
     overpass: OverpassStub
     tracks_dir: Path
+    vehicles: dict[str, Any]
+    """name -> vehicle-side peer (tests/vehicles.py) or a bare address, as in the settings."""
 
     def wait(self, path: str, timeout_s: float = 60.0, poll_s: float = 0.05) -> dict[str, Any]:
         """GET ``path`` until its status is terminal."""

@@ -15,7 +15,7 @@ def test_health_ready_and_metrics(service: Service) -> None:
     assert service.http.get("/healthz").json() == {"status": "ok"}
     ready = service.http.get("/readyz")
     assert ready.status_code == 200, ready.text
-    assert ready.json()["workers"] == {"maps": 1, "plans": 2, "replays": 1}
+    assert ready.json()["workers"] == {"maps": 1, "plans": 2, "replays": 1, "uploads": 1}
     text = service.http.get("/metrics").text
     for queue in ("maps", "plans", "replays"):
         assert metric(text, f'saferoute_queue_depth{{queue="{queue}"}}') >= 0
@@ -37,6 +37,11 @@ def test_openapi_has_v1_routes_and_examples(service: Service) -> None:
         "/v1/missions/{mission_id}/route.{fmt}",
         "/v1/missions/{mission_id}/replays",
         "/v1/replays/{replay_id}",
+        "/v1/missions/{mission_id}/upload",
+        "/v1/uploads/{upload_id}",
+        "/v1/vehicles",
+        "/v1/checks",
+        "/v1/checks/{check_id}",
         "/v1/batches",
         "/v1/batches/{batch_id}",
     ):

@@ -1,0 +1,36 @@
+"""Checks of a mission file against a cached map (``saferoute.check``), as a job.
+
+The check id is the content address of (map, file's sha256, format): the same file checked on
+the same map is checked once. The file is stored under its sha256 for the job to read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+from redis import Redis
+
+from services.core import jobs, keys, records
+from services.core.records import RecordView
+from services.core.settings import Settings
+
+
+def submit(
+    conn: Redis, settings: Settings, map_id: str, data: bytes, fmt: str, name: str
+) -> tuple[str, bool]:
+    """File a check of mission file ``data`` (format ``fmt``, e.g. ``.plan``) on ``map_id``."""
+    sha = hashlib.sha256(data).hexdigest()
+    conn.set(keys.mission_file_blob(sha), data, ex=settings.record_ttl_s)
+    request = {"map_id": map_id, "sha256": sha, "format": fmt, "name": name}
+    check_id = keys.content_id("chk", request)
+    created = records.file(conn, keys.check_record(check_id), request, settings.record_ttl_s)
+    if created or records.orphaned(conn, keys.check_record(check_id), check_id):
+        opts = jobs.job_options(settings, jobs.RUN_CHECK, settings.plan_timeout_s)
+        jobs.enqueue_unique(
+            jobs.queue(conn, keys.QUEUE_PLANS), jobs.RUN_CHECK, [check_id, map_id], check_id, opts
+        )
+    return check_id, created
+
+
+def view(conn: Redis, check_id: str) -> RecordView | None:
+    return records.view(conn, keys.check_record(check_id), check_id)

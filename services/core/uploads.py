@@ -1,0 +1,48 @@
+"""Uploads of a planned mission to a vehicle named in the server's settings.
+
+The upload id is the content address of (mission, vehicle, fence, buffer): sending the same
+request while it is queued or running starts nothing new; once it has ended, sending it again
+uploads again (the vehicle may have been reset since). One transfer at a time talks to a
+vehicle (a Redis lock in the task), and the ``uploads`` queue runs on its own worker.
+"""
+
+from __future__ import annotations
+
+from redis import Redis
+
+from services.core import jobs, keys, records
+from services.core.records import RecordView
+from services.core.settings import Settings
+
+
+def submit(
+    conn: Redis,
+    settings: Settings,
+    mission_id: str,
+    vehicle: str,
+    fence: bool,
+    fence_buffer_m: float,
+) -> tuple[str, bool]:
+    """File an upload; returns ``(upload_id, created)``. ``vehicle`` must be configured."""
+    request = {
+        "mission_id": mission_id,
+        "vehicle": vehicle,
+        "fence": fence,
+        "fence_buffer_m": fence_buffer_m,
+    }
+    upload_id = keys.content_id("upl", request)
+    record = keys.upload_record(upload_id)
+    created = records.file(conn, record, request, settings.record_ttl_s, again_when_done=True)
+    if created or records.orphaned(conn, record, upload_id):
+        old = jobs.fetch(conn, upload_id)
+        if old is not None:  # the failed job of an earlier attempt: keep its id free
+            old.delete()
+        opts = jobs.job_options(settings, jobs.UPLOAD_MISSION, settings.upload_timeout_s)
+        jobs.enqueue_unique(
+            jobs.queue(conn, keys.QUEUE_UPLOADS), jobs.UPLOAD_MISSION, [upload_id], upload_id, opts
+        )
+    return upload_id, created
+
+
+def view(conn: Redis, upload_id: str) -> RecordView | None:
+    return records.view(conn, keys.upload_record(upload_id), upload_id)
