@@ -3,6 +3,8 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
+SOCAT := /usr/bin/socat
+
 .PHONY: setup demo test lint bench bench-load up
 
 $(VENV)/.installed: pyproject.toml
@@ -11,7 +13,13 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[test,bench,service]'
 	touch $@
 
-setup: $(VENV)/.installed
+setup: $(VENV)/.installed $(SOCAT)
+
+# Debian's socat joins two pseudo-terminals for the serial-link upload test
+# (tests/test_upload.py). Skipped when present.
+$(SOCAT):
+	apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends socat
 
 # the demo's files and receipt, then the service on the sample area until Ctrl-C
 demo: setup

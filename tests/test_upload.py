@@ -13,7 +13,12 @@ from readers import MavsdkImporter
 from saferoute import missionfile
 from saferoute.cli import main
 from saferoute.export import geojson, kml, qgc_plan, waypoints_file
-from saferoute.export.items import MAV_MISSION_TYPE_FENCE, fence_items, mission_items
+from saferoute.export.items import (
+    MAV_MISSION_TYPE_FENCE,
+    MissionItem,
+    fence_items,
+    mission_items,
+)
 from saferoute.fence import corridor
 from saferoute.geo import LatLon, local_crs
 from saferoute.mission import Mission
@@ -66,8 +71,14 @@ def _ours(items: list) -> list[tuple[int, int, int, int, int, float]]:  # type: 
     return [(i.seq, i.frame, i.command, i.x, i.y, i.z) for i in items]
 
 
-def test_upload_and_read_back_identical(mission: Mission, vehicle: MavsdkVehicle) -> None:
+@pytest.mark.parametrize("link", ["udpout", "udpin", "tcp", "serial"])
+def test_upload_and_read_back_identical(mission: Mission, link: str) -> None:
     items = mission_items(mission)
+    with MavsdkVehicle(link) as vehicle:
+        _upload_and_read_back(items, vehicle)
+
+
+def _upload_and_read_back(items: list[MissionItem], vehicle: MavsdkVehicle) -> None:
     report = send_mission(vehicle.url, items)
     assert report.verified and report.mission_items == len(items) == 43
     assert report.resends == 0

@@ -14,8 +14,11 @@ from __future__ import annotations
 import os
 import select
 import socket
+import subprocess
+import tempfile
 import threading
 import time
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -51,24 +54,67 @@ class _Context:
         raise NotImplementedError
 
 
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+# ground station's connection string -> MAVSDK's, for each way of linking the two
+_LINKS = {
+    "udpout": ("udpout:127.0.0.1:{port}", "udpin://127.0.0.1:{port}"),
+    "udpin": ("udpin:127.0.0.1:{port}", "udpout://127.0.0.1:{port}"),
+    "tcp": ("tcp:127.0.0.1:{port}", "tcpin://127.0.0.1:{port}"),
+}
+
+
 class MavsdkVehicle(_Context):
-    """MAVSDK as an autopilot listening on ``udpin://127.0.0.1:port``.
+    """MAVSDK as an autopilot on 127.0.0.1, linked to the ground station by ``link``:
+    ``udpout`` (the vehicle listens on UDP, the default), ``udpin`` (the vehicle sends to the
+    ground station's UDP port), ``tcp`` (the vehicle is a TCP server) or ``serial`` (a pair of
+    pseudo-terminals joined by socat, as a telemetry radio would: 57600 baud).
 
     ``url`` is the ground station's connection string for it. ``incoming`` collects the
     missions MAVSDK reports as received (``MissionRawServer.subscribe_incoming_mission``).
     """
 
-    def __init__(self) -> None:
-        self.port = free_udp_port()
-        self.url = f"udpout:127.0.0.1:{self.port}"
+    def __init__(self, link: str = "udpout") -> None:
+        self._socat: subprocess.Popen[bytes] | None = None
+        self._folder: tempfile.TemporaryDirectory[str] | None = None
+        if link == "serial":
+            self.url, vehicle = self._serial_pair()
+        else:
+            self.port = free_tcp_port() if link == "tcp" else free_udp_port()
+            gcs, vehicle = _LINKS[link]
+            self.url = gcs.format(port=self.port)
+            vehicle = vehicle.format(port=self.port)
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
-        self._mavsdk.add_any_connection(f"udpin://127.0.0.1:{self.port}")
+        self._mavsdk.add_any_connection(vehicle)
         self.server = MissionRawServer(self._mavsdk.server_component())
         self.incoming: list[Any] = []
         self.server.subscribe_incoming_mission(lambda *args: self.incoming.append(args))
 
+    def _serial_pair(self) -> tuple[str, str]:
+        self._folder = tempfile.TemporaryDirectory(prefix="saferoute-serial-")
+        gcs, vehicle = Path(self._folder.name, "gcs"), Path(self._folder.name, "vehicle")
+        self._socat = subprocess.Popen(
+            ["socat", f"pty,raw,echo=0,link={vehicle}", f"pty,raw,echo=0,link={gcs}"]
+        )
+        deadline = time.monotonic() + 5
+        while not (gcs.exists() and vehicle.exists()):
+            if time.monotonic() > deadline or self._socat.poll() is not None:
+                raise RuntimeError("socat did not create the pseudo-terminal pair")
+            time.sleep(0.02)
+        return str(gcs), f"serial://{os.path.realpath(vehicle)}:57600"
+
     def close(self) -> None:
         self._mavsdk.destroy()
+        if self._socat is not None:
+            self._socat.terminate()
+            self._socat.wait(5)
+        if self._folder is not None:
+            self._folder.cleanup()
 
 
 class Relay(_Context):
