@@ -32,10 +32,13 @@ from saferoute.export.items import (
     MissionItem,
 )
 
-# pymavlink chooses MAVLink 1 or 2 when it is first imported
-os.environ.setdefault("MAVLINK20", "1")
+# pymavlink chooses MAVLink 1 or 2 when it is first imported; MAVLink 1 has no mission_type
+# (fence items would land in the mission), so insist on 2 even if someone imported it first
+os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+    mavutil.set_dialect(mavutil.current_dialect)
 mavlink: Any = mavutil.mavlink
 
 Progress = Callable[[float, str], None]
@@ -152,7 +155,6 @@ class Vehicle:
             )
         except (OSError, ValueError) as exc:
             raise TransferError(f"cannot open {url!r}: {exc}") from None
-        self._conn.WIRE_PROTOCOL_VERSION = "2.0"
         self._next_heartbeat = 0.0
         self.system = 0
         self.component = 0
