@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import APIRouter, Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.staticfiles import StaticFiles
 from prometheus_client import CollectorRegistry
 from starlette.middleware.body_limit import RequestBodyLimitMiddleware
 
@@ -24,7 +26,13 @@ Submit a mission (start, goal) and get the least-risk route as GeoJSON, KML, Mis
 `.waypoints` or QGroundControl `.plan`. Maps are built from OpenStreetMap data and cached
 content-addressed; every submission is idempotent. Altitudes are metres above home
 (MAVLink frame 3). Statuses: `queued`, `running`, `finished`, `failed`.
+
+The dashboard (plan, watch, replay, download) is served at `/`.
 """
+
+DASHBOARD = Path(__file__).with_name("dashboard")
+"""The web page and its scripts (plain JS, no build step), served at ``/`` without the API
+key: it holds no data, and every ``/v1`` call it makes sends the key the user typed in."""
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -56,4 +64,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(v1)
     app.include_router(health.router)
     errors.install(app)
+    # mounted last: a fallback for every path that no route above answers
+    app.mount("/", StaticFiles(directory=DASHBOARD, html=True), name="dashboard")
     return app

@@ -177,6 +177,22 @@ class MapView(BaseModel):
     links: dict[str, str]
 
 
+class MapGeoref(BaseModel):
+    map_id: str
+    width: int
+    height: int
+    gsd_m: float
+    bbox: list[float] = Field(description="south, west, north, east [deg] around the grid")
+    base_rgb: list[int] = Field(description="the grey that weights.png is drawn over")
+    to_pixel: list[float] = Field(
+        description="a..f: col = a*lon + b*lat + c, row = d*lon + e*lat + f"
+    )
+    to_lonlat: list[float] = Field(
+        description="a..f: lon = a*col + b*row + c, lat = d*col + e*row + f"
+    )
+    max_error_m: float = Field(description="largest miss of the affine transforms [m]")
+
+
 class MissionAccepted(BaseModel):
     mission_id: str
     map_id: str

@@ -108,6 +108,11 @@ def replay_metrics(replay_id: str) -> str:
     return f"{PREFIX}:replay:{replay_id}:metrics"
 
 
+def replay_frames(replay_id: str) -> str:
+    """String: JSON of every frame in map pixels (``saferoute.frames.FrameLog``)."""
+    return f"{PREFIX}:replay:{replay_id}:frames"
+
+
 def tracks_blob(sha256: str) -> str:
     """String: an uploaded tracks CSV, content addressed."""
     return f"{PREFIX}:tracks:{sha256}"

@@ -222,6 +222,7 @@ def run_replay(replay_id: str, map_id: str) -> None:
     conn.hset(record, mapping={"status": RUNNING, "stage": "load", "started_at": now()})
     report(0.02, "load", force=True)
     try:
+        from saferoute.frames import FrameLog
         from saferoute.replay import ReplayConfig
         from saferoute.replay import run_replay as library_replay
         from saferoute.tracks import read_tracks
@@ -246,15 +247,18 @@ def run_replay(replay_id: str, map_id: str) -> None:
         def progress(fraction: float, stage: str) -> None:
             report(0.1 + 0.85 * fraction, stage)
 
+        cfg = ReplayConfig(speed_mps=req["speed_mps"], altitude_m=mreq["altitude_m"])
+        frames = FrameLog.for_config(loaded.cmap.grid, cfg)  # for the dashboard's animation
         result = library_replay(
             loaded.cmap,
             tracks,
             LatLon(mreq["start"]["lat"], mreq["start"]["lon"]),
             LatLon(mreq["goal"]["lat"], mreq["goal"]["lon"]),
             req["strategy"],
-            ReplayConfig(speed_mps=req["speed_mps"], altitude_m=mreq["altitude_m"]),
+            cfg,
             landmarks=loaded.landmarks,
             progress=progress,
+            on_frame=frames,
         )
     except SafeRouteError as exc:
         _replay_failed(conn, replay_id, str(exc))
@@ -262,6 +266,7 @@ def run_replay(replay_id: str, map_id: str) -> None:
     ttl = settings.record_ttl_s
     with conn.pipeline(transaction=True) as pipe:
         pipe.set(keys.replay_metrics(replay_id), json.dumps(result, default=_jsonable), ex=ttl)
+        pipe.set(keys.replay_frames(replay_id), keys.canonical_json(frames.to_dict()), ex=ttl)
         pipe.hset(record, mapping={"status": FINISHED, "stage": "done", "finished_at": now()})
         pipe.expire(record, ttl)
         metrics.count(pipe, "replays_finished")

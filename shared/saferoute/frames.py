@@ -1,9 +1,14 @@
 """Pictures of a replay, like the paper's figure: the map around the UAV, its path, the camera
-footprint and the danger area, the objects with their motion vectors, replans marked."""
+footprint and the danger area, the objects with their motion vectors, replans marked.
+
+:class:`FrameWriter` draws them as PNG files; :class:`FrameLog` keeps the same geometry as
+JSON-ready numbers in map pixels, for a client to animate (the dashboard).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -12,8 +17,11 @@ from PIL import Image
 
 from saferoute.camera import rectangle_corners
 from saferoute.export.preview import palette
+from saferoute.geo import Grid
 from saferoute.mapfile import ClassMap
-from saferoute.replay import Frame
+from saferoute.replay import Frame, ReplayConfig
+
+FloatArray = npt.NDArray[np.float64]
 
 VIEW_M = 160.0
 SCALE = 4.0
@@ -79,14 +87,10 @@ class FrameWriter:
             return np.stack([row, col], axis=1)
 
         cv2.polylines(img, [px(fr.path_rc)], False, (30, 90, 255), 3, cv2.LINE_AA)
-        ux, uy = g.pixel_to_xy(np.array(fr.uav_rc[1]), np.array(fr.uav_rc[0]))
-        uav_xy = np.array([float(ux), float(uy)])
-        fov = rectangle_corners((uav_xy[0], uav_xy[1]), fr.heading, *self.footprint)
-        cv2.polylines(img, [px(xy_to_rc(fov))], True, (255, 255, 255), 2, cv2.LINE_AA)
-        dang = rectangle_corners(
-            (uav_xy[0], uav_xy[1]), fr.heading, self.danger_side, self.danger_side
-        )
-        cv2.polylines(img, [px(xy_to_rc(dang))], True, (255, 200, 0), 2, cv2.LINE_AA)
+        fov = rectangle_rc(g, fr, *self.footprint)
+        cv2.polylines(img, [px(fov)], True, (255, 255, 255), 2, cv2.LINE_AA)
+        dang = rectangle_rc(g, fr, self.danger_side, self.danger_side)
+        cv2.polylines(img, [px(dang)], True, (255, 200, 0), 2, cv2.LINE_AA)
         if fr.blobs is not None and len(fr.blobs):
             centres = xy_to_rc(np.stack([fr.blobs.x, fr.blobs.y], axis=1))
             for p, s, hit in zip(
@@ -131,3 +135,83 @@ class FrameWriter:
         path = self.folder / "replay.gif"
         self.gif[0].save(path, save_all=True, append_images=self.gif[1:], duration=100, loop=0)
         return path
+
+
+def rectangle_rc(grid: Grid, fr: Frame, length_m: float, width_m: float) -> npt.NDArray[np.float64]:
+    """The 4 corners ``(row, col)`` of a rectangle centred on the UAV along its heading."""
+    ux, uy = grid.pixel_to_xy(np.array(fr.uav_rc[1]), np.array(fr.uav_rc[0]))
+    xy = rectangle_corners((float(ux), float(uy)), fr.heading, length_m, width_m)
+    col, row = grid.xy_to_pixel(xy[:, 0], xy[:, 1])
+    return np.stack([row, col], axis=1)
+
+
+def _r(a: npt.ArrayLike, nd: int = 2) -> Any:
+    return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
+
+
+class FrameLog:
+    """Every frame of a replay as numbers in map pixels ``(row, col)``, for an animation.
+
+    Per frame: time [s], UAV position, camera footprint and danger square corners, the
+    objects within ``radius_m`` of the UAV as ``[row, col, v_row, v_col, in_fov]`` (velocity in
+    pixels/s), the dynamic strategy's Gaussians as ``[row, col, sigma_px, collision]``, and
+    whether the path was replanned. The path ahead is stored on the first frame and after
+    each replan only (one point every ``path_step_m``), so a client keeps the last one.
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        footprint_m: tuple[float, float],
+        danger_side_m: float,
+        radius_m: float = 120.0,
+        path_step_m: float = 3.0,
+    ) -> None:
+        self.grid = grid
+        self.footprint = footprint_m
+        self.danger_side = danger_side_m
+        self.radius_px = radius_m / grid.gsd_m
+        self.radius_m = radius_m
+        self.path_step = max(1, round(path_step_m / grid.gsd_m))
+        self.frames: list[dict[str, Any]] = []
+
+    @classmethod
+    def for_config(cls, grid: Grid, cfg: ReplayConfig) -> FrameLog:
+        """The log of a replay flown with ``cfg`` (its camera, altitude and danger area)."""
+        return cls(
+            grid, cfg.camera.footprint_m(cfg.altitude_m), 2.0 * cfg.speed_mps * cfg.danger_area_s
+        )
+
+    def __call__(self, fr: Frame) -> None:
+        uav = np.asarray(fr.uav_rc, dtype=np.float64)
+        objects = np.column_stack([fr.objects_rc, fr.velocity_rc, fr.in_fov]).astype(np.float64)
+        objects = objects[np.hypot(*(objects[:, :2] - uav).T) <= self.radius_px]
+        record: dict[str, Any] = {
+            "t_s": round(fr.t_s, 3),
+            "uav": _r(uav),
+            "fov": _r(rectangle_rc(self.grid, fr, *self.footprint)),
+            "danger": _r(rectangle_rc(self.grid, fr, self.danger_side, self.danger_side)),
+            "objects": _r(objects),
+            "blobs": [],
+            "replanned": fr.replanned,
+        }
+        if fr.blobs is not None and len(fr.blobs):
+            col, row = self.grid.xy_to_pixel(fr.blobs.x, fr.blobs.y)
+            sigma = fr.blobs.sigma_along / self.grid.gsd_m
+            record["blobs"] = _r(np.column_stack([row, col, sigma, fr.blobs.collision]))
+        if fr.replanned or not self.frames:
+            path = fr.path_rc
+            keep = np.unique(np.r_[np.arange(0, len(path), self.path_step), len(path) - 1])
+            record["path"] = _r(path[keep])
+        self.frames.append(record)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "gsd_m": self.grid.gsd_m,
+            "width": self.grid.width,
+            "height": self.grid.height,
+            "footprint_m": list(self.footprint),
+            "danger_side_m": self.danger_side,
+            "radius_m": self.radius_m,
+            "frames": self.frames,
+        }

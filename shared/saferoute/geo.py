@@ -245,6 +245,47 @@ class Grid:
         return BBox(float(lat.min()), float(lon.min()), float(lat.max()), float(lon.max()))
 
 
+@dataclass(frozen=True)
+class PixelAffine:
+    """Affine stand-ins for a grid's projection, for clients that draw in map pixels (the
+    dashboard): ``col = a*lon + b*lat + c``, ``row = d*lon + e*lat + f`` and back.
+
+    Over a city-sized map the local transverse Mercator is affine in (lon, lat) to well under
+    a pixel; ``max_error_m`` is the largest miss of either direction at the sample points.
+    """
+
+    to_pixel: tuple[float, float, float, float, float, float]
+    """(col, row) from (lon, lat) [deg]."""
+    to_lonlat: tuple[float, float, float, float, float, float]
+    """(lon, lat) [deg] from (col, row)."""
+    max_error_m: float
+
+
+def affine_approximation(grid: Grid, samples: int = 9) -> PixelAffine:
+    """Least-squares :class:`PixelAffine` of ``grid`` over ``samples`` x ``samples`` points
+    spanning the whole map (pixel edges included)."""
+    t = np.linspace(0.0, 1.0, samples)
+    mesh_cols, mesh_rows = np.meshgrid(-0.5 + t * grid.width, -0.5 + t * grid.height)
+    cols, rows = mesh_cols.ravel(), mesh_rows.ravel()
+    lat, lon = grid.to_latlon(cols, rows)
+    ones = np.ones_like(cols)
+    geo = np.stack([lon, lat, ones], axis=1)
+    pix = np.stack([cols, rows, ones], axis=1)
+    fwd, *_ = np.linalg.lstsq(geo, pix[:, :2], rcond=None)  # (3, 2): lon, lat, 1 -> col, row
+    inv, *_ = np.linalg.lstsq(pix, geo[:, :2], rcond=None)  # (3, 2): col, row, 1 -> lon, lat
+    miss_px = np.hypot(*(geo @ fwd - pix[:, :2]).T)
+    back_col, back_row = grid.to_pixel((pix @ inv)[:, 1], (pix @ inv)[:, 0])
+    miss_back_px = np.hypot(back_col - cols, back_row - rows)
+    err = float(max(miss_px.max(), miss_back_px.max())) * grid.gsd_m
+
+    def coeffs(m: npt.NDArray[np.floating]) -> tuple[float, float, float, float, float, float]:
+        a, b, c = (float(v) for v in m[:, 0])
+        d, e, f = (float(v) for v in m[:, 1])
+        return (a, b, c, d, e, f)
+
+    return PixelAffine(coeffs(fwd), coeffs(inv), err)
+
+
 def equirect_pixel_to_latlon(
     lat1: float, lon1: float, r_m: float, dx: FloatArray, dy: FloatArray
 ) -> tuple[FloatArray, FloatArray]:

@@ -129,3 +129,30 @@ def service(
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+API_KEY = "dashboard-test-key-0123456789"
+
+
+@pytest.fixture(scope="session")
+def keyed_api(service: Service, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A second API process on the same Redis and workers, with ``SAFEROUTE_API_KEY`` set
+    (:data:`API_KEY`); yields its URL."""
+    port = free_port()
+    env = {**os.environ, "REDIS_URL": service.redis_url, "SAFEROUTE_API_KEY": API_KEY}
+    env["SAFEROUTE_TRACKS_DIR"] = str(service.tracks_dir)
+    log_path = service.logs / "api-keyed.log"
+    argv = [sys.executable, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port)]
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(argv, env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(url, {"api-keyed": proc}, service.logs)
+        yield url
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import time
 from dataclasses import dataclass
@@ -78,3 +79,17 @@ def metric(text: str, name: str) -> float:
 
 def dump(obj: Any) -> str:
     return json.dumps(obj, indent=1)[:2000]
+
+
+def tracks_csv(n: int = 4, seconds: int = 90) -> bytes:
+    """Pedestrians walking across the line from START to GOAL at 1.4 m/s (our CSV layout)."""
+    out = io.StringIO()
+    out.write("track_id,time_s,lat,lon,width_m,kind\n")
+    for k in range(n):
+        f = (k + 1) / (n + 1)
+        lat0 = START["lat"] + f * (GOAL["lat"] - START["lat"]) - 0.0004
+        lon0 = START["lon"] + f * (GOAL["lon"] - START["lon"])
+        for t in range(seconds):
+            lat = lat0 + t * 1.4 / 111_400.0
+            out.write(f"p{k},{t},{lat:.7f},{lon0:.7f},0.6,pedestrian\n")
+    return out.getvalue().encode()

@@ -3,9 +3,7 @@
 
 from __future__ import annotations
 
-import io
-
-from service_helpers import GOAL, START, Service, mission_body
+from service_helpers import GOAL, START, Service, mission_body, tracks_csv
 
 
 def _finished_mission(service: Service) -> str:
@@ -13,20 +11,6 @@ def _finished_mission(service: Service) -> str:
     mission_id: str = r.json()["mission_id"]
     assert service.wait(f"/v1/missions/{mission_id}")["status"] == "finished"
     return mission_id
-
-
-def tracks_csv(n: int = 4, seconds: int = 90) -> bytes:
-    """Pedestrians walking across the line from START to GOAL at 1.4 m/s (our CSV layout)."""
-    out = io.StringIO()
-    out.write("track_id,time_s,lat,lon,width_m,kind\n")
-    for k in range(n):
-        f = (k + 1) / (n + 1)
-        lat0 = START["lat"] + f * (GOAL["lat"] - START["lat"]) - 0.0004
-        lon0 = START["lon"] + f * (GOAL["lon"] - START["lon"])
-        for t in range(seconds):
-            lat = lat0 + t * 1.4 / 111_400.0
-            out.write(f"p{k},{t},{lat:.7f},{lon0:.7f},0.6,pedestrian\n")
-    return out.getvalue().encode()
 
 
 def test_replay_of_a_finished_mission_reports_metrics(service: Service) -> None:

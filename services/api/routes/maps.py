@@ -6,9 +6,13 @@ from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, Response, status
 
+from saferoute import mapfile
+from saferoute.export.preview import GREY, overlay_png
+from saferoute.geo import affine_approximation
+from saferoute.mapfile import ClassMap
 from services.api import convert
 from services.api.deps import RedisDep, SettingsDep
-from services.api.schemas import MapAccepted, MapRequest, MapView
+from services.api.schemas import MapAccepted, MapGeoref, MapRequest, MapView
 from services.core import keys, maps
 from services.core.maps import MapState
 from services.core.status import FINISHED
@@ -24,6 +28,8 @@ def links(map_id: str) -> dict[str, str]:
         "self": base,
         "classes_tif": f"{base}/classes.tif",
         "preview_png": f"{base}/preview.png",
+        "weights_png": f"{base}/weights.png",
+        "georef": f"{base}/georef",
     }
 
 
@@ -73,13 +79,22 @@ def get_map(map_id: MapId, conn: RedisDep) -> MapView:
     )
 
 
-def _blob(conn: RedisDep, map_id: str, key: str, media_type: str, filename: str) -> Response:
+def _stored(conn: RedisDep, map_id: str, key: str) -> bytes:
     s = _state(conn, map_id)
     if s.status != FINISHED:
         raise HTTPException(status.HTTP_409_CONFLICT, f"map {map_id} is {s.status}, not finished")
-    data = conn.get(key)
+    data: bytes | None = conn.get(key)  # type: ignore[assignment]
     if data is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"map {map_id} expired from the cache")
+    return data
+
+
+def _class_map(conn: RedisDep, map_id: str) -> ClassMap:
+    return mapfile.from_bytes(_stored(conn, map_id, keys.map_cog(map_id)))
+
+
+def _blob(conn: RedisDep, map_id: str, key: str, media_type: str, filename: str) -> Response:
+    data = _stored(conn, map_id, key)
     return Response(
         data,
         media_type=media_type,
@@ -106,3 +121,37 @@ def get_classes(map_id: MapId, conn: RedisDep) -> Response:
 def get_preview(map_id: MapId, conn: RedisDep) -> Response:
     """The classes in colour: grey nodata, green safe, beige neutral, red danger."""
     return _blob(conn, map_id, keys.map_preview(map_id), "image/png", f"{map_id}.png")
+
+
+@router.get(
+    "/{map_id}/weights.png",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}}},
+)
+def get_weights(map_id: MapId, conn: RedisDep) -> Response:
+    """The weight map as a layer for a grey base (RGBA, one pixel per map pixel): danger red,
+    safe green, neutral transparent, no data dark. Drawn in map pixels: see ``georef``."""
+    data = overlay_png(_class_map(conn, map_id).classes)
+    # a map never changes under its content-addressed id
+    cache = {"Cache-Control": "private, max-age=86400, immutable"}
+    return Response(data, media_type="image/png", headers=cache)
+
+
+@router.get("/{map_id}/georef", response_model=MapGeoref)
+def get_georef(map_id: MapId, conn: RedisDep) -> MapGeoref:
+    """How to draw over the map in its pixels: size, GSD, the grey base colour and affine
+    transforms between (lon, lat) and continuous (col, row) (pixel centres at integers)."""
+    grid = _class_map(conn, map_id).grid
+    fit = affine_approximation(grid)
+    bbox = grid.bbox()
+    return MapGeoref(
+        map_id=map_id,
+        width=grid.width,
+        height=grid.height,
+        gsd_m=grid.gsd_m,
+        bbox=[bbox.south, bbox.west, bbox.north, bbox.east],
+        base_rgb=list(GREY),
+        to_pixel=list(fit.to_pixel),
+        to_lonlat=list(fit.to_lonlat),
+        max_error_m=fit.max_error_m,
+    )

@@ -6,13 +6,13 @@ import importlib
 import importlib.util
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, HTTPException, Path, UploadFile, status
+from fastapi import APIRouter, File, Form, HTTPException, Path, Response, UploadFile, status
 
 from services.api.deps import RedisDep, SettingsDep
 from services.api.errors import invalid
 from services.api.routes.missions import MissionId
 from services.api.schemas import ReplayAccepted, ReplayView
-from services.core import missions, replays
+from services.core import keys, missions, replays
 from services.core.status import FINISHED
 
 router = APIRouter(tags=["replays"])
@@ -92,3 +92,24 @@ def get_replay(replay_id: ReplayId, conn: RedisDep) -> ReplayView:
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no replay {replay_id}")
     return ReplayView(**v.__dict__)
+
+
+@router.get(
+    "/replays/{replay_id}/frames",
+    response_class=Response,
+    responses={200: {"content": {"application/json": {}}}},
+)
+def get_replay_frames(replay_id: ReplayId, conn: RedisDep) -> Response:
+    """Every frame of a finished replay in map pixels ``(row, col)`` of the mission's map: the
+    UAV, its camera footprint and danger square, the objects near it with their velocity
+    [px/s], the Gaussians placed, replans and the path after each (``saferoute.frames``)."""
+    v = replays.view(conn, replay_id)
+    if v is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no replay {replay_id}")
+    if v.status != FINISHED:
+        detail = f"replay {replay_id} is {v.status}" + (f": {v.error}" if v.error else "")
+        raise HTTPException(status.HTTP_409_CONFLICT, detail)
+    data = conn.get(keys.replay_frames(replay_id))
+    if data is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"the frames of {replay_id} expired")
+    return Response(data, media_type="application/json")

@@ -69,6 +69,29 @@ def palette() -> Image8:
     return lut
 
 
+def overlay_rgba(classes: npt.NDArray[np.uint8]) -> Image8:
+    """The weight map as a layer to lay over a :data:`GREY` base: danger red, safe green at
+    :data:`SAFE_ALPHA`, neutral transparent, no data dark (RGBA, one pixel per map pixel).
+
+    Laid over the grey it gives exactly :func:`palette`'s colours, so the dashboard and the
+    PNG previews show the same map.
+    """
+    lut = np.zeros((256, 4), dtype=np.uint8)
+    lut[:] = (*NODATA_DARK, 255)  # unknown codes are shown as no data
+    lut[SAFE] = (*SAFE_GREEN, round(255 * SAFE_ALPHA))
+    lut[NEUTRAL] = (*GREY, 0)
+    lut[DANGER] = (*DANGER_RED, 255)
+    out: Image8 = lut[classes]
+    return out
+
+
+def overlay_png(classes: npt.NDArray[np.uint8]) -> bytes:
+    """:func:`overlay_rgba` as PNG bytes."""
+    buf = io.BytesIO()
+    Image.fromarray(overlay_rgba(classes)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
 def scale_for(height: int, width: int) -> float:
     """Picture pixels per map pixel for a map of ``height`` x ``width`` pixels."""
     long_side = max(height, width)
