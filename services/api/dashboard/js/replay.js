@@ -34,7 +34,8 @@ function progressList() {
   $("replay-progress").replaceChildren(...state.ids.map((id) => {
     const r = state.replays[id];
     const name = r ? r.request.strategy : id;
-    const text = r ? `${name}: ${r.status}${r.error ? ` (${r.error})` : ""} ${r.stage || ""}` : id;
+    const stage = r && !["finished", "failed"].includes(r.status) && r.stage ? `, ${r.stage}` : "";
+    const text = r ? `${name}: ${r.status}${stage}${r.error ? ` (${r.error})` : ""}` : id;
     return el("li", {}, progressBar(r ? r.progress : 0, `progress of the ${name} replay`),
       " ", el("span", { class: `status-${r ? r.status : ""}`, text }));
   }));
@@ -68,7 +69,8 @@ function chart(done) {
   const y = (v) => top + (H - top - bottom) * (1 - v / max);
   svgEl("line", { x1: left, y1: y(0), x2: W - 10, y2: y(0), stroke: "#444" }, svg);
   svgEl("line", { x1: left, y1: top, x2: left, y2: y(0), stroke: "#444" }, svg);
-  for (const v of [0, max / 2, max]) {
+  const step = Math.max(1, Math.ceil(max / 4));
+  for (let v = 0; v <= max; v += step) {
     const t = svgEl("text", { x: left - 4, y: y(v) + 4, "text-anchor": "end", "font-size": 11 }, svg);
     t.textContent = fmt(v, 0);
   }
@@ -164,7 +166,7 @@ function draw() {
   for (const [r, c, vr, vc, seen] of fr.objects) {
     const colour = seen ? "rgb(255 255 0)" : "rgb(200 200 200)";
     line([[r, c], [r + 5 * vr, c + 5 * vc]], colour, 1.5); // where it will be in 5 s
-    dot([r, c], 4, colour, "#000");
+    dot([r, c], 5, colour, "#000");
   }
   for (const k of log.replanAt) {
     if (k > i) break;
@@ -180,7 +182,9 @@ function draw() {
   const clock = `t = ${(fr.t_s - log.frames[0].t_s).toFixed(1)} s, frame ${i + 1} of ${log.frames.length}`;
   $("replay-clock").textContent = clock;
   $("replay-time").setAttribute("aria-valuetext", clock);
-  if (fr.replanned) $("replay-event").textContent = `replanned at ${fr.t_s.toFixed(1)} s`;
+  if (fr.replanned) {
+    $("replay-event").textContent = `${state.shown}: replanned at ${fr.t_s.toFixed(1)} s`;
+  }
 }
 
 function tick(now) {
@@ -255,6 +259,7 @@ export function initReplay() {
   for (const s of STRATEGIES) {
     $(`shown-${s}`).addEventListener("change", () => {
       state.shown = s;
+      $("replay-event").textContent = "";
       const log = state.logs[s];
       if (log) state.index = Math.min(state.index, log.frames.length - 1);
       draw();

@@ -15,7 +15,7 @@ export function el(tag, attrs = {}, ...children) {
 
 export function fmt(value, digits = 1) {
   if (value === null || value === undefined) return "-";
-  return Number(value).toLocaleString("en-US", {
+  return (Number(value) + 0).toLocaleString("en-US", { // + 0: no "-0.0"
     minimumFractionDigits: digits, maximumFractionDigits: digits,
   });
 }

@@ -1,0 +1,376 @@
+"""The dashboard in a real browser: Debian's headless Chromium driven by playwright, against
+the real service (redis-server, mapper, workers, and an API with an API key) on 127.0.0.1.
+
+Screenshots go to ``test-artifacts/dashboard/`` (gitignored) for a human to look at.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import geojson_validator
+import httpx
+import pytest
+from playwright.sync_api import BrowserContext, Page, expect, sync_playwright
+
+from conftest import API_KEY
+from readers import kml_errors, mavsdk_import, pymavlink_load
+from service_helpers import GOAL, REPO, START, Service, tracks_csv
+
+CHROMIUM = "/usr/bin/chromium"  # Debian's package, installed by `make setup`
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+ARTIFACTS = REPO / "test-artifacts" / "dashboard"
+SLOW_MS = 120_000  # map builds and replays on a loaded 2-core machine
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext]:
+    shutil.rmtree(ARTIFACTS, ignore_errors=True)
+    ARTIFACTS.mkdir(parents=True)
+    with sync_playwright() as pw:
+        context = pw.chromium.launch_persistent_context(
+            str(tmp_path_factory.mktemp("chromium-profile")),
+            executable_path=CHROMIUM,
+            args=ARGS,
+            headless=True,
+            accept_downloads=True,
+            viewport={"width": 1400, "height": 1000},
+        )
+        yield context
+        context.close()
+
+
+@pytest.fixture(scope="module")
+def page(browser: BrowserContext, keyed_api: str) -> Iterator[Page]:
+    """One tab for the whole module (the API key lives in the tab's sessionStorage)."""
+    tab = browser.new_page()
+    errors: list[str] = []
+    tab.on("pageerror", lambda exc: errors.append(str(exc)))
+    tab.set_default_timeout(30_000)
+    tab.goto(keyed_api + "/")
+    yield tab
+    assert errors == [], errors  # no uncaught script error in any test
+    tab.close()
+
+
+def keyed(keyed_api: str) -> httpx.Client:
+    return httpx.Client(base_url=keyed_api, headers={"X-API-Key": API_KEY}, timeout=30)
+
+
+def shot(page: Page, name: str) -> Path:
+    path = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    return path
+
+
+def click_at(page: Page, svg: str, lat: float, lon: float, georef: dict[str, Any]) -> None:
+    """Click the map where (lat, lon) is, through the SVG's own screen transform."""
+    a, b, c, d, e, f = georef["to_pixel"]
+    col, row = a * lon + b * lat + c, d * lon + e * lat + f
+    x, y = page.evaluate(
+        """([sel, col, row]) => {
+             const svg = document.querySelector(sel);
+             const p = new DOMPoint(col, row).matrixTransform(svg.getScreenCTM());
+             return [p.x, p.y];
+           }""",
+        [svg, col, row],
+    )
+    page.mouse.click(x, y)
+
+
+def test_a_mission_planned_by_clicking_on_the_map(
+    page: Page, keyed_api: str, tmp_path: Path
+) -> None:
+    # without a key the page says what is missing
+    expect(page.locator("#notice")).to_contain_text("needs an API key")
+    shot(page, "01-no-key")
+    page.get_by_label("API key").fill(API_KEY)
+    page.get_by_role("button", name="Use key").click()
+    expect(page.locator("#notice")).to_be_empty()
+    expect(page.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
+    map_id = page.locator("#plan-map").get_attribute("data-map-id")
+    with keyed(keyed_api) as http:
+        georef = http.get(f"/v1/maps/{map_id}/georef").json()
+    click_at(page, "#plan-map", START["lat"], START["lon"], georef)
+    click_at(page, "#plan-map", GOAL["lat"], GOAL["lon"], georef)
+    for field, want in [
+        ("Start latitude", START["lat"]),
+        ("Start longitude", START["lon"]),
+        ("Goal latitude", GOAL["lat"]),
+        ("Goal longitude", GOAL["lon"]),
+    ]:
+        # one screen pixel is about 0.8 m here: 1e-5 deg of latitude is 1.1 m
+        assert abs(float(page.get_by_label(field).input_value()) - want) < 2e-5, field
+    expect(page.locator("#plan-map line.straight")).to_have_attribute("stroke-dasharray", "8 6")
+    shot(page, "02-start-and-goal-clicked")
+
+    page.get_by_role("button", name="Plan mission").click()
+    page.wait_for_url("**/#/missions/msn-*")
+    mission_id = page.url.rsplit("/", 1)[1]
+    expect(page.locator("#route-status")).to_contain_text("Mission finished", timeout=SLOW_MS)
+    with keyed(keyed_api) as http:
+        view = http.get(f"/v1/missions/{mission_id}").json()
+    assert view["status"] == "finished" and view["map_id"] == map_id
+    receipt = view["receipt"]
+    # the route drawn: the planner's path, its waypoints, the dashed straight line
+    points = page.locator("#route-map polyline.route").get_attribute("points") or ""
+    doc_path = httpx.get(
+        f"{keyed_api}/v1/missions/{mission_id}/route.json", headers={"X-API-Key": API_KEY}
+    ).json()["pixel_path"]
+    assert len(points.split()) == len(doc_path) > 2
+    expect(page.locator("#route-map circle.waypoint")).to_have_count(
+        receipt["route"]["waypoints"] - 2
+    )
+    expect(page.locator("#route-map line.straight")).to_have_attribute("stroke-dasharray", "8 6")
+    receipt_table = page.locator("#receipt")
+    length = f"{receipt['route']['length_m']:,.0f} m"
+    expect(receipt_table).to_contain_text(length)
+    expect(receipt_table).to_contain_text(f"{receipt['detour_pct']:.1f} % detour")
+    danger = f"{100 * receipt['straight']['share']['danger']:.1f} %"
+    expect(receipt_table.get_by_role("row", name="over danger ground")).to_contain_text(danger)
+    shot(page, "03-route")
+
+    # every download works, and the files load in the real readers
+    files = {}
+    for fmt, name in [
+        ("plan", "QGroundControl .plan"),
+        ("waypoints", "Mission Planner .waypoints"),
+        ("kml", "KML"),
+        ("geojson", "GeoJSON"),
+        ("png", "PNG preview"),
+    ]:
+        with page.expect_download() as info:
+            page.get_by_role("button", name=name).click()
+        download = info.value
+        assert download.suggested_filename == f"{mission_id}.{fmt}"
+        files[fmt] = tmp_path / download.suggested_filename
+        download.save_as(files[fmt])
+    plan = mavsdk_import(files["plan"], "plan")
+    wps = mavsdk_import(files["waypoints"], "waypoints")
+    assert len(plan) >= 3 and len(wps) >= 4
+    assert abs(wps[-1].x / 1e7 - view["request"]["goal"]["lat"]) < 1e-6
+    assert len(pymavlink_load(files["waypoints"])) == len(wps)
+    assert kml_errors(files["kml"].read_bytes()) == []
+    gj = json.loads(files["geojson"].read_text())
+    assert geojson_validator.validate_structure(gj, check_crs=True) == {}
+    assert files["png"].read_bytes().startswith(b"\x89PNG\r\n\x1a\n")
+
+
+def test_batch_csv_shows_the_error_of_each_bad_line(page: Page) -> None:
+    page.goto(page.url.split("#")[0] + "#/missions")
+    expect(page.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
+    csv = (
+        "start_lat,start_lon,goal_lat,goal_lon\n"
+        f"{START['lat']},{START['lon']},{GOAL['lat']},{GOAL['lon'] - 0.0003}\n"
+        f"abc,{START['lon']},{GOAL['lat']},{GOAL['lon']}\n"
+        f"{START['lat'] + 0.0002},{START['lon']},{GOAL['lat']},{GOAL['lon']}\n"
+        f"{START['lat']},{START['lon']},{GOAL['lat']}\n"
+    )
+    page.get_by_label("CSV of start/goal pairs").set_input_files(
+        files=[{"name": "pairs.csv", "mimeType": "text/csv", "buffer": csv.encode()}]
+    )
+    page.get_by_role("button", name="Submit batch").click()
+    result = page.locator("#batch-result")
+    expect(result).to_contain_text("accepted: 2 missions")
+    errors = page.locator("#batch-errors tbody tr")
+    expect(errors).to_have_count(2)
+    expect(errors.nth(0)).to_contain_text("3")
+    expect(errors.nth(0)).to_contain_text("start_lat 'abc' is not a number")
+    expect(errors.nth(1)).to_contain_text("5")
+    expect(errors.nth(1)).to_contain_text("3 fields, the header has 4")
+    batch = page.locator("#batches-table tbody tr").first
+    expect(batch.locator(".counts")).to_have_text("2 finished", timeout=SLOW_MS)
+    expect(batch.locator("progress")).to_have_attribute("value", "1")
+    # the list follows the batch filter, with its status filter on top
+    expect(page.locator("#missions-table tbody tr")).to_have_count(2)
+    page.get_by_label("Status").select_option("failed")
+    expect(page.locator("#missions-table tbody tr")).to_have_count(0)
+    page.get_by_label("Status").select_option("finished")
+    expect(page.locator("#missions-table tbody tr")).to_have_count(2)
+    shot(page, "04-batch")
+
+    # what the server refuses is shown against the file's line, and nothing is submitted
+    out_of_range = (
+        f"start_lat,start_lon,goal_lat,goal_lon\n{START['lat']},{START['lon']},95,{GOAL['lon']}\n"
+    )
+    page.get_by_label("CSV of start/goal pairs").set_input_files(
+        files=[{"name": "bad.csv", "mimeType": "text/csv", "buffer": out_of_range.encode()}]
+    )
+    page.get_by_role("button", name="Submit batch").click()
+    expect(result).to_contain_text("The service refused the batch, nothing was submitted")
+    expect(errors).to_have_count(1)
+    expect(errors.nth(0)).to_contain_text("2")
+    expect(errors.nth(0)).to_contain_text("goal.lat: Input should be less than or equal to 90")
+
+
+def test_replay_view_animates_the_three_strategies(page: Page, keyed_api: str) -> None:
+    body = {"start": START, "goal": GOAL, "bbox": page_area(page)}
+    with keyed(keyed_api) as http:
+        mission_id = http.post("/v1/missions", json=body).json()["mission_id"]
+    page.goto(page.url.split("#")[0] + f"#/missions/{mission_id}")
+    expect(page.locator("#route-status")).to_contain_text("Mission finished", timeout=SLOW_MS)
+    with keyed(keyed_api) as http:
+        route = http.get(f"/v1/missions/{mission_id}/route.json").json()
+    walkers = tracks_csv() + crossing_the_route(route["mission"]["waypoints"])
+    page.get_by_label("Tracks CSV file").set_input_files(
+        files=[{"name": "walkers.csv", "mimeType": "text/csv", "buffer": walkers}]
+    )
+    page.get_by_role("button", name="Replay straight, static and dynamic").click()
+    page.wait_for_url("**/#/replays/rpl-*")
+    ids = page.url.rsplit("/", 1)[1].split(",")
+    assert len(ids) == 3
+    expect(page.locator("#replay-progress li")).to_have_count(3)
+    # the flights are on the canvas once all three are done and their frames loaded
+    expect(page.locator("#replay-clock")).to_contain_text("frame 1 of", timeout=SLOW_MS)
+    with keyed(keyed_api) as http:
+        metrics = {
+            r["request"]["strategy"]: r["metrics"]
+            for r in (http.get(f"/v1/replays/{i}").json() for i in ids)
+        }
+    table = page.locator("#replay-metrics")
+    for label, key in [("objects seen", "objects_seen"), ("replans", "replans")]:
+        row = table.get_by_role("row", name=label, exact=False).first
+        cells = row.locator("td")
+        expect(cells).to_have_count(3)
+        for k, s in enumerate(("straight", "static", "dynamic")):
+            expect(cells.nth(k)).to_have_text(f"{metrics[s][key]:,}")
+    assert metrics["straight"]["objects_seen"] > 0 and metrics["dynamic"]["replans"] > 0
+    expect(page.locator("#replay-chart rect.bar")).to_have_count(30)
+    bars = page.locator("#replay-chart rect.bar-straight")
+    heights = [float(bars.nth(i).get_attribute("height") or 0) for i in range(10)]
+    hist = metrics["straight"]["histogram_0_10m"]
+    assert [h > 0 for h in heights] == [v > 0 for v in hist]
+    frames = int(page.locator("#replay-time").get_attribute("max") or 0) + 1
+    assert frames == metrics["dynamic"]["frames"]
+    shot(page, "05-replay-start")
+
+    page.get_by_role("button", name="Play").click()
+    expect(page.get_by_role("button", name="Pause")).to_have_attribute("aria-pressed", "true")
+    page.wait_for_function(
+        "() => Number(document.getElementById('replay-time').value) >= 20", timeout=SLOW_MS
+    )
+    page.get_by_role("button", name="Pause").click()
+    at = int(page.locator("#replay-time").input_value())
+    expect(page.locator("#replay-clock")).to_contain_text(f"frame {at + 1} of {frames}")
+    # the canvas shows the camera footprint (white) and the danger square (yellow)
+    colours = page.evaluate(
+        """() => {
+             const c = document.getElementById('replay-canvas');
+             const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+             let white = 0, yellow = 0;
+             for (let i = 0; i < d.length; i += 4) {
+               if (d[i] === 255 && d[i + 1] === 255 && d[i + 2] === 255) white++;
+               if (d[i] === 255 && d[i + 1] === 200 && d[i + 2] === 0) yellow++;
+             }
+             return [white, yellow];
+           }"""
+    )
+    assert colours[0] > 100 and colours[1] > 100, colours
+    shot(page, "06-replay-playing")
+    # the replans of the dynamic flight: announced as the animation passes them
+    page.get_by_label("Playback").select_option("8")
+    page.get_by_role("button", name="Play").click()
+    expect(page.locator("#replay-event")).to_contain_text("replanned at", timeout=SLOW_MS)
+    page.get_by_label("Zoom on the UAV (160 m)").check()
+    page.get_by_label("straight", exact=True).check()
+    shot(page, "07-replay-zoomed-straight")
+
+
+def crossing_the_route(waypoints: list[dict[str, float]], seconds: int = 90) -> bytes:
+    """Rows of pedestrians walking east across the middle of each third of the route, from
+    10 m west of it at 1.4 m/s (so the dynamic strategy has something to replan around)."""
+    rows = []
+    for k in (1, 2):
+        w = waypoints[k * len(waypoints) // 3]
+        for t in range(seconds):
+            lon = w["lon"] + (t * 1.4 - 10.0) / 55_400.0
+            rows.append(f"r{k},{t},{w['lat']:.7f},{lon:.7f},0.6,pedestrian\n")
+    return "".join(rows).encode()
+
+
+def page_area(page: Page) -> dict[str, float]:
+    return {
+        k: float(page.locator(f"#area-{k}").input_value())
+        for k in ("south", "west", "north", "east")
+    }
+
+
+def test_every_control_is_labelled_and_the_tab_order_follows_the_page(page: Page) -> None:
+    page.goto(page.url.split("#")[0] + "#/missions")
+    unnamed = page.evaluate(
+        """() => [...document.querySelectorAll('input, select, textarea, button')]
+             .filter((el) => {
+               if (el.type === 'hidden') return false;
+               if (el.tagName === 'BUTTON') return !(el.textContent.trim() || el.ariaLabel);
+               return !(el.labels.length || el.ariaLabel || el.getAttribute('aria-labelledby'));
+             })
+             .map((el) => el.outerHTML)"""
+    )
+    assert unnamed == []
+    # each view has one h1 and its sections are headed
+    assert page.locator("h1").count() == 1
+    expect(page.get_by_role("heading", name="Plan a mission")).to_be_visible()
+    page.reload()  # focus back at the start of the document; the key stays in the tab
+    expect(page.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
+    checked = page.evaluate("() => document.querySelector('input[name=pick]:checked').id")
+    order = []
+    for _ in range(23):
+        page.keyboard.press("Tab")
+        order.append(
+            page.evaluate("() => document.activeElement.id || document.activeElement.tagName")
+        )
+    assert order[:22] == [
+        "A",  # skip link
+        "nav-missions",
+        "api-key",
+        "BUTTON",  # Use key
+        "area-south",
+        "area-west",
+        "area-north",
+        "area-east",
+        "area-gsd",
+        "BUTTON",  # Load map
+        checked,  # the radio group is one stop: its checked radio
+        "start-lat",
+        "start-lon",
+        "goal-lat",
+        "goal-lon",
+        "altitude",
+        "speed",
+        "plan-button",
+        "batch-file",
+        "BUTTON",  # Submit batch
+        "filter-status",
+        "filter-batch",
+    ], order
+    # the mission form works from the keyboard alone: Enter submits it
+    for field, value in [
+        ("Start latitude", START["lat"]),
+        ("Start longitude", START["lon"]),
+        ("Goal latitude", GOAL["lat"]),
+        ("Goal longitude", GOAL["lon"] - 0.0006),
+    ]:
+        page.get_by_label(field).fill("")
+        page.get_by_label(field).press_sequentially(str(value))
+    page.get_by_label("Goal longitude").press("Enter")
+    page.wait_for_url("**/#/missions/msn-*")
+    expect(page.locator("#route-status")).to_contain_text("Mission finished", timeout=SLOW_MS)
+    download = page.get_by_role("button", name="KML")
+    download.focus()
+    with page.expect_download() as info:
+        page.keyboard.press("Enter")
+    assert info.value.suggested_filename.endswith(".kml")
+    shot(page, "08-keyboard-route")
