@@ -3,6 +3,8 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
+CHROMIUM := /usr/bin/chromium
+
 .PHONY: setup demo test lint bench bench-load up
 
 $(VENV)/.installed: pyproject.toml
@@ -11,7 +13,13 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[test,bench,service]'
 	touch $@
 
-setup: $(VENV)/.installed
+setup: $(VENV)/.installed $(CHROMIUM)
+
+# Debian's Chromium for the dashboard's browser tests (tests/service/test_dashboard.py);
+# playwright drives it by path and never downloads a browser. Skipped when present.
+$(CHROMIUM):
+	apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium
 
 # the demo's files and receipt, then the service on the sample area until Ctrl-C
 demo: setup

@@ -72,9 +72,9 @@ def test_frame_log_holds_every_frame_in_map_pixels() -> None:
     # the path is stored on the first frame and on every replan, nowhere else
     with_path = [i for i, f in enumerate(frames) if "path" in f]
     replanned = [i for i, f in enumerate(frames) if f["replanned"]]
-    assert with_path == [0, *[i for i in replanned if i != 0]] and len(replanned) == report[
-        "replans"
-    ]
+    assert (
+        with_path == [0, *[i for i in replanned if i != 0]] and len(replanned) == report["replans"]
+    )
     # the footprint is the camera's, in pixels, around the UAV; the danger square is 80 m
     long_m, short_m = cfg.camera.footprint_m(cfg.altitude_m)
     f0 = frames[0]

@@ -155,7 +155,8 @@ class FrameLog:
     Per frame: time [s], UAV position, camera footprint and danger square corners, the
     objects within ``radius_m`` of the UAV as ``[row, col, v_row, v_col, in_fov]`` (velocity in
     pixels/s), the dynamic strategy's Gaussians as ``[row, col, sigma_px, collision]``, and
-    whether the path was replanned. The path ahead is stored on the first frame and after
+    whether the path was replanned (``radius_m`` is widened to the footprint's half diagonal
+    when that is larger). The path ahead is stored on the first frame and after
     each replan only (one point every ``path_step_m``), so a client keeps the last one.
     """
 
@@ -170,8 +171,9 @@ class FrameLog:
         self.grid = grid
         self.footprint = footprint_m
         self.danger_side = danger_side_m
-        self.radius_px = radius_m / grid.gsd_m
-        self.radius_m = radius_m
+        # never narrower than the footprint: every object the camera sees is listed
+        self.radius_m = max(radius_m, 0.5 * float(np.hypot(*footprint_m)))
+        self.radius_px = self.radius_m / grid.gsd_m
         self.path_step = max(1, round(path_step_m / grid.gsd_m))
         self.frames: list[dict[str, Any]] = []
 

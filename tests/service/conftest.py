@@ -23,7 +23,7 @@ import httpx
 import pytest
 from redis import Redis
 
-from service_helpers import REPO, OverpassStub, Service
+from service_helpers import API_KEY, REPO, OverpassStub, Service
 from services.core.redis_server import RedisServer, free_port
 
 
@@ -129,9 +129,6 @@ def service(
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-
-
-API_KEY = "dashboard-test-key-0123456789"
 
 
 @pytest.fixture(scope="session")

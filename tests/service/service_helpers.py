@@ -14,6 +14,8 @@ import httpx
 from redis import Redis
 
 REPO = Path(__file__).resolve().parents[2]
+API_KEY = "dashboard-test-key-0123456789"
+"""The key of the ``keyed_api`` fixture's API process."""
 TERMINAL = {"finished", "failed"}
 
 # A 500 m x 560 m box in central Helsinki (inside the bundled sample extract).

@@ -17,9 +17,8 @@ import httpx
 import pytest
 from playwright.sync_api import BrowserContext, Page, expect, sync_playwright
 
-from conftest import API_KEY
 from readers import kml_errors, mavsdk_import, pymavlink_load
-from service_helpers import GOAL, REPO, START, Service, tracks_csv
+from service_helpers import API_KEY, GOAL, REPO, START, tracks_csv
 
 CHROMIUM = "/usr/bin/chromium"  # Debian's package, installed by `make setup`
 ARGS = [

@@ -11,9 +11,16 @@ import rasterio
 from PIL import Image
 from pyproj import Transformer
 
-from conftest import API_KEY
 from saferoute.export.preview import overlay_rgba
-from service_helpers import BBOX, START, Service, mission_body, tracks_csv, weights_for
+from service_helpers import (
+    API_KEY,
+    BBOX,
+    START,
+    Service,
+    mission_body,
+    tracks_csv,
+    weights_for,
+)
 
 
 def _finished_map(service: Service, name: str) -> str:
