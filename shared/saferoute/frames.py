@@ -137,7 +137,7 @@ class FrameWriter:
         return path
 
 
-def rectangle_rc(grid: Grid, fr: Frame, length_m: float, width_m: float) -> npt.NDArray[np.float64]:
+def rectangle_rc(grid: Grid, fr: Frame, length_m: float, width_m: float) -> FloatArray:
     """The 4 corners ``(row, col)`` of a rectangle centred on the UAV along its heading."""
     ux, uy = grid.pixel_to_xy(np.array(fr.uav_rc[1]), np.array(fr.uav_rc[0]))
     xy = rectangle_corners((float(ux), float(uy)), fr.heading, length_m, width_m)

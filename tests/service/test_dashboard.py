@@ -169,7 +169,7 @@ def test_a_mission_planned_by_clicking_on_the_map(
 
 
 def test_batch_csv_shows_the_error_of_each_bad_line(page: Page) -> None:
-    page.goto(page.url.split("#")[0] + "#/missions")
+    open_view(page, "#/missions")
     expect(page.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
     csv = (
         "start_lat,start_lon,goal_lat,goal_lon\n"
@@ -186,10 +186,8 @@ def test_batch_csv_shows_the_error_of_each_bad_line(page: Page) -> None:
     expect(result).to_contain_text("accepted: 2 missions")
     errors = page.locator("#batch-errors tbody tr")
     expect(errors).to_have_count(2)
-    expect(errors.nth(0)).to_contain_text("3")
-    expect(errors.nth(0)).to_contain_text("start_lat 'abc' is not a number")
-    expect(errors.nth(1)).to_contain_text("5")
-    expect(errors.nth(1)).to_contain_text("3 fields, the header has 4")
+    expect(errors.nth(0).locator("td")).to_have_text(["3", "start_lat 'abc' is not a number"])
+    expect(errors.nth(1).locator("td")).to_have_text(["5", "3 fields, the header has 4"])
     batch = page.locator("#batches-table tbody tr").first
     expect(batch.locator(".counts")).to_have_text("2 finished", timeout=SLOW_MS)
     expect(batch.locator("progress")).to_have_attribute("value", "1")
@@ -211,15 +209,16 @@ def test_batch_csv_shows_the_error_of_each_bad_line(page: Page) -> None:
     page.get_by_role("button", name="Submit batch").click()
     expect(result).to_contain_text("The service refused the batch, nothing was submitted")
     expect(errors).to_have_count(1)
-    expect(errors.nth(0)).to_contain_text("2")
-    expect(errors.nth(0)).to_contain_text("goal.lat: Input should be less than or equal to 90")
+    expect(errors.nth(0).locator("td")).to_have_text(
+        ["2", "goal.lat: Input should be less than or equal to 90"]
+    )
 
 
 def test_replay_view_animates_the_three_strategies(page: Page, keyed_api: str) -> None:
     body = {"start": START, "goal": GOAL, "bbox": page_area(page)}
     with keyed(keyed_api) as http:
         mission_id = http.post("/v1/missions", json=body).json()["mission_id"]
-    page.goto(page.url.split("#")[0] + f"#/missions/{mission_id}")
+    open_view(page, f"#/missions/{mission_id}")
     expect(page.locator("#route-status")).to_contain_text("Mission finished", timeout=SLOW_MS)
     with keyed(keyed_api) as http:
         route = http.get(f"/v1/missions/{mission_id}/route.json").json()
@@ -288,6 +287,27 @@ def test_replay_view_animates_the_three_strategies(page: Page, keyed_api: str) -
     shot(page, "07-replay-zoomed-straight")
 
 
+def test_failures_are_shown_with_their_reasons(page: Page, keyed_api: str) -> None:
+    off_map = {"start": {"lat": 60.1640, "lon": START["lon"]}, "goal": GOAL}
+    with keyed(keyed_api) as http:
+        failed = http.post("/v1/missions", json={**off_map, "bbox": page_area(page)}).json()
+        fine = http.post("/v1/missions", json={"start": START, "goal": GOAL}).json()
+    open_view(page, f"#/missions/{failed['mission_id']}")
+    status = page.locator("#route-status")
+    expect(status).to_contain_text("Mission failed: start 60.164000,24.938000 is off the map")
+    expect(page.locator("#downloads button")).to_have_count(0)
+    open_view(page, f"#/missions/{fine['mission_id']}")
+    expect(status).to_contain_text("Mission finished", timeout=SLOW_MS)
+    button = page.get_by_role("button", name="Replay straight, static and dynamic")
+    button.click()
+    form_status = page.locator("#replay-form-status")
+    expect(form_status).to_have_text("Choose a tracks file or name a dataset (one of the two).")
+    page.get_by_label("or a dataset on the server").fill("no-such-set")
+    button.click()
+    expect(form_status).to_contain_text("body.dataset: no track dataset 'no-such-set'")
+    shot(page, "09-errors")
+
+
 def crossing_the_route(waypoints: list[dict[str, float]], seconds: int = 90) -> bytes:
     """Rows of pedestrians walking east across the middle of each third of the route, from
     10 m west of it at 1.4 m/s (so the dynamic strategy has something to replan around)."""
@@ -300,6 +320,14 @@ def crossing_the_route(waypoints: list[dict[str, float]], seconds: int = 90) -> 
     return "".join(rows).encode()
 
 
+def open_view(page: Page, hash_: str) -> None:
+    """Open a view of the dashboard afresh, with the key in the tab (as a user who typed it
+    earlier), so that each test stands alone."""
+    page.evaluate("key => sessionStorage.setItem('saferoute.apiKey', key)", API_KEY)
+    page.goto(page.url.split("#")[0] + hash_)
+    page.reload()
+
+
 def page_area(page: Page) -> dict[str, float]:
     return {
         k: float(page.locator(f"#area-{k}").input_value())
@@ -308,7 +336,7 @@ def page_area(page: Page) -> dict[str, float]:
 
 
 def test_every_control_is_labelled_and_the_tab_order_follows_the_page(page: Page) -> None:
-    page.goto(page.url.split("#")[0] + "#/missions")
+    open_view(page, "#/missions")
     unnamed = page.evaluate(
         """() => [...document.querySelectorAll('input, select, textarea, button')]
              .filter((el) => {

@@ -44,6 +44,9 @@ def test_the_page_and_its_scripts_are_served_without_a_key(keyed_api: str) -> No
         keyed = http.get("/v1/missions", headers={"X-API-Key": API_KEY})
         assert keyed.status_code == 200
         assert http.get("/no-such-file.js").status_code == 404
+        # the API's own pages are still its own
+        assert http.get("/docs").status_code == 200 and http.get("/healthz").json()
+        assert http.get("/openapi.json").json()["paths"]["/v1/replays/{replay_id}/frames"]
 
 
 def test_weights_layer_is_the_class_map_in_the_papers_colours(service: Service) -> None:

@@ -7,6 +7,7 @@ import { $, el, poll, progressBar, when } from "./util.js";
 
 const STATUSES = ["queued", "running", "finished", "failed"];
 const BATCHES = "saferoute.batches";
+const MAX_ROWS = 200; // a batch may hold thousands: the list shows the first ones
 const area = { bbox: null, gsd: null, map: null, overlay: null };
 let stopList = null;
 
@@ -119,7 +120,7 @@ const OPTIONAL = ["altitude_m", "speed_mps"];
 
 // -> {rows: [{line, body}], errors: [{line, message}]}; a line is the file's line number
 export function parseCsv(text) {
-  const lines = text.split(/\r?\n/);
+  const lines = text.replace(/^\uFEFF/, "").split(/\r?\n/); // a BOM from spreadsheets
   const header = (lines[0] || "").split(",").map((h) => h.trim().toLowerCase());
   const missing = COLUMNS.filter((c) => !header.includes(c));
   if (missing.length) {
@@ -297,8 +298,11 @@ async function step() {
     if (wanted) q.set("status", wanted);
     items = (await getJson(`/v1/missions?${q}`)).items;
   }
-  syncRows($("missions-table").tBodies[0], items, "mission_id", missionRow, updateMission);
+  const shown = items.slice(0, MAX_ROWS);
+  syncRows($("missions-table").tBodies[0], shown, "mission_id", missionRow, updateMission);
   $("missions-empty").hidden = items.length > 0;
+  $("list-status").textContent = items.length > MAX_ROWS
+    ? `Showing ${MAX_ROWS} of ${items.length} missions.` : "";
   const batches = await Promise.all(sessionBatches().map(
     (id) => getJson(`/v1/batches/${id}`).catch(() => null)));
   syncRows($("batches-table").tBodies[0], batches.filter(Boolean), "batch_id", batchRow,
@@ -309,7 +313,9 @@ async function step() {
 export function showMissions() {
   if (stopList) return;
   listStep = step;
-  stopList = poll(step, 1000, () => {});
+  stopList = poll(step, 1000, (err) => {
+    $("list-status").textContent = `Could not refresh the list: ${err.message}`;
+  });
 }
 
 export function hideMissions() {
