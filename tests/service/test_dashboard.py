@@ -18,7 +18,7 @@ import pytest
 from playwright.sync_api import BrowserContext, Page, expect, sync_playwright
 
 from readers import kml_errors, mavsdk_import, pymavlink_load
-from service_helpers import API_KEY, GOAL, REPO, START, tracks_csv
+from service_helpers import API_KEY, GOAL, REPO, START, Service, tracks_csv
 
 CHROMIUM = "/usr/bin/chromium"  # Debian's package, installed by `make setup`
 ARGS = [
@@ -285,6 +285,17 @@ def test_replay_view_animates_the_three_strategies(page: Page, keyed_api: str) -
     page.get_by_label("Zoom on the UAV (160 m)").check()
     page.get_by_label("straight", exact=True).check()
     shot(page, "07-replay-zoomed-straight")
+
+
+def test_a_server_without_a_key_needs_none(browser: BrowserContext, service: Service) -> None:
+    tab = browser.new_page()
+    try:
+        tab.goto(service.url + "/")
+        expect(tab.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
+        expect(tab.locator("#notice")).to_be_empty()
+        assert tab.evaluate("() => sessionStorage.getItem('saferoute.apiKey')") is None
+    finally:
+        tab.close()
 
 
 def test_failures_are_shown_with_their_reasons(page: Page, keyed_api: str) -> None:
