@@ -3,7 +3,10 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-SOCAT := /usr/bin/socat
+# Debian packages the tests drive, installed only when missing: chromium (the dashboard's
+# browser tests; playwright drives it by path and never downloads a browser) and socat (two
+# joined pseudo-terminals for the serial-link upload test).
+DEBIAN_TOOLS := /usr/bin/chromium /usr/bin/socat
 
 .PHONY: setup demo test lint bench bench-load up
 
@@ -13,13 +16,11 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[test,bench,service]'
 	touch $@
 
-setup: $(VENV)/.installed $(SOCAT)
+setup: $(VENV)/.installed $(DEBIAN_TOOLS)
 
-# Debian's socat joins two pseudo-terminals for the serial-link upload test
-# (tests/test_upload.py). Skipped when present.
-$(SOCAT):
+$(DEBIAN_TOOLS):
 	apt-get update -qq
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends socat
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(notdir $@)
 
 # the demo's files and receipt, then the service on the sample area until Ctrl-C
 demo: setup

@@ -24,7 +24,7 @@ import httpx
 import pytest
 from redis import Redis
 
-from service_helpers import REPO, OverpassStub, Service
+from service_helpers import API_KEY, REPO, OverpassStub, Service
 from services.core.redis_server import RedisServer, free_port
 from vehicles import MavsdkVehicle, StrictAutopilot, free_udp_port
 
@@ -146,3 +146,27 @@ def service(
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+@pytest.fixture(scope="session")
+def keyed_api(service: Service, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A second API process on the same Redis and workers, with ``SAFEROUTE_API_KEY`` set
+    (:data:`API_KEY`); yields its URL."""
+    port = free_port()
+    env = {**os.environ, "REDIS_URL": service.redis_url, "SAFEROUTE_API_KEY": API_KEY}
+    env["SAFEROUTE_TRACKS_DIR"] = str(service.tracks_dir)
+    log_path = service.logs / "api-keyed.log"
+    argv = [sys.executable, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port)]
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(argv, env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(url, {"api-keyed": proc}, service.logs)
+        yield url
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
