@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +57,7 @@ def test_every_format_reads_back_our_items(route: Route, tmp_path: Path) -> None
     assert missionfile.read(paths[".waypoints"]).items == tuple(items)
     plan = missionfile.read(paths[".plan"])
     assert plan.items == tuple(items)
-    assert len(plan.fence) == 1 and len(plan.fence[0]) == len(corridor(mission.waypoints))
+    assert plan.fence == tuple(corridor(mission.waypoints))
     for ext in (".kml", ".geojson"):
         got = missionfile.read(paths[ext])
         # positions to 1e-7 deg and altitudes as written; KML carries no speed
@@ -129,6 +130,145 @@ def test_bad_files_get_clear_errors(ext: str, text: str, message: str) -> None:
         missionfile.parse(text.encode(), ext, "f" + ext)
     assert message in str(exc.value)
     assert str(exc.value).startswith("f" + ext)
+
+
+HUGE = "1" + "0" * 400
+
+
+@pytest.mark.parametrize(
+    ("ext", "text", "message"),
+    [
+        (".plan", "[" * 100_000, "JSON the reader refuses"),
+        (".geojson", "[" * 100_000, "JSON the reader refuses"),
+        (".plan", "1" * 5000, "JSON the reader refuses"),
+        (
+            ".plan",
+            f'{{"fileType": "Plan", "mission": {{"plannedHomePosition": [{HUGE}, 24.9, 0]}}}}',
+            "is too large",
+        ),
+        (
+            ".geojson",
+            f'{{"type": "Feature", "geometry": {{"type": "LineString", "coordinates": '
+            f"[[24.9, 60.1], [24.9, {HUGE}]]}}}}",
+            "is too large",
+        ),
+        (
+            ".waypoints",
+            "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t60.1\t24.9\t0\t1\n"
+            "1\t0\t3\t70000\t0\t0\t0\t0\t60.1\t24.9\t50\t1\n",
+            "item 1: command 70000 is outside 0..65535",
+        ),
+        (
+            ".waypoints",
+            "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t60.1\t24.9\t0\t1\n"
+            "1\t0\t-3\t16\t0\t0\t0\t0\t60.1\t24.9\t50\t1\n",
+            "item 1: frame -3 is outside 0..255",
+        ),
+        (
+            ".waypoints",
+            "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t60.1\t24.9\t0\t1\n"
+            "1\t0\t3\t16\t1e300\t0\t0\t0\t60.1\t24.9\t50\t1\n",
+            "item 1: param1 1e+300 is not a finite 32-bit float",
+        ),
+        (
+            ".kml",
+            "<kml><LineString><altitudeMode>relativetoground</altitudeMode><coordinates>"
+            "24.9,60.1,50 24.91,60.11,50</coordinates></LineString></kml>",
+            "altitudeMode 'relativetoground'; accepted: relativeToGround, clampToGround",
+        ),
+        (
+            ".kml",
+            "<kml><LineString><altitudeMode>relativeToGround</altitudeMode><coordinates>"
+            "24.9,60.1,nan 24.91,60.11,50</coordinates></LineString></kml>",
+            "coordinate 0 '24.9,60.1,nan' is not finite",
+        ),
+        (
+            ".plan",
+            '{"fileType": "Plan", "mission": {"plannedHomePosition": [60.1, 24.9, 0], "items": '
+            '[{"type": "SimpleItem", "command": 16, "frame": 3, "autoContinue": "false", '
+            '"params": [0, 0, 0, 0, 60.1, 24.9, 50]}]}}',
+            "'autoContinue' has the wrong type (str)",
+        ),
+        (
+            ".plan",
+            '{"fileType": "Plan", "mission": {"plannedHomePosition": [60.1, 24.9, 0], "items": '
+            '[{"type": "SimpleItem", "command": 16, "frame": 3, "autoContinue": true, '
+            '"params": [0, 0, 0, 0, 60.1, 24.9, 50]}]}, "geoFence": {"polygons": [], '
+            '"circles": [{"circle": {"center": [60.1, 24.9], "radius": 50}, "inclusion": true}]}}',
+            "geoFence circles are not read",
+        ),
+    ],
+    ids=[
+        "deep-plan",
+        "deep-geojson",
+        "long-int",
+        "huge-home",
+        "huge-coordinate",
+        "command-range",
+        "frame-range",
+        "float32-range",
+        "altitude-mode",
+        "kml-nan",
+        "autocontinue-type",
+        "fence-circles",
+    ],
+)
+def test_hostile_files_get_clear_errors(ext: str, text: str, message: str) -> None:
+    with pytest.raises(DataError) as exc:
+        missionfile.parse(text.encode(), ext, "f" + ext)
+    assert message in str(exc.value)
+
+
+def test_special_files_are_refused(tmp_path: Path) -> None:
+    folder = tmp_path / "x.plan"
+    folder.mkdir()
+    with pytest.raises(DataError, match="not a regular file"):
+        missionfile.read(folder)
+    fifo = tmp_path / "f.waypoints"
+    os.mkfifo(fifo)
+    with pytest.raises(DataError, match="not a regular file"):
+        missionfile.read(fifo)  # would block forever if opened
+    link = tmp_path / "zero.kml"
+    link.symlink_to("/dev/zero")
+    with pytest.raises(DataError, match="not a regular file"):
+        missionfile.read(link)
+
+
+def test_mission_planner_takeoff_and_land_here(cmap: ClassMap) -> None:
+    """Mission Planner writes take-off and landing at 0,0: "where the vehicle is"."""
+    text = (
+        "QGC WPL 110\n"
+        "0\t1\t0\t16\t0\t0\t0\t0\t60.1662\t24.9378\t12\t1\n"
+        "1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t40\t1\n"
+        "2\t0\t3\t16\t0\t0\t0\t0\t60.1700\t24.9450\t40\t1\n"
+        "3\t0\t3\t82\t0\t0\t0\t0\t60.1740\t24.9480\t40\t1\n"
+        "4\t0\t3\t19\t30\t0\t0\t0\t60.1772\t24.9515\t40\t1\n"
+        "5\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1\n"
+    )
+    mission = missionfile.parse(text.encode(), ".waypoints", "mp.waypoints")
+    route = mission.route()
+    assert route == [
+        LatLon(60.1662, 24.9378),
+        LatLon(60.17, 24.945),
+        LatLon(60.174, 24.948),
+        LatLon(60.1772, 24.9515),
+    ]  # the spline waypoint and the loiter are places flown to, take-off/land are "here"
+    report = check_mission(cmap, mission, with_optimum=False)
+    assert [(leg.from_item, leg.to_item) for leg in report.legs] == [(1, 2), (2, 3), (3, 4)]
+    assert report.violations == []
+
+
+def test_non_numbers_and_speed_types_in_limits(cmap: ClassMap) -> None:
+    items = mission_items(Mission((START, GOAL), 50.0, 8.0))
+    items[3] = type(items[3])(**{**items[3].__dict__, "z": float("nan")})
+    climb = type(items[2])(**{**items[2].__dict__, "param1": 2.0, "param2": 40.0})
+    report = check_mission(cmap, missionfile.MissionFile((*items[:2], climb, *items[3:])))
+    assert report.violations == ["item 3: altitude nan is not a number of metres"]
+    assert report.legs[0].altitude_m is None and report.legs[0].speed_mps is None
+    json.dumps(report.to_dict(), allow_nan=False)  # the report stays valid JSON
+    fast = type(items[2])(**{**items[2].__dict__, "param2": float("inf")})
+    report = check_mission(cmap, missionfile.MissionFile((*items[:2], fast, *items[3:])))
+    assert "item 2: speed inf is not a number of m/s" in report.violations
 
 
 def test_unknown_format_and_size(tmp_path: Path) -> None:

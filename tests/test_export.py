@@ -26,6 +26,7 @@ from saferoute.classes import DANGER, NEUTRAL, NODATA, SAFE
 from saferoute.errors import InputError
 from saferoute.export import geojson, kml, preview, qgc_plan, waypoints_file
 from saferoute.export.items import MissionItem, mission_items, to_e7
+from saferoute.fence import FencePolygon
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
@@ -103,7 +104,7 @@ def assert_items_match(got: list[Any], want: list[MissionItem]) -> None:
 def test_items_sequence(mission: Mission) -> None:
     items = mission_items(mission)
     assert [i.command for i in items] == [16, 22, 178, 16, 16, 16, 21]
-    assert [i.frame for i in items] == [0, 3, 3, 3, 3, 3, 3]
+    assert [i.frame for i in items] == [0, 3, 2, 3, 3, 3, 3]  # 2: MISSION, no position
     assert [i.seq for i in items] == list(range(len(items)))
     home, takeoff, speed, *wps, land = items
     assert (home.x, home.y, home.z, home.current) == (to_e7(60.1686012), to_e7(24.9404513), 0, 1)
@@ -334,17 +335,18 @@ def test_plan_and_waypoints_carry_the_same_mission(
 
 def test_plan_fence(mission: Mission, mavsdk: MavsdkImporter) -> None:
     fence = [LatLon(60.168, 24.939), LatLon(60.168, 24.949), LatLon(60.175, 24.949)]
-    closed = [*fence, fence[0]]
-    plan = json.loads(qgc_plan.to_string(mission, closed))
+    closed = FencePolygon((*fence, fence[0]))
+    assert closed.vertices == tuple(fence)  # a closed ring is accepted, stored open
+    plan = json.loads(qgc_plan.to_string(mission, [closed]))
     (polygon,) = plan["geoFence"]["polygons"]
     assert polygon["inclusion"] is True and polygon["version"] == 1
     assert polygon["polygon"] == [[p.lat, p.lon] for p in fence]  # lat,lon; ring not repeated
-    got = mavsdk.import_text(qgc_plan.to_string(mission, fence), "plan").geofence
+    got = mavsdk.import_text(qgc_plan.to_string(mission, [closed]), "plan").geofence
     assert [(g.command, g.x, g.y) for g in got] == [
         (5001, to_e7(p.lat), to_e7(p.lon)) for p in fence
     ]
     with pytest.raises(InputError, match="3 distinct"):
-        qgc_plan.to_string(mission, [fence[0], fence[1], fence[0]])
+        FencePolygon((fence[0], fence[1], fence[0]))
 
 
 def test_mavsdk_refuses_plan_without_geofence(mission: Mission, mavsdk: MavsdkImporter) -> None:

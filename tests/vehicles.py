@@ -195,48 +195,90 @@ class Relay(_Context):
 
 
 class StrictAutopilot(_Context):
-    """An ArduPilot-like autopilot that checks uploads the way real firmware does.
+    """An autopilot written with pymavlink that stores and answers missions the way real
+    firmware does (from ArduPilot's ``AP_Mission`` / ``MissionItemProtocol_Fence`` and PX4's
+    ``mavlink_mission.cpp``), for what MAVSDK never does: refuse, normalise, echo acks.
 
-    It heartbeats as ArduPilot, then answers MISSION_COUNT: more than ``capacity`` items ->
-    ``MAV_MISSION_NO_SPACE``; otherwise it requests every item and refuses one whose frame is
-    not in ``frames`` with ``MAV_MISSION_UNSUPPORTED_FRAME``, else acks ACCEPTED and stores the
-    mission (served back on MISSION_REQUEST_LIST). ``silent_after_count`` makes it request
+    ``flavour="ardupilot"``: heartbeats as ArduPilot; item 0 is home and is replaced by its
+    own home (``home``); on read-back commands without a position come back in frame 0, LAND
+    with param4 = 1, fence vertices with autocontinue 0. ``flavour="px4"``: heartbeats as
+    PX4; refuses DO_* items outside MAV_FRAME_MISSION with ``MAV_MISSION_UNSUPPORTED``;
+    answers positions in the ``_INT`` frames (5, 6); acks a repeated last item again, and
+    after an upload sends one more ACCEPTED ack ahead of its answer to the next request (as
+    a resent ack would arrive: in the middle of the read-back).
+
+    Either way: more than ``capacity`` items -> ``MAV_MISSION_NO_SPACE``; an item whose frame is
+    not in ``frames`` -> ``MAV_MISSION_UNSUPPORTED_FRAME``; ``silent_after_count`` requests
     nothing, as a vehicle that hangs.
     """
 
     def __init__(
         self,
         *,
+        flavour: str = "ardupilot",
         capacity: int = 700,
-        frames: frozenset[int] = frozenset({0, 3, 5, 6}),
+        frames: frozenset[int] = frozenset({0, 2, 3, 5, 6}),
         silent_after_count: bool = False,
+        home: tuple[int, int] = (601700000, 249400000),
     ) -> None:
         self.port = free_udp_port()
         self.url = f"udpout:127.0.0.1:{self.port}"
         self._conn: Any = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{self.port}", source_system=1, source_component=1
         )
+        self.flavour = flavour
         self.capacity = capacity
         self.frames = frames
         self.silent = silent_after_count
+        self.home = home
         self.stored: dict[int, list[Any]] = {}
         self.results: list[str] = []
+        self._echo_ack: int | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _heartbeat(self) -> None:
+        autopilot = (
+            mavlink.MAV_AUTOPILOT_PX4
+            if self.flavour == "px4"
+            else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        )
         self._conn.mav.heartbeat_send(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-            0,
-            0,
-            mavlink.MAV_STATE_STANDBY,
+            mavlink.MAV_TYPE_QUADROTOR, autopilot, 0, 0, mavlink.MAV_STATE_STANDBY
         )
 
     def _ack(self, result: int, mission_type: int) -> None:
         self.results.append(mavlink.enums["MAV_MISSION_RESULT"][result].name)
         self._conn.mav.mission_ack_send(255, 190, result, mission_type)
+
+    def _refusal(self, msg: Any) -> int | None:
+        if msg.frame not in self.frames:
+            return int(mavlink.MAV_MISSION_UNSUPPORTED_FRAME)
+        positioned = msg.command in _POSITIONED or msg.mission_type != 0
+        if self.flavour == "px4" and not positioned and msg.frame != 2:
+            return int(mavlink.MAV_MISSION_UNSUPPORTED)
+        return None
+
+    def _as_stored(self, it: Any) -> list[Any]:
+        """The MISSION_ITEM_INT fields as this firmware answers them on read-back."""
+        f = [
+            it.seq, it.frame, it.command, it.current, it.autocontinue,
+            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, it.mission_type,
+        ]  # fmt: skip
+        positioned = it.command in _POSITIONED or it.mission_type != 0
+        if self.flavour == "ardupilot":
+            if it.mission_type == 0 and it.seq == 0:
+                f[9], f[10] = self.home
+            if not positioned:
+                f[1] = 0
+            if it.command == 21:
+                f[8] = 1.0
+            if it.mission_type == 1:
+                f[4] = 0
+        elif positioned:
+            f[1] = {0: 5, 3: 6}.get(it.frame, it.frame)
+        return f
 
     def _run(self) -> None:
         next_beat = 0.0
@@ -245,10 +287,13 @@ class StrictAutopilot(_Context):
             if time.monotonic() > next_beat and self._conn.clients:
                 self._heartbeat()
                 next_beat = time.monotonic() + 1.0
-            msg = self._conn.recv_match(blocking=True, timeout=0.05)
+            msg = self._conn.recv_match(blocking=True, timeout=0.02)
             if msg is None:
                 continue
             kind = msg.get_type()
+            if self._echo_ack is not None and kind == "MISSION_REQUEST_LIST":
+                self._ack(mavlink.MAV_MISSION_ACCEPTED, self._echo_ack)
+                self._echo_ack = None
             if kind == "MISSION_COUNT":
                 if self.silent:
                     continue
@@ -257,17 +302,24 @@ class StrictAutopilot(_Context):
                     continue
                 receiving = {"count": msg.count, "type": msg.mission_type, "items": []}
                 self._conn.mav.mission_request_int_send(255, 190, 0, msg.mission_type)
+            elif kind == "MISSION_ITEM_INT" and receiving is None:
+                stored = self.stored.get(msg.mission_type, [])
+                if self.flavour == "px4" and stored and msg.seq == len(stored) - 1:
+                    self._ack(mavlink.MAV_MISSION_ACCEPTED, msg.mission_type)  # PX4 re-acks
             elif kind == "MISSION_ITEM_INT" and receiving is not None:
                 if msg.seq != len(receiving["items"]):
                     continue
-                if msg.frame not in self.frames:
-                    self._ack(mavlink.MAV_MISSION_UNSUPPORTED_FRAME, msg.mission_type)
+                refusal = self._refusal(msg)
+                if refusal is not None:
+                    self._ack(refusal, msg.mission_type)
                     receiving = None
                     continue
-                receiving["items"].append(msg)
+                receiving["items"].append(self._as_stored(msg))
                 if len(receiving["items"]) == receiving["count"]:
                     self.stored[receiving["type"]] = receiving["items"]
                     self._ack(mavlink.MAV_MISSION_ACCEPTED, receiving["type"])
+                    if self.flavour == "px4":
+                        self._echo_ack = receiving["type"]
                     receiving = None
                 else:
                     self._conn.mav.mission_request_int_send(
@@ -279,26 +331,13 @@ class StrictAutopilot(_Context):
             elif kind == "MISSION_REQUEST_INT":
                 items = self.stored.get(msg.mission_type, [])
                 if msg.seq < len(items):
-                    it = items[msg.seq]
-                    self._conn.mav.mission_item_int_send(
-                        255,
-                        190,
-                        it.seq,
-                        it.frame,
-                        it.command,
-                        it.current,
-                        it.autocontinue,
-                        it.param1,
-                        it.param2,
-                        it.param3,
-                        it.param4,
-                        it.x,
-                        it.y,
-                        it.z,
-                        it.mission_type,
-                    )
+                    self._conn.mav.mission_item_int_send(255, 190, *items[msg.seq])
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2)
         self._conn.close()
+
+
+_POSITIONED = frozenset({16, 17, 18, 19, 21, 22, 31, 82, 84, 85})
+"""Navigation commands with a position (as ArduPilot and PX4 treat them)."""

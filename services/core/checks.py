@@ -13,6 +13,7 @@ from redis import Redis
 from services.core import jobs, keys, records
 from services.core.records import RecordView
 from services.core.settings import Settings
+from services.core.status import FAILED
 
 
 def submit(
@@ -23,8 +24,16 @@ def submit(
     conn.set(keys.mission_file_blob(sha), data, ex=settings.record_ttl_s)
     request = {"map_id": map_id, "sha256": sha, "format": fmt, "name": name}
     check_id = keys.content_id("chk", request)
-    created = records.file(conn, keys.check_record(check_id), request, settings.record_ttl_s)
-    if created or records.orphaned(conn, keys.check_record(check_id), check_id):
+    record = keys.check_record(check_id)
+    records.view(conn, record, check_id)  # learn of a job RQ failed behind the record's back
+    # a failed check is checked again (its map or file may be back); a finished one stands
+    created = records.file(
+        conn, record, request, settings.record_ttl_s, again_when=frozenset({FAILED})
+    )
+    if created or records.orphaned(conn, record, check_id):
+        old = jobs.fetch(conn, check_id)
+        if old is not None:
+            old.delete()
         opts = jobs.job_options(settings, jobs.RUN_CHECK, settings.plan_timeout_s)
         jobs.enqueue_unique(
             jobs.queue(conn, keys.QUEUE_PLANS), jobs.RUN_CHECK, [check_id, map_id], check_id, opts

@@ -50,13 +50,13 @@ def file(
     request: dict[str, Any],
     ttl_s: int,
     *,
-    again_when_done: bool = False,
+    again_when: frozenset[str] = frozenset(),
 ) -> bool:
     """Create the record of ``request`` unless it exists; returns whether this call did.
 
-    With ``again_when_done`` a record that already ended (finished or failed) is started
-    afresh -- for requests whose effect is outside our storage (an upload to a vehicle), where
-    asking again means doing again. A queued or running one is never duplicated.
+    A record whose status is in ``again_when`` is started afresh: a failed check (its map
+    may be back), or any ended upload (its effect is outside our storage: asking again
+    means doing again). A queued or running one is never duplicated.
     """
     fields = {
         "request": keys.canonical_json(request),
@@ -68,7 +68,7 @@ def file(
         try:
             pipe.watch(record)  # type: ignore[no-untyped-call]
             status: bytes | None = pipe.hget(record, "status")  # type: ignore[assignment]
-            if status is not None and not (again_when_done and status.decode() in TERMINAL):
+            if status is not None and status.decode() not in again_when:
                 pipe.unwatch()
                 return False
             pipe.multi()

@@ -13,6 +13,7 @@ from redis import Redis
 from services.core import jobs, keys, records
 from services.core.records import RecordView
 from services.core.settings import Settings
+from services.core.status import TERMINAL
 
 
 def submit(
@@ -32,12 +33,14 @@ def submit(
     }
     upload_id = keys.content_id("upl", request)
     record = keys.upload_record(upload_id)
-    created = records.file(conn, record, request, settings.record_ttl_s, again_when_done=True)
+    view(conn, upload_id)  # a job RQ failed behind the record's back: the record learns it
+    created = records.file(conn, record, request, settings.record_ttl_s, again_when=TERMINAL)
     if created or records.orphaned(conn, record, upload_id):
         old = jobs.fetch(conn, upload_id)
         if old is not None:  # the failed job of an earlier attempt: keep its id free
             old.delete()
-        opts = jobs.job_options(settings, jobs.UPLOAD_MISSION, settings.upload_timeout_s)
+        # the transfer's own timeout, plus as long again for the vehicle's lock
+        opts = jobs.job_options(settings, jobs.UPLOAD_MISSION, 2 * settings.upload_timeout_s)
         jobs.enqueue_unique(
             jobs.queue(conn, keys.QUEUE_UPLOADS), jobs.UPLOAD_MISSION, [upload_id], upload_id, opts
         )

@@ -391,11 +391,11 @@ def upload_mission(upload_id: str) -> None:
     m = json.loads(doc)["mission"]
     waypoints = tuple(LatLon(p["lat"], p["lon"]) for p in m["waypoints"])
     items = mission_items(Mission(waypoints, m["altitude_m"], m["speed_mps"]))
-    fence = fence_items([corridor(waypoints, req["fence_buffer_m"])]) if req["fence"] else []
+    fence = fence_items(corridor(waypoints, req["fence_buffer_m"])) if req["fence"] else []
     report = Reporter(job)
     report(0.02, f"waiting for vehicle {req['vehicle']}", force=True)
     lock = conn.lock(keys.vehicle_lock(req["vehicle"]), timeout=settings.upload_timeout_s)
-    if not lock.acquire(blocking_timeout=settings.upload_timeout_s / 2):
+    if not lock.acquire(blocking_timeout=settings.upload_timeout_s):
         records.fail(conn, record, f"vehicle {req['vehicle']!r} stayed busy with another upload")
         return
     try:

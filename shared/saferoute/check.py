@@ -10,6 +10,7 @@ least-risk route between the same home and goal would cost.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -20,15 +21,15 @@ from saferoute.export.items import (
     MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_NAV_LAND,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
-    MAV_CMD_NAV_TAKEOFF,
     MAV_FRAME_GLOBAL,
     NAV_COMMANDS,
     MissionItem,
+    to_e7,
 )
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, MAX_ALTITUDE_M, MAX_SPEED_MPS
-from saferoute.missionfile import MissionFile
+from saferoute.missionfile import MissionFile, position
 from saferoute.planner import Landmarks
 from saferoute.receipt import measure
 from saferoute.route import plan_route
@@ -51,8 +52,8 @@ class Leg:
     start: tuple[float, float]
     end: tuple[float, float]
     """(lat, lon) [deg]."""
-    altitude_m: float
-    """Altitude of the item the leg flies to, in that item's frame."""
+    altitude_m: float | None
+    """Altitude of the item the leg flies to, in that item's frame (None: not a number)."""
     speed_mps: float | None
     """The DO_CHANGE_SPEED in force; None when the mission sets none."""
     length_m: float
@@ -81,35 +82,44 @@ class Check:
         return asdict(self)
 
 
-def _position(item: MissionItem) -> LatLon:
-    return LatLon(item.x / 1e7, item.y / 1e7)
+SPEED_TYPES_HORIZONTAL = (0.0, 1.0)
+"""DO_CHANGE_SPEED param1: 0 airspeed, 1 ground speed (2, 3 are climb and descent rates)."""
 
 
-def _limits(items: tuple[MissionItem, ...]) -> tuple[list[str], list[str]]:
+def limits(items: Sequence[MissionItem]) -> tuple[list[str], list[str]]:
+    """``(violations, notes)`` of the 120 m altitude and 15 m/s speed limits."""
     violations: list[str] = []
     notes: list[str] = []
     for item in items[1:]:
+        where = f"item {item.seq}"
         if item.command in NAV_COMMANDS and item.command != MAV_CMD_NAV_LAND:
-            if item.frame in _ABOVE_GROUND:
-                if item.z > MAX_ALTITUDE_M:
+            z = item.z
+            if not math.isfinite(z):
+                violations.append(f"{where}: altitude {z!r} is not a number of metres")
+            elif item.frame in _ABOVE_GROUND:
+                if z > MAX_ALTITUDE_M:
                     violations.append(
-                        f"item {item.seq}: altitude {item.z:g} m is above the "
-                        f"{MAX_ALTITUDE_M:g} m limit"
+                        f"{where}: altitude {z:g} m is above the {MAX_ALTITUDE_M:g} m limit"
                     )
-                elif item.z <= 0 and item.command != MAV_CMD_NAV_TAKEOFF:
-                    violations.append(f"item {item.seq}: altitude {item.z:g} m is not above home")
+                elif z <= 0:
+                    violations.append(f"{where}: altitude {z:g} m is not above home")
             elif item.frame in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):
                 notes.append(
-                    f"item {item.seq}: altitude {item.z:g} m is above sea level (frame "
-                    f"{item.frame}); the {MAX_ALTITUDE_M:g} m limit above ground is not checked"
+                    f"{where}: altitude {z:g} m is above sea level (frame {item.frame}); the "
+                    f"{MAX_ALTITUDE_M:g} m limit above ground is not checked"
                 )
             else:
-                notes.append(f"item {item.seq}: frame {item.frame} is not a global frame")
-        if item.command == MAV_CMD_DO_CHANGE_SPEED and item.param2 > MAX_SPEED_MPS:
-            violations.append(
-                f"item {item.seq}: speed {item.param2:g} m/s is above the "
-                f"{MAX_SPEED_MPS:g} m/s limit"
-            )
+                notes.append(f"{where}: frame {item.frame} is not a global frame")
+        if item.command == MAV_CMD_DO_CHANGE_SPEED and item.param1 in SPEED_TYPES_HORIZONTAL:
+            v = item.param2
+            if not math.isfinite(v) or v > MAX_SPEED_MPS:
+                violations.append(
+                    f"{where}: speed {v:g} m/s is above the {MAX_SPEED_MPS:g} m/s limit"
+                    if math.isfinite(v)
+                    else f"{where}: speed {v!r} is not a number of m/s"
+                )
+            elif v == 0 or v < -1:  # -1 means "no change"
+                violations.append(f"{where}: speed {v:g} m/s; a speed is above 0")
     return violations, notes
 
 
@@ -129,20 +139,30 @@ def check_mission(
     """
     grid = cmap.grid
     weights = cmap.weight_array()
-    violations, notes = _limits(mission.items)
+    violations, notes = limits(mission.items)
     notes = [*mission.notes, *notes]
     legs: list[Leg] = []
     speed: float | None = None
     prev = mission.items[0]
-    for item in mission.items:
-        if item.command == MAV_CMD_DO_CHANGE_SPEED and item.param2 > 0:
+    here = mission.home
+    for item in mission.items[1:]:
+        if (
+            item.command == MAV_CMD_DO_CHANGE_SPEED
+            and item.param1 in SPEED_TYPES_HORIZONTAL
+            and math.isfinite(item.param2)
+            and item.param2 > 0
+        ):
             speed = item.param2
         if item.command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
             # flies back to home at its current altitude: a leg to home's position
             item = replace(item, x=mission.items[0].x, y=mission.items[0].y, z=prev.z)
-        elif item.command not in NAV_COMMANDS or item.seq == 0:
+        target = position(item, here)
+        if target is None:
             continue
-        a, b = _position(prev), _position(item)
+        if item.x == 0 and item.y == 0:  # a take-off or landing "here"
+            item = replace(item, x=to_e7(target.lat), y=to_e7(target.lon))
+        a, b = here, target
+        here = target
         grid.pixel_of(a, f"item {prev.seq}")
         grid.pixel_of(b, f"item {item.seq}")
         if (item.x, item.y) != (prev.x, prev.y):
@@ -155,7 +175,7 @@ def check_mission(
                     to_item=item.seq,
                     start=(a.lat, a.lon),
                     end=(b.lat, b.lon),
-                    altitude_m=item.z,
+                    altitude_m=item.z if math.isfinite(item.z) else None,
                     speed_mps=speed,
                     length_m=round(stats.length_m, 3),
                     cost=round(stats.cost, 3),
@@ -195,9 +215,8 @@ def _optimum(
     goal = LatLon(*legs[-1].end)
     if home == goal:
         return {"note": "the mission ends where it starts: no least-risk route to compare"}
-    altitude = min(max(legs[-1].altitude_m, 1.0), MAX_ALTITUDE_M)
-    if not math.isfinite(altitude):
-        altitude = DEFAULT_ALTITUDE_M
+    flown = [leg.altitude_m for leg in legs if leg.altitude_m is not None and leg.altitude_m > 0]
+    altitude = min(max(flown, default=DEFAULT_ALTITUDE_M), MAX_ALTITUDE_M)
     try:
         route = plan_route(
             cmap,

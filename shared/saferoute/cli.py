@@ -25,7 +25,7 @@ from typing import Any, TypeVar
 from tqdm import tqdm
 
 from saferoute import export, mapbuild, mapfile, missionfile, tracks, traffic, transfer
-from saferoute.check import check_mission
+from saferoute.check import check_mission, limits
 from saferoute.classes import Weights
 from saferoute.errors import InputError, SafeRouteError
 from saferoute.experiment import (
@@ -141,9 +141,14 @@ def cmd_plan(
 
 def cmd_upload(args: argparse.Namespace) -> transfer.UploadReport:
     mission = missionfile.read(args.mission)
+    violations, _ = limits(mission.items)
+    if violations:
+        raise InputError(
+            f"{args.mission.name} breaks the flight limits, not uploaded: " + "; ".join(violations)
+        )
     fence = []
     if args.fence:
-        fence = fence_items(mission.fence or [corridor(mission.route(), args.fence_buffer)])
+        fence = fence_items(mission.fence or corridor(mission.route(), args.fence_buffer))
     with _bar("upload") as progress:
         return transfer.send_mission(
             args.connect, mission.items, fence, baud=args.baud, progress=progress

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import stat
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ from typing import Any
 
 from saferoute.errors import DataError
 from saferoute.export.items import (
+    HERE_COMMANDS,
     MAV_FRAME_GLOBAL,
     NAV_COMMANDS,
     MissionItem,
@@ -27,6 +29,7 @@ from saferoute.export.items import (
     to_e7,
 )
 from saferoute.export.waypoints_file import HEADER
+from saferoute.fence import FencePolygon
 from saferoute.geo import LatLon
 from saferoute.mission import DEFAULT_ALTITUDE_M
 
@@ -41,12 +44,12 @@ class MissionFile:
     """What a mission file says.
 
     ``items`` are MAVLink mission items with ``seq`` 0 home (ArduPilot numbering) and
-    positions in integer degrees x 1e7; ``fence`` the inclusion polygons [deg];
+    positions in integer degrees x 1e7; ``fence`` the geofence polygons;
     ``notes`` what was assumed while reading (e.g. a default altitude).
     """
 
     items: tuple[MissionItem, ...]
-    fence: tuple[tuple[LatLon, ...], ...] = ()
+    fence: tuple[FencePolygon, ...] = ()
     format: str = ""
     notes: tuple[str, ...] = field(default=())
 
@@ -58,11 +61,20 @@ class MissionFile:
         """Home, then every navigation item's position where it changes: the ground track."""
         out = [self.home]
         for item in self.items[1:]:
-            if item.command in NAV_COMMANDS:
-                p = LatLon(item.x / 1e7, item.y / 1e7)
-                if p != out[-1]:
-                    out.append(p)
+            p = position(item, out[-1])
+            if p is not None and p != out[-1]:
+                out.append(p)
         return out
+
+
+def position(item: MissionItem, here: LatLon) -> LatLon | None:
+    """Where navigation ``item`` flies to (``here`` for a take-off or landing at 0,0, which
+    ArduPilot reads as "where the vehicle is"); None for a command without a place."""
+    if item.command not in NAV_COMMANDS:
+        return None
+    if item.x == 0 and item.y == 0 and item.command in HERE_COMMANDS:
+        return here
+    return LatLon(item.x / 1e7, item.y / 1e7)
 
 
 def read(path: str | Path) -> MissionFile:
@@ -75,12 +87,13 @@ def read(path: str | Path) -> MissionFile:
             f"accepted: {', '.join(FORMATS)}"
         )
     try:
-        size = path.stat().st_size
+        if not stat.S_ISREG(path.stat().st_mode):
+            raise DataError(f"{path}: not a regular file")
+        with path.open("rb") as f:
+            data = f.read(MAX_BYTES + 1)  # never more, whatever the file claims
     except OSError as exc:
         raise DataError(f"cannot read {path}: {exc.strerror}") from None
-    if size > MAX_BYTES:
-        raise DataError(f"{path.name}: {size} bytes, more than the {MAX_BYTES} accepted")
-    return parse(path.read_bytes(), ext, path.name)
+    return parse(data, ext, path.name)
 
 
 def parse(data: bytes, fmt: str, name: str = "mission") -> MissionFile:
@@ -108,16 +121,38 @@ def parse(data: bytes, fmt: str, name: str = "mission") -> MissionFile:
 # ---------------------------------------------------------------------------- MAVLink items
 
 
+_RANGES = {
+    "seq": (0, 65535),
+    "current": (0, 255),
+    "frame": (0, 255),
+    "command": (0, 65535),
+    "autocontinue": (0, 255),
+    "x": (-(2**31), 2**31 - 1),
+    "y": (-(2**31), 2**31 - 1),
+}
+"""The integer fields of MAVLink's MISSION_ITEM_INT and their types' ranges."""
+FLOAT32_MAX = 3.4028234663852886e38
+
+
 def _check_items(items: Sequence[MissionItem], name: str) -> None:
     if len(items) < 2:
         raise DataError(f"{name}: a mission needs home and at least one item, got {len(items)}")
     if len(items) > MAX_ITEMS:
         raise DataError(f"{name}: {len(items)} items, more than the {MAX_ITEMS} accepted")
     for i, item in enumerate(items):
+        where = f"{name}: item {i}"
         if item.seq != i:
-            raise DataError(f"{name}: item {i} has seq {item.seq}; seq must count 0, 1, 2, ...")
-        if item.command in NAV_COMMANDS or i == 0:
-            _check_position(item.x / 1e7, item.y / 1e7, f"{name}: item {i}")
+            raise DataError(f"{where} has seq {item.seq}; seq must count 0, 1, 2, ...")
+        for fld, (lo, hi) in _RANGES.items():
+            if not lo <= getattr(item, fld) <= hi:
+                raise DataError(f"{where}: {fld} {getattr(item, fld)} is outside {lo}..{hi}")
+        for fld in ("param1", "param2", "param3", "param4", "z"):
+            v = getattr(item, fld)
+            if not (math.isnan(v) or abs(v) <= FLOAT32_MAX) or math.isinf(v):
+                raise DataError(f"{where}: {fld} {v!r} is not a finite 32-bit float (or NaN)")
+        here_ok = item.command in HERE_COMMANDS and item.x == 0 and item.y == 0
+        if (item.command in NAV_COMMANDS and not here_ok) or i == 0:
+            _check_position(item.x / 1e7, item.y / 1e7, where)
 
 
 def _check_position(lat: float, lon: float, where: str) -> None:
@@ -133,7 +168,10 @@ def _check_position(lat: float, lon: float, where: str) -> None:
 def _finite(value: Any, where: str, *, nan_ok: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise DataError(f"{where}: expected a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise DataError(f"{where}: {str(value)[:20]}... is too large") from None
     if not (math.isfinite(v) or (nan_ok and math.isnan(v))):
         raise DataError(f"{where}: expected a finite number, got {value!r}")
     return v
@@ -217,11 +255,17 @@ def _get(obj: Any, key: str, kind: type | tuple[type, ...], where: str) -> Any:
     return value
 
 
-def _plan(text: str, name: str) -> MissionFile:
+def _json(text: str, name: str) -> Any:
     try:
-        doc = json.loads(text)
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise DataError(f"{name}: not JSON: {exc.msg} at line {exc.lineno}") from None
+    except (ValueError, RecursionError) as exc:  # 4300+ digit integers, deep nesting
+        raise DataError(f"{name}: JSON the reader refuses: {str(exc)[:80]}") from None
+
+
+def _plan(text: str, name: str) -> MissionFile:
+    doc = _json(text, name)
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise DataError(f"{name}: not a QGroundControl plan (fileType must be 'Plan')")
     mission = _get(doc, "mission", dict, name)
@@ -249,7 +293,8 @@ def _plan(text: str, name: str) -> MissionFile:
             raise DataError(f"{where}: params must hold 7 values, got {len(params)}")
         p = [math.nan if v is None else _finite(v, f"{where} params") for v in params]
         command = _integer(raw.get("command"), f"{where} command", 0, 65535)
-        if command in NAV_COMMANDS:
+        here = command in HERE_COMMANDS and p[4] == 0 and p[5] == 0
+        if command in NAV_COMMANDS and not here:
             _check_position(p[4], p[5], where)
         items.append(
             MissionItem(
@@ -264,19 +309,23 @@ def _plan(text: str, name: str) -> MissionFile:
                 x=to_e7(p[4]) if math.isfinite(p[4]) else 0,
                 y=to_e7(p[5]) if math.isfinite(p[5]) else 0,
                 z=p[6] if math.isfinite(p[6]) else 0.0,
-                autocontinue=int(bool(raw.get("autoContinue", True))),
+                autocontinue=int(_get(raw, "autoContinue", bool, where)),
             )
         )
-    fence: list[tuple[LatLon, ...]] = []
+    fence: list[FencePolygon] = []
     geofence = doc.get("geoFence", {})
     polygons = geofence.get("polygons", []) if isinstance(geofence, dict) else None
     if not isinstance(polygons, list):
         raise DataError(f"{name}: geoFence.polygons must be a list")
+    if isinstance(geofence, dict) and geofence.get("circles"):
+        raise DataError(
+            f"{name}: geoFence circles are not read (only polygons); a fence is never dropped "
+            "silently: draw it as a polygon"
+        )
     for j, poly in enumerate(polygons):
         where = f"{name}: geoFence polygon {j}"
         vertices = _get(poly, "polygon", list, where)
-        if not poly.get("inclusion", True):
-            raise DataError(f"{where}: exclusion polygons are not read; only inclusion ones")
+        inclusion = _get(poly, "inclusion", bool, where)
         ring: list[LatLon] = []
         for k, v in enumerate(vertices):
             if not isinstance(v, list) or len(v) != 2:
@@ -286,7 +335,7 @@ def _plan(text: str, name: str) -> MissionFile:
             ring.append(LatLon(vlat, vlon))
         if len(set(ring)) < 3:
             raise DataError(f"{where}: needs at least 3 distinct vertices, got {len(set(ring))}")
-        fence.append(tuple(ring))
+        fence.append(FencePolygon(tuple(ring), inclusion))
     return MissionFile(tuple(items), tuple(fence), ".plan")
 
 
@@ -336,6 +385,15 @@ def _kml(text: str, name: str) -> MissionFile:
         raise DataError(f"{name}: no LineString: draw the route as a path (LineString)")
     mode = next((e.text for e in line if local(e.tag) == "altitudeMode"), None)
     mode = (mode or "clampToGround").strip()
+    if mode == "absolute":
+        raise DataError(
+            f"{name}: altitudeMode 'absolute' (above sea level) cannot be turned into heights "
+            "above home; accepted: relativeToGround, or clampToGround (default altitude)"
+        )
+    if mode not in ("relativeToGround", "clampToGround"):
+        raise DataError(
+            f"{name}: altitudeMode {mode[:40]!r}; accepted: relativeToGround, clampToGround"
+        )
     coords = next((e.text for e in line if local(e.tag) == "coordinates"), None) or ""
     points: list[tuple[float, float, float | None]] = []
     for i, tup in enumerate(t for t in _KML_TUPLE.split(coords.strip()) if t):
@@ -343,24 +401,16 @@ def _kml(text: str, name: str) -> MissionFile:
         try:
             values = [float(v) for v in parts]
         except ValueError:
-            raise DataError(f"{name}: coordinate {i} {tup!r} is not lon,lat[,alt]") from None
-        if len(values) not in (2, 3):
-            raise DataError(f"{name}: coordinate {i} {tup!r} is not lon,lat[,alt]")
+            raise DataError(f"{name}: coordinate {i} {tup[:40]!r} is not lon,lat[,alt]") from None
+        if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
+            raise DataError(f"{name}: coordinate {i} {tup[:40]!r} is not finite lon,lat[,alt]")
         alt = values[2] if len(values) == 3 and mode == "relativeToGround" else None
         points.append((values[1], values[0], alt))
-    if mode == "absolute":
-        raise DataError(
-            f"{name}: altitudeMode 'absolute' (above sea level) cannot be turned into heights "
-            "above home; accepted: relativeToGround, or clampToGround (default altitude)"
-        )
     return _line_mission(points, None, ".kml", name)
 
 
 def _geojson(text: str, name: str) -> MissionFile:
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{name}: not JSON: {exc.msg} at line {exc.lineno}") from None
+    doc = _json(text, name)
     features: Any
     if isinstance(doc, dict) and doc.get("type") == "FeatureCollection":
         features = doc.get("features")

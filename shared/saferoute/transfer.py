@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import TracebackType
 from typing import Any
 
@@ -29,6 +30,7 @@ from saferoute.errors import SafeRouteError
 from saferoute.export.items import (
     MAV_MISSION_TYPE_FENCE,
     MAV_MISSION_TYPE_MISSION,
+    NAV_COMMANDS,
     MissionItem,
 )
 
@@ -309,18 +311,19 @@ class Vehicle:
                     raise MissionRejected(
                         result_name(msg.type), mission_type, f"after {len(sent)} of {n} items"
                     )
-                if len(sent) < n:
-                    raise TransferError(
-                        f"the vehicle acked the {name} upload after only {len(sent)} of {n} items"
-                    )
-                return
+                if len(sent) == n:
+                    return
+                # an ACCEPTED left over from an earlier transfer (vehicles resend acks):
+                # not this upload's end, keep waiting for the requests
+                continue
             seq = msg.seq
             if not 0 <= seq < n:
                 raise TransferError(f"the vehicle asked for {name} item {seq} of {n} (0..{n - 1})")
             item = items[seq]
 
             def send_item(item: MissionItem = item) -> None:
-                c.mission_item_int_send(
+                _send(
+                    c.mission_item_int_send,
                     self.system,
                     self.component,
                     item.seq,
@@ -356,6 +359,7 @@ class Vehicle:
             mission_type,
             self.timeouts.default_s,
             f"MISSION_REQUEST_LIST ({name})",
+            _not_accepted,
         )
         if msg.get_type() == "MISSION_ACK":
             raise MissionRejected(result_name(msg.type), mission_type, "on read-back")
@@ -368,7 +372,9 @@ class Vehicle:
 
             def asked_for(msg: Any, seq: int = seq) -> bool:
                 # a late answer to an earlier resend is not the item asked for now
-                return bool(msg.get_type() == "MISSION_ACK" or msg.seq == seq)
+                if msg.get_type() == "MISSION_ACK":
+                    return _not_accepted(msg)
+                return bool(msg.seq == seq)
 
             got = self._exchange(
                 request,
@@ -405,6 +411,21 @@ class Vehicle:
         return items
 
 
+def _not_accepted(msg: Any) -> bool:
+    """An ACCEPTED ack during a read-back is a late duplicate of the upload's (PX4 and
+    ArduPilot resend them): only an error ack means something here."""
+    return bool(msg.get_type() != "MISSION_ACK" or msg.type != mavlink.MAV_MISSION_ACCEPTED)
+
+
+def _send(send: Callable[..., None], *fields: Any) -> None:
+    """Send one message; a value its field's type cannot hold is our error, named, before
+    pymavlink's ``struct.error`` could leave the transfer half done unexplained."""
+    try:
+        send(*fields)
+    except (struct.error, OverflowError, TypeError) as exc:
+        raise TransferError(f"cannot encode a mission item: {exc}") from None
+
+
 # ---------------------------------------------------------------------------- comparison
 
 Z_TOLERANCE_M = 0.01
@@ -419,13 +440,31 @@ def _close(a: float, b: float, abs_tol: float) -> bool:
     return math.isclose(a, b, rel_tol=PARAM_RELATIVE_TOLERANCE, abs_tol=abs_tol)
 
 
+_SAME_FRAME = {5: 0, 6: 3, 11: 10}
+"""GLOBAL_INT, GLOBAL_RELATIVE_ALT_INT, GLOBAL_TERRAIN_ALT_INT: the same frames as 0, 3, 10
+with integer positions; PX4 answers with the _INT ones whatever was sent."""
+MEANINGFUL_PARAMS: dict[int, tuple[int, ...]] = {
+    16: (1,),  # NAV_WAYPOINT: hold time; ArduPilot keeps no radius or yaw for Copter
+    21: (),  # NAV_LAND: ArduPilot answers param4 = +-1 (its loiter direction)
+    22: (),  # NAV_TAKEOFF: Copter ignores the pitch
+    178: (1, 2),  # DO_CHANGE_SPEED: speed type, speed; ArduPilot rounds the throttle
+    5001: (1,),  # fence vertices: vertex count
+    5002: (1,),
+}
+"""Params compared on read-back, per command: those whose value the flight depends on and
+which autopilots store as sent. Other commands have all four compared."""
+
+
 def compare(
     sent: Sequence[MissionItem], got: Sequence[MissionItem], *, skip_home: bool = False
 ) -> list[str]:
-    """The differences between the uploaded and the read-back items (empty: identical).
+    """The differences between the uploaded and the read-back items (empty: the same mission).
 
-    ``current`` is not compared (the vehicle owns it). With ``skip_home`` item 0 is not
-    compared: ArduPilot replaces it with the vehicle's own home.
+    Compared: seq, command, x, y exactly; z to 1 cm (ArduPilot keeps centimetres); the
+    :data:`MEANINGFUL_PARAMS` to float32 rounding; the frame for items with a position (0 and
+    5, 3 and 6, 10 and 11 are the same frame); autocontinue for mission items (ArduPilot
+    answers 0 for fence vertices). ``current`` belongs to the vehicle. With ``skip_home``
+    item 0 is not compared: ArduPilot replaces it with the vehicle's own home.
     """
     problems: list[str] = []
     if len(sent) != len(got):
@@ -434,15 +473,30 @@ def compare(
         if skip_home and a.seq == 0:
             continue
         where = f"item {a.seq}"
-        for fld in ("seq", "frame", "command", "autocontinue", "x", "y"):
+        fields = ["seq", "command", "x", "y"]
+        if a.mission_type == MAV_MISSION_TYPE_MISSION:
+            fields.append("autocontinue")
+        for fld in fields:
             if getattr(a, fld) != getattr(b, fld):
                 problems.append(f"{where}: {fld} {getattr(a, fld)} != {getattr(b, fld)}")
-        for i, (pa, pb) in enumerate(zip(a.params, b.params, strict=True), start=1):
+        positioned = a.command in NAV_COMMANDS or a.mission_type != MAV_MISSION_TYPE_MISSION
+        if positioned and _SAME_FRAME.get(a.frame, a.frame) != _SAME_FRAME.get(b.frame, b.frame):
+            problems.append(f"{where}: frame {a.frame} != {b.frame}")
+        for i in MEANINGFUL_PARAMS.get(a.command, (1, 2, 3, 4)):
+            pa, pb = a.params[i - 1], b.params[i - 1]
             if not _close(pa, pb, 1e-6):
                 problems.append(f"{where}: param{i} {pa!r} != {pb!r}")
-        if not _close(a.z, b.z, Z_TOLERANCE_M):
+        if positioned and not _close(a.z, b.z, Z_TOLERANCE_M):
             problems.append(f"{where}: z {a.z!r} != {b.z!r}")
     return problems
+
+
+def for_autopilot(items: Sequence[MissionItem], autopilot: int) -> list[MissionItem]:
+    """The mission as ``autopilot`` numbers it: PX4 has no home item (its seq 0 is the first
+    thing it flies), so item 0 goes and the rest are renumbered; others take it as written."""
+    if autopilot != mavlink.MAV_AUTOPILOT_PX4 or not items or items[0].seq != 0:
+        return list(items)
+    return [replace(item, seq=item.seq - 1) for item in items[1:]]
 
 
 def send_mission(
@@ -460,13 +514,16 @@ def send_mission(
     raises a :class:`TransferError` naming it, so a returned report always means "verified".
     """
     t0 = time.monotonic()
-    parts: list[tuple[int, Sequence[MissionItem]]] = [(MAV_MISSION_TYPE_MISSION, items)]
-    if fence:
-        parts.append((MAV_MISSION_TYPE_FENCE, fence))
     with Vehicle(url, baud=baud, timeouts=timeouts) as vehicle:
         notes: list[str] = []
+        mission = for_autopilot(items, vehicle.autopilot)
+        if len(mission) < len(items):
+            notes.append("item 0 (home) not sent: PX4 numbers missions without a home item")
         if vehicle.is_ardupilot:
             notes.append("item 0 (home) not compared: ArduPilot replaces it with its own home")
+        parts: list[tuple[int, Sequence[MissionItem]]] = [(MAV_MISSION_TYPE_MISSION, mission)]
+        if fence:
+            parts.append((MAV_MISSION_TYPE_FENCE, fence))
         for k, (mtype, part) in enumerate(parts):
             lost: AckLost | None = None
             try:
@@ -484,7 +541,7 @@ def send_mission(
                 notes.append(f"the vehicle's final {name} ack was lost; the read-back matches")
         return UploadReport(
             vehicle=vehicle.describe(),
-            mission_items=len(items),
+            mission_items=len(mission),
             fence_items=len(fence),
             verified=True,
             resends=vehicle.stats.resends,

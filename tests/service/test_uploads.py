@@ -79,8 +79,13 @@ def test_upload_rejected_by_the_vehicle_fails_with_its_reason(service: Service) 
 
 def test_upload_to_a_silent_vehicle_fails(service: Service) -> None:
     mid = _finished_mission(service)["mission_id"]
-    r = service.http.post(f"/v1/missions/{mid}/upload", json={"vehicle": "ghost"})
-    done = service.wait(r.json()["links"]["self"], timeout_s=120)
+    first = service.http.post(f"/v1/missions/{mid}/upload", json={"vehicle": "ghost"}).json()
+    # the same request while the first waits 5 s for a heartbeat: the same upload, no new job
+    again = service.http.post(f"/v1/missions/{mid}/upload", json={"vehicle": "ghost"}).json()
+    assert again["upload_id"] == first["upload_id"]
+    assert first["created"] is True and again["created"] is False
+    assert again["status"] in ("queued", "running")
+    done = service.wait(first["links"]["self"], timeout_s=120)
     assert done["status"] == "failed"
     assert "no autopilot heartbeat" in done["error"]
 
@@ -127,6 +132,18 @@ def test_check_a_hand_drawn_mission(service: Service) -> None:
     receipt = mission["receipt"]["route"]
     assert abs(ours["cost"] - receipt["cost"]) / receipt["cost"] < 1e-3
     assert report["cost"] > ours["cost"]
+
+
+def test_failed_check_runs_again(service: Service) -> None:
+    map_id = _finished_mission(service, "checks")["map_id"]
+    far = Mission((LatLon(START["lat"], START["lon"]), LatLon(START["lat"] + 0.2, START["lon"])))
+    files = {"mission": ("far.waypoints", waypoints_file.to_string(far).encode())}
+    first = service.http.post("/v1/checks", data={"map_id": map_id}, files=files).json()
+    done = service.wait(first["links"]["self"], timeout_s=120)
+    assert done["status"] == "failed" and "is off the map" in done["error"]
+    again = service.http.post("/v1/checks", data={"map_id": map_id}, files=files).json()
+    assert again["check_id"] == first["check_id"] and again["created"] is True
+    assert service.wait(again["links"]["self"], timeout_s=120)["status"] == "failed"
 
 
 def test_check_input_errors(service: Service) -> None:

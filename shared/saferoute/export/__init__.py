@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from saferoute.errors import InputError
 from saferoute.export import geojson, kml, preview, qgc_plan, waypoints_file
-from saferoute.geo import LatLon
+from saferoute.fence import FencePolygon
 from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
 
@@ -69,7 +69,7 @@ def write(
     cmap: ClassMap | None = None,
     pixel_path: npt.NDArray[np.generic] | None = None,
     *,
-    fence: Sequence[LatLon] | None = None,
+    fence: Sequence[FencePolygon] = (),
 ) -> None:
     """Write ``mission`` to ``path`` in the format its extension names (see :data:`FORMATS`).
 
@@ -84,7 +84,7 @@ def write(
     pixel_path
         Optional ``(N, 2)`` planner path of map pixels ``(row, col)``, drawn by ``.png``.
     fence
-        Optional inclusion polygon [deg]; only ``.plan`` carries a geofence.
+        Geofence polygons; only ``.plan`` carries a geofence.
 
     Raises
     ------

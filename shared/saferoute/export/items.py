@@ -5,7 +5,7 @@ cannot disagree. ``seq`` 0 is home, as ArduPilot numbers its missions::
 
     0  NAV_WAYPOINT      frame 0  home, altitude 0 (AMSL unknown to saferoute)
     1  NAV_TAKEOFF       frame 3  at home, climb to altitude_m
-    2  DO_CHANGE_SPEED   frame 3  ground speed speed_mps
+    2  DO_CHANGE_SPEED   frame 2  ground speed speed_mps (frame MISSION: no position)
     3.. NAV_WAYPOINT     frame 3  waypoints[1:], the goal included, at altitude_m
     n  NAV_LAND          frame 3  at the goal
 
@@ -21,10 +21,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from saferoute.errors import InputError
+from saferoute.fence import FencePolygon
 from saferoute.geo import LatLon
 from saferoute.mission import Mission
 
 MAV_FRAME_GLOBAL = 0
+MAV_FRAME_MISSION = 2
+"""The frame of commands without a position (QGC writes it; PX4 requires it for DO_*)."""
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -32,10 +35,15 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
+MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
 MAV_MISSION_TYPE_MISSION = 0
 MAV_MISSION_TYPE_FENCE = 1
-NAV_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF})
-"""The navigation commands saferoute writes and reads; their x, y, z are a position."""
+NAV_COMMANDS = frozenset({16, 17, 18, 19, 21, 22, 31, 82, 84, 85})
+"""Navigation commands whose x, y, z are a place the vehicle flies to: WAYPOINT, the
+LOITERs (17-19, 31), LAND, TAKEOFF, SPLINE_WAYPOINT, VTOL_TAKEOFF / VTOL_LAND."""
+HERE_COMMANDS = frozenset({MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, 84, 85})
+"""Commands where ArduPilot reads latitude/longitude 0 as "where the vehicle is" (Mission
+Planner writes take-off and landing rows so)."""
 SPEED_TYPE_GROUND = 1
 """DO_CHANGE_SPEED param1: 1 = ground speed (0 would be airspeed)."""
 THROTTLE_NO_CHANGE = -1
@@ -112,7 +120,7 @@ def flight_items(
         items.append(
             MissionItem(
                 2,
-                rel,
+                MAV_FRAME_MISSION,
                 MAV_CMD_DO_CHANGE_SPEED,
                 0,
                 float(SPEED_TYPE_GROUND),
@@ -130,33 +138,25 @@ def flight_items(
     return items
 
 
-def fence_vertices(polygon: Sequence[LatLon]) -> list[LatLon]:
-    """The vertices of a geofence polygon, ring not closed (as QGC and MAVLink store it)."""
-    vertices = list(polygon)
-    if len(vertices) > 1 and vertices[0] == vertices[-1]:
-        vertices.pop()
-    if len(set(vertices)) < 3:
-        raise InputError(
-            f"a geofence polygon needs at least 3 distinct vertices, got {len(set(vertices))}"
-        )
-    return vertices
+def fence_items(polygons: Sequence[FencePolygon]) -> list[MissionItem]:
+    """Geofence polygons as MAVLink fence items (mission_type FENCE), numbered across all.
 
-
-def fence_items(polygons: Sequence[Sequence[LatLon]]) -> list[MissionItem]:
-    """Inclusion polygons as MAVLink fence items (mission_type FENCE), numbered across all.
-
-    One MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION per vertex, param1 = its polygon's vertex
-    count (how the vehicle knows where one polygon ends), frame GLOBAL.
+    One FENCE_POLYGON_VERTEX_INCLUSION (5001) or _EXCLUSION (5002) per vertex, param1 = its
+    polygon's vertex count (how the vehicle knows where one polygon ends), frame GLOBAL.
     """
     items: list[MissionItem] = []
     for polygon in polygons:
-        vertices = fence_vertices(polygon)
-        n = float(len(vertices))
+        command = (
+            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            if polygon.inclusion
+            else MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+        )
+        n = float(len(polygon.vertices))
         items += [
             MissionItem(
                 len(items) + k,
                 MAV_FRAME_GLOBAL,
-                MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                command,
                 0,
                 n,
                 0.0,
@@ -167,6 +167,6 @@ def fence_items(polygons: Sequence[Sequence[LatLon]]) -> list[MissionItem]:
                 0.0,
                 mission_type=MAV_MISSION_TYPE_FENCE,
             )
-            for k, p in enumerate(vertices)
+            for k, p in enumerate(polygon.vertices)
         ]
     return items

@@ -1,8 +1,8 @@
 """QGroundControl plan files (``.plan``, JSON).
 
 The mission items are those of the ``.waypoints`` file (:mod:`saferoute.export.items`) minus
-home, which a plan carries as ``plannedHomePosition`` instead. An optional inclusion polygon
-(a corridor around the route) goes in ``geoFence``; note its vertices are ``[lat, lon]``, the
+home, which a plan carries as ``plannedHomePosition`` instead. Optional geofence polygons
+(a corridor around the route) go in ``geoFence``; note its vertices are ``[lat, lon]``, the
 opposite order of GeoJSON. ``geoFence`` and ``rallyPoints`` are always present, since MAVSDK
 refuses a plan without either.
 """
@@ -15,9 +15,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from saferoute.export.items import MissionItem, fence_vertices, mission_items
+from saferoute.export.items import MissionItem, mission_items
+from saferoute.fence import FencePolygon
 from saferoute.fileio import atomic_write
-from saferoute.geo import LatLon
 from saferoute.mission import Mission
 
 FIRMWARE_ARDUPILOT = 3
@@ -46,17 +46,15 @@ def _item(item: MissionItem, jump_id: int) -> dict[str, Any]:
     }
 
 
-def _fence_polygon(fence: Sequence[LatLon]) -> dict[str, Any]:
-    # QGC stores a polygon without repeating the first vertex; a closed ring is accepted too.
-    vertices = fence_vertices(fence)
+def _fence_polygon(polygon: FencePolygon) -> dict[str, Any]:
     return {
-        "inclusion": True,
-        "polygon": [[round(p.lat, 7), round(p.lon, 7)] for p in vertices],
+        "inclusion": polygon.inclusion,
+        "polygon": [[round(p.lat, 7), round(p.lon, 7)] for p in polygon.vertices],
         "version": 1,
     }
 
 
-def to_dict(mission: Mission, fence: Sequence[LatLon] | None = None) -> dict[str, Any]:
+def to_dict(mission: Mission, fence: Sequence[FencePolygon] = ()) -> dict[str, Any]:
     """The plan of ``mission`` as a JSON-able dict.
 
     Parameters
@@ -64,7 +62,7 @@ def to_dict(mission: Mission, fence: Sequence[LatLon] | None = None) -> dict[str
     mission
         The mission; altitudes are metres above home (frame 3).
     fence
-        Optional inclusion polygon (the vehicle must stay inside), vertices in any winding.
+        Geofence polygons (inclusion: the vehicle stays inside; exclusion: outside).
     """
     home, *items = mission_items(mission)
     return {
@@ -83,18 +81,18 @@ def to_dict(mission: Mission, fence: Sequence[LatLon] | None = None) -> dict[str
         },
         "geoFence": {
             "version": 2,
-            "polygons": [_fence_polygon(fence)] if fence is not None else [],
+            "polygons": [_fence_polygon(p) for p in fence],
             "circles": [],
         },
         "rallyPoints": {"version": 2, "points": []},
     }
 
 
-def to_string(mission: Mission, fence: Sequence[LatLon] | None = None) -> str:
+def to_string(mission: Mission, fence: Sequence[FencePolygon] = ()) -> str:
     """The ``.plan`` JSON text of ``mission`` (see :func:`to_dict`)."""
     return json.dumps(to_dict(mission, fence), indent=4, allow_nan=False) + "\n"
 
 
-def write(mission: Mission, path: Path, fence: Sequence[LatLon] | None = None) -> None:
+def write(mission: Mission, path: Path, fence: Sequence[FencePolygon] = ()) -> None:
     """Write ``mission`` as a ``.plan`` file, atomically."""
     atomic_write(path, to_string(mission, fence).encode("utf-8"))
