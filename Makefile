@@ -16,11 +16,12 @@ setup: $(VENV)/.installed
 # the demo's files and receipt, then the service on the sample area until Ctrl-C
 demo: setup
 	$(VENV)/bin/saferoute demo --out out/demo
-	$(VENV)/bin/saferoute up
+	$(VENV)/bin/saferoute up --dev
 
-# the HTTP service on http://127.0.0.1:8000 with a private Redis (Ctrl-C stops it)
+# the HTTP service on http://127.0.0.1:8000 with a private Redis, dev mode (no API keys,
+# loopback only; Ctrl-C stops it)
 up: setup
-	$(VENV)/bin/saferoute up
+	$(VENV)/bin/saferoute up --dev
 
 lint: setup
 	$(VENV)/bin/ruff check shared services tests benchmarks

@@ -1,8 +1,10 @@
 """``saferoute up``: the whole service on one machine, as child processes of this one.
 
-API (uvicorn) + mapper + plans worker(s) + replays worker. When ``REDIS_URL`` is unset a
-private real ``redis-server`` is started on a unix socket in a temporary folder (only this
-user can connect) and removed on exit. Crashed workers are restarted (RQ ends a worker on a
+API (uvicorn) + mapper + plans worker(s) + replays worker + the janitor. When ``REDIS_URL``
+is unset a private real ``redis-server`` is started on a unix socket in a temporary folder
+(only this user can connect; a random password; AOF, ``noeviction``) and removed on exit.
+Without ``SAFEROUTE_API_KEYS`` it refuses to start unless ``--dev`` (one tenant, ``dev``, no
+keys, loopback only). Crashed workers are restarted (RQ ends a worker on a
 redis ``TimeoutError``: workers need a supervisor); if the API dies, everything stops. Ctrl-C
 or SIGTERM stops the children (warm shutdown: running jobs finish), then Redis.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -20,6 +23,7 @@ from dataclasses import dataclass, field
 from types import FrameType
 
 from services.core.redis_server import RedisServer
+from services.core.settings import Settings
 
 READY_TIMEOUT_S = 120.0
 STOP_GRACE_S = 20.0
@@ -43,6 +47,7 @@ def children(host: str, port: int, plans_workers: int = 1) -> list[Child]:
         Child("api", [py, "-m", "services.api", "--host", host, "--port", str(port)], False),
         Child("mapper", [py, "-m", "services.mapper"], True),
         Child("replays", [py, "-m", "services.worker", "replays"], True),
+        Child("janitor", [py, "-m", "services.core.janitor"], True),
     ]
     out += [
         Child(f"plans-{i + 1}", [py, "-m", "services.worker", "plans"], True)
@@ -52,9 +57,12 @@ def children(host: str, port: int, plans_workers: int = 1) -> list[Child]:
 
 
 class Supervisor:
-    def __init__(self, kids: list[Child], env: dict[str, str]) -> None:
+    def __init__(
+        self, kids: list[Child], env: dict[str, str], max_restarts: int = MAX_RESTARTS
+    ) -> None:
         self.kids = kids
         self.env = env
+        self.max_restarts = max_restarts
         self.stopping = False
 
     def start(self, kid: Child) -> None:
@@ -76,7 +84,7 @@ class Supervisor:
                 return f"{kid.name} exited with code {code}"
             t = time.monotonic()
             kid.restarts = [r for r in kid.restarts if t - r < RESTART_WINDOW_S] + [t]
-            if len(kid.restarts) > MAX_RESTARTS:
+            if len(kid.restarts) > self.max_restarts:
                 return f"{kid.name} keeps crashing (last exit code {code})"
             print(f"saferoute up: {kid.name} exited ({code}); restarting", file=sys.stderr)
             self.start(kid)
@@ -111,8 +119,19 @@ def wait_ready(url: str, sup: Supervisor, timeout_s: float = READY_TIMEOUT_S) ->
     return False
 
 
-def run(host: str = "127.0.0.1", port: int = 8000, plans_workers: int = 1) -> int:
-    """Run until Ctrl-C / SIGTERM; returns the exit code."""
+def run(
+    host: str = "127.0.0.1", port: int = 8000, plans_workers: int = 1, dev: bool = False
+) -> int:
+    """Run until Ctrl-C / SIGTERM; returns the exit code (2: refused to start)."""
+    env = dict(os.environ)
+    if dev:
+        env["SAFEROUTE_DEV"] = "1"
+    try:
+        settings = Settings(dev=True) if dev else Settings()
+        settings.check_auth(host)
+    except ValueError as exc:
+        print(f"saferoute up: {exc}", file=sys.stderr)
+        return 2
     stop = {"signal": 0}
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -120,11 +139,10 @@ def run(host: str = "127.0.0.1", port: int = 8000, plans_workers: int = 1) -> in
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     redis: RedisServer | None = None
-    env = dict(os.environ)
     if not env.get("REDIS_URL"):
-        redis = RedisServer(port=None).start()
+        redis = RedisServer(port=None, password=secrets.token_hex(16), appendonly=True).start()
         env["REDIS_URL"] = redis.url
-        where = f"private redis-server at {redis.url} (removed on exit)"
+        where = f"private redis-server at {redis.url.split('?')[0]} (removed on exit)"
     else:
         where = "REDIS_URL from the environment"
     sup = Supervisor(children(host, port, plans_workers), env)
@@ -137,7 +155,8 @@ def run(host: str = "127.0.0.1", port: int = 8000, plans_workers: int = 1) -> in
             return 1
         if not stop["signal"]:
             print(f"saferoute service ready at {url}  (API docs: {url}/docs)", flush=True)
-            print(f"  Redis: {where}; stop with Ctrl-C", flush=True)
+            mode = "dev mode: no API keys, tenant 'dev'; " if dev else ""
+            print(f"  {mode}Redis: {where}; stop with Ctrl-C", flush=True)
         while not stop["signal"]:
             problem = sup.check()
             if problem:
@@ -160,8 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--plans-workers", type=int, default=1)
+    p.add_argument("--dev", action="store_true", help="no API keys: one tenant, loopback only")
     args = p.parse_args(argv)
-    return run(args.host, args.port, args.plans_workers)
+    return run(args.host, args.port, args.plans_workers, args.dev)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 import uvicorn
+
+from services.core.settings import get_settings
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -13,6 +16,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
     args = p.parse_args(argv)
+    try:
+        get_settings().check_auth(args.host)
+    except ValueError as exc:
+        print(f"services.api: {exc}", file=sys.stderr)
+        return 2
     uvicorn.run(
         "services.api.app:create_app",
         factory=True,

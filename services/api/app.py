@@ -12,7 +12,7 @@ from starlette.middleware.body_limit import RequestBodyLimitMiddleware
 
 from saferoute import __version__
 from services.api import errors
-from services.api.deps import require_api_key
+from services.api.deps import authenticate
 from services.api.routes import batches, health, maps, missions, replays
 from services.core.connection import connect
 from services.core.metrics import RedisCollector
@@ -27,8 +27,11 @@ content-addressed; every submission is idempotent. Altitudes are metres above ho
 """
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, host: str = "127.0.0.1") -> FastAPI:
+    """The app; refuses (ValueError) to exist without API keys unless in dev mode on
+    loopback (``host`` is where it will listen)."""
     settings = settings or get_settings()
+    settings.check_auth(host)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -36,6 +39,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         registry = CollectorRegistry(auto_describe=True)
         registry.register(RedisCollector(conn))
         app.state.settings, app.state.redis, app.state.registry = settings, conn, registry
+        app.state.key_table = settings.key_table()
         yield
         conn.close()
 
@@ -47,10 +51,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.add_middleware(RequestBodyLimitMiddleware, max_body_size=settings.max_body_bytes)
     if settings.cors_origins:
+        # exact origins only (settings refuse "*"); the key travels in X-API-Key, no cookies
         app.add_middleware(
-            CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST"]
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["X-API-Key", "Content-Type"],
+            allow_credentials=False,
         )
-    v1 = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)])
+    # /v1 needs a key; /, static assets, /healthz, /readyz and /metrics do not (see SECURITY.md)
+    v1 = APIRouter(prefix="/v1", dependencies=[Depends(authenticate)])
     for module in (maps, missions, batches, replays):
         v1.include_router(module.router)
     app.include_router(v1)

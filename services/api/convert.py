@@ -63,6 +63,7 @@ def mission_spec(
     conn: Redis,
     settings: Settings,
     req: MissionRequest,
+    tenant: str,
     loc: Sequence[str | int] = ("body",),
     extracts: list[ExtractInfo] | None = None,
 ) -> MissionSpec:
@@ -82,7 +83,7 @@ def mission_spec(
     except InputError as exc:
         raise invalid([*loc, "bbox"], str(exc)) from None
     return MissionSpec(
-        (start.lat, start.lon), (goal.lat, goal.lon), req.altitude_m, req.speed_mps, spec
+        (start.lat, start.lon), (goal.lat, goal.lon), req.altitude_m, req.speed_mps, spec, tenant
     )
 
 

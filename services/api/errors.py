@@ -11,7 +11,10 @@ from redis.exceptions import ConnectionError as RedisConnectionError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 
 from saferoute.errors import SafeRouteError
+from services.core.missions import QueueFullError
 from services.core.sources import SourceUnavailableError
+
+QUEUE_FULL_RETRY_S = 30
 
 
 def invalid(loc: Sequence[str | int], message: str) -> RequestValidationError:
@@ -29,6 +32,15 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(SourceUnavailableError)
     async def _source(request: Request, exc: SourceUnavailableError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": "5"})
+
+    @app.exception_handler(QueueFullError)
+    async def _full(request: Request, exc: QueueFullError) -> JSONResponse:
+        # back-pressure: the queue does not grow without bound, the client comes back later
+        return JSONResponse(
+            {"detail": str(exc)},
+            status_code=503,
+            headers={"Retry-After": str(QUEUE_FULL_RETRY_S)},
+        )
 
     @app.exception_handler(RedisConnectionError)
     @app.exception_handler(RedisTimeoutError)

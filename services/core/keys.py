@@ -84,16 +84,23 @@ def mission_files(mission_id: str) -> str:
 
 
 MISSION_SEQ = f"{PREFIX}:missions:seq"
-MISSIONS_ALL = f"{PREFIX}:missions"
-"""Sorted set: mission id scored by its creation sequence number (newest = highest)."""
 
 
-def missions_by_status(status: str) -> str:
-    return f"{PREFIX}:missions:status:{status}"
+def missions_of(tenant: str) -> str:
+    """Sorted set: a tenant's mission ids scored by creation sequence (newest = highest)."""
+    return f"{PREFIX}:t:{tenant}:missions"
+
+
+def missions_by_status(tenant: str, status: str) -> str:
+    return f"{PREFIX}:t:{tenant}:missions:status:{status}"
+
+
+TENANTS = f"{PREFIX}:tenants"
+"""Set: every tenant that has filed a mission (the janitor sweeps their queued missions)."""
 
 
 def batch_record(batch_id: str) -> str:
-    """String: JSON list of the batch's mission ids."""
+    """String: JSON {tenant, mission_ids}."""
     return f"{PREFIX}:batch:{batch_id}"
 
 
@@ -111,6 +118,14 @@ def replay_metrics(replay_id: str) -> str:
 def tracks_blob(sha256: str) -> str:
     """String: an uploaded tracks CSV, content addressed."""
     return f"{PREFIX}:tracks:{sha256}"
+
+
+# ---------------------------------------------------------------------------- limits
+
+
+def rate_window(key_id: str, window: int) -> str:
+    """Counter with a TTL: requests of one API key in one minute."""
+    return f"{PREFIX}:rate:{key_id}:{window}"
 
 
 # ---------------------------------------------------------------------------- metrics

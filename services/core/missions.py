@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from redis import Redis
 
-from services.core import jobs, keys, maps, metrics
+from services.core import jobs, keys, maps, metrics, tenants
 from services.core.settings import Settings
 from services.core.sources import MapSpec
 from services.core.status import (
@@ -47,6 +49,10 @@ two steps) gets its job on the next identical submission once it is this old [s]
 WAITING_STAGE = "waiting for map"
 
 
+class QueueFullError(RuntimeError):
+    """Back-pressure: the plans queue is at ``max_queued_jobs``; retry later."""
+
+
 @dataclass(frozen=True)
 class MissionSpec:
     start: tuple[float, float]
@@ -56,6 +62,7 @@ class MissionSpec:
     """Above home (MAVLink frame 3, GLOBAL_RELATIVE_ALT)."""
     speed_mps: float
     map: MapSpec
+    tenant: str
 
     def request(self) -> dict[str, Any]:
         return {
@@ -68,7 +75,7 @@ class MissionSpec:
 
     @property
     def mission_id(self) -> str:
-        return keys.content_id("msn", self.request())
+        return tenants.scoped_id("msn", self.tenant, self.request())
 
 
 @dataclass(frozen=True)
@@ -93,8 +100,9 @@ class MissionView:
     finished_at: float | None
 
 
-def _index(status: str) -> str:
-    return keys.missions_by_status(status)
+def index_of(tenant: str) -> Callable[[str], str]:
+    """The per-status index key of a tenant's missions, for :func:`status.move_index`."""
+    return partial(keys.missions_by_status, tenant)
 
 
 def plan_job(settings: Settings, mission_id: str, map_id: str) -> tuple[str, list[Any], str, Any]:
@@ -106,21 +114,50 @@ def plan_job(settings: Settings, mission_id: str, map_id: str) -> tuple[str, lis
 
 
 def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Submitted]:
-    """Create (or find) the missions of ``specs`` and start whatever they need."""
+    """Create (or find) the missions of ``specs`` and start whatever they need.
+
+    Raises
+    ------
+    QueueFullError
+        The plans queue holds ``max_queued_jobs`` already (nothing is created).
+    """
+    queued = jobs.queue(conn, keys.QUEUE_PLANS).count
+    if queued + len(specs) > settings.max_queued_jobs:
+        raise QueueFullError(
+            f"the plans queue holds {queued} jobs (limit {settings.max_queued_jobs}); "
+            f"{len(specs)} more do not fit: retry later"
+        )
     by_id: dict[str, MissionSpec] = {}
     for spec in specs:
         by_id.setdefault(spec.mission_id, spec)
     order = list(by_id)
+    create = conn.register_script(_CREATE)
+    t = now()
     with conn.pipeline(transaction=False) as pipe:
         for mid in order:
-            pipe.hsetnx(
-                keys.mission_record(mid), "request", keys.canonical_json(by_id[mid].request())
+            spec = by_id[mid]
+            create(
+                keys=[
+                    keys.mission_record(mid),
+                    keys.MISSION_SEQ,
+                    keys.missions_of(spec.tenant),
+                    keys.missions_by_status(spec.tenant, QUEUED),
+                    keys.TENANTS,
+                ],
+                args=[
+                    keys.canonical_json(spec.request()),
+                    spec.map.map_id,
+                    spec.map.to_json(),
+                    t,
+                    spec.tenant,
+                    settings.record_ttl_s,
+                    mid,
+                ],
+                client=pipe,
             )
         created = [bool(c) for c in pipe.execute()]
     new = [mid for mid, c in zip(order, created, strict=True) if c]
     old = [mid for mid, c in zip(order, created, strict=True) if not c]
-    if new:
-        _create_records(conn, settings, new, by_id)
     heal = _stale(conn, old)
     _route(conn, settings, new, heal, by_id)
     with conn.pipeline(transaction=False) as pipe:
@@ -133,31 +170,20 @@ def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Su
     return [Submitted(s.mission_id, s.map.map_id, created_by_id[s.mission_id]) for s in specs]
 
 
-def _create_records(
-    conn: Redis, settings: Settings, new: list[str], by_id: dict[str, MissionSpec]
-) -> None:
-    last: int = conn.incrby(keys.MISSION_SEQ, len(new))  # type: ignore[assignment]
-    t = now()
-    with conn.pipeline(transaction=False) as pipe:
-        for i, mid in enumerate(new):
-            seq = last - len(new) + 1 + i
-            spec = by_id[mid]
-            record = keys.mission_record(mid)
-            pipe.hset(
-                record,
-                mapping={
-                    "map_id": spec.map.map_id,
-                    "map_spec": spec.map.to_json(),
-                    "status": QUEUED,
-                    "stage": "queued",
-                    "created_at": t,
-                    "seq": seq,
-                },
-            )
-            pipe.expire(record, settings.record_ttl_s)
-            pipe.zadd(keys.MISSIONS_ALL, {mid: seq})
-            move_index(pipe, _index, mid, QUEUED, seq)
-        pipe.execute()
+# The whole record and its index entries in one step, or nothing: a crash (of the API or of
+# Redis) never leaves half a record that no retry would complete. Returns the new sequence
+# number, or 0 when the mission exists already.
+_CREATE = """
+if redis.call('HSETNX', KEYS[1], 'request', ARGV[1]) == 0 then return 0 end
+local seq = redis.call('INCR', KEYS[2])
+redis.call('HSET', KEYS[1], 'map_id', ARGV[2], 'map_spec', ARGV[3], 'status', 'queued',
+           'stage', 'queued', 'created_at', ARGV[4], 'seq', seq, 'tenant', ARGV[5])
+redis.call('EXPIRE', KEYS[1], ARGV[6])
+redis.call('ZADD', KEYS[3], seq, ARGV[7])
+redis.call('ZADD', KEYS[4], seq, ARGV[7])
+redis.call('SADD', KEYS[5], ARGV[5])
+return seq
+"""
 
 
 def _stale(conn: Redis, old: list[str]) -> list[str]:
@@ -185,6 +211,42 @@ def _stale(conn: Redis, old: list[str]) -> list[str]:
     return [
         mid for i, (mid, _) in enumerate(candidates) if not flags[2 * i] and not flags[2 * i + 1]
     ]
+
+
+def heal_stranded(conn: Redis, settings: Settings, limit: int = 10_000) -> list[str]:
+    """Give a job to every queued mission that has none and waits for no map (its submitter
+    died, or Redis went away, between filing it and enqueueing it); for the janitor.
+
+    Returns the ids healed. Only missions older than :data:`HEAL_AFTER_S` qualify, so a
+    submission still in flight on another API process is never doubled.
+    """
+    tenant_names = sorted(t.decode() for t in conn.smembers(keys.TENANTS))  # type: ignore[union-attr]
+    old: list[str] = []
+    for tenant in tenant_names:
+        ids: list[bytes] = conn.zrange(keys.missions_by_status(tenant, QUEUED), 0, limit - 1)  # type: ignore[assignment]
+        old += [m.decode() for m in ids]
+    heal = _stale(conn, old)
+    if not heal:
+        return []
+    with conn.pipeline(transaction=False) as pipe:
+        for mid in heal:
+            pipe.hmget(keys.mission_record(mid), ["request", "map_spec", tenants.FIELD])
+        rows = pipe.execute()
+    by_id: dict[str, MissionSpec] = {}
+    for mid, (request, map_spec, tenant) in zip(heal, rows, strict=True):
+        if request is None or map_spec is None or tenant is None:
+            continue
+        req = json.loads(request)
+        by_id[mid] = MissionSpec(
+            (req["start"]["lat"], req["start"]["lon"]),
+            (req["goal"]["lat"], req["goal"]["lon"]),
+            req["altitude_m"],
+            req["speed_mps"],
+            MapSpec.from_json(map_spec),
+            tenant.decode(),
+        )
+    _route(conn, settings, [], list(by_id), by_id)
+    return list(by_id)
 
 
 def _route(
@@ -274,17 +336,22 @@ def mark_failed(conn: Redis, mission_ids: list[str], reason: str) -> None:
         return
     with conn.pipeline(transaction=False) as pipe:
         for mid in mission_ids:
-            pipe.hget(keys.mission_record(mid), "seq")
-        seqs = pipe.execute()
+            pipe.hmget(keys.mission_record(mid), ["seq", tenants.FIELD, "status"])
+        rows = pipe.execute()
     t = now()
+    failing = 0
     with conn.pipeline(transaction=True) as pipe:
-        for mid, seq in zip(mission_ids, seqs, strict=True):
+        for mid, (seq, tenant, status) in zip(mission_ids, rows, strict=True):
+            if status == FINISHED.encode() or tenant is None:
+                continue  # finished meanwhile (a late callback), or expired: leave it
             pipe.hset(
                 keys.mission_record(mid),
                 mapping={"status": FAILED, "stage": "failed", "error": reason, "finished_at": t},
             )
-            move_index(pipe, _index, mid, FAILED, float(seq or 0))
-        metrics.count(pipe, "missions_failed", len(mission_ids))
+            move_index(pipe, index_of(tenant.decode()), mid, FAILED, float(seq or 0))
+            failing += status != FAILED.encode()
+        if failing:
+            metrics.count(pipe, "missions_failed", failing)
         pipe.execute()
 
 
@@ -300,11 +367,18 @@ _FIELDS = (
     "created_at",
     "started_at",
     "finished_at",
+    tenants.FIELD,
 )
 
 
-def views(conn: Redis, mission_ids: list[str], *, full: bool = True) -> list[MissionView | None]:
-    """The missions' states; ``full=False`` skips request and receipt (for long lists)."""
+def views(
+    conn: Redis, mission_ids: list[str], tenant: str | None, *, full: bool = True
+) -> list[MissionView | None]:
+    """The missions' states; ``full=False`` skips request and receipt (for long lists).
+
+    A mission of another tenant than ``tenant`` reads as None, like a missing one (``None``:
+    any tenant, for the service's own sweeps).
+    """
     with conn.pipeline(transaction=False) as pipe:
         for mid in mission_ids:
             pipe.hmget(keys.mission_record(mid), list(_FIELDS))
@@ -312,6 +386,8 @@ def views(conn: Redis, mission_ids: list[str], *, full: bool = True) -> list[Mis
     records = [
         {f.encode(): v for f, v in zip(_FIELDS, row, strict=True) if v is not None} for row in rows
     ]
+    if tenant is not None:
+        records = [r if tenants.visible(r, tenant) else {} for r in records]
     live = [
         mid
         for mid, r in zip(mission_ids, records, strict=True)
@@ -366,22 +442,22 @@ def views(conn: Redis, mission_ids: list[str], *, full: bool = True) -> list[Mis
 
 
 def listing(
-    conn: Redis, status: Status | None, limit: int, cursor: int | None
+    conn: Redis, tenant: str, status: Status | None, limit: int, cursor: int | None
 ) -> tuple[list[MissionView], int | None]:
-    """Newest first; ``cursor`` is the sequence number to continue below."""
-    key = keys.MISSIONS_ALL if status is None else _index(status)
+    """A tenant's missions, newest first; ``cursor`` is the sequence number to continue below."""
+    key = keys.missions_of(tenant) if status is None else keys.missions_by_status(tenant, status)
     top: str = f"({cursor}" if cursor is not None else "+inf"
     rows: list[tuple[bytes, float]] = conn.zrevrangebyscore(
         key, top, "-inf", start=0, num=limit, withscores=True
     )
     ids = [m.decode() for m, _ in rows]
-    found = views(conn, ids, full=False)
+    found = views(conn, ids, tenant, full=False)
     gone = [mid for mid, v in zip(ids, found, strict=True) if v is None]
     if gone:  # records expired: drop them from the indexes
         with conn.pipeline(transaction=False) as pipe:
-            pipe.zrem(keys.MISSIONS_ALL, *gone)
+            pipe.zrem(keys.missions_of(tenant), *gone)
             for s in (QUEUED, RUNNING, FINISHED, FAILED):
-                pipe.zrem(_index(s), *gone)
+                pipe.zrem(keys.missions_by_status(tenant, s), *gone)
             pipe.execute()
     items = [v for v in found if v is not None and (status is None or v.status == status)]
     next_cursor = int(rows[-1][1]) if len(rows) == limit else None

@@ -15,7 +15,7 @@ from typing import Any
 
 from redis import Redis
 
-from services.core import jobs, keys
+from services.core import jobs, keys, tenants
 from services.core.missions import HEAL_AFTER_S
 from services.core.settings import Settings
 from services.core.status import (
@@ -53,6 +53,7 @@ def submit(
     strategy: str,
     speed_mps: float,
     *,
+    tenant: str,
     tracks_csv: bytes | None = None,
     dataset: str | None = None,
 ) -> tuple[str, bool]:
@@ -73,7 +74,7 @@ def submit(
         "strategy": strategy,
         "speed_mps": speed_mps,
     }
-    replay_id = keys.content_id("rpl", request)
+    replay_id = tenants.scoped_id("rpl", tenant, request)
     record = keys.replay_record(replay_id)
     created = bool(conn.hsetnx(record, "request", keys.canonical_json(request)))
     if created:
@@ -83,6 +84,7 @@ def submit(
                 mapping={
                     "mission_id": mission_id,
                     "map_id": map_id,
+                    tenants.FIELD: tenant,
                     "status": QUEUED,
                     "stage": "queued",
                     "created_at": now(),
@@ -103,13 +105,23 @@ def submit(
     return replay_id, created
 
 
-_FIELDS = ("request", "mission_id", "status", "stage", "error", "created_at", "finished_at")
+_FIELDS = (
+    "request",
+    "mission_id",
+    "status",
+    "stage",
+    "error",
+    "created_at",
+    "finished_at",
+    tenants.FIELD,
+)
 
 
-def view(conn: Redis, replay_id: str) -> ReplayView | None:
+def view(conn: Redis, replay_id: str, tenant: str) -> ReplayView | None:
+    """The replay's state; None when it does not exist or belongs to another tenant."""
     fields: list[bytes | None] = conn.hmget(keys.replay_record(replay_id), list(_FIELDS))  # type: ignore[assignment]
     raw = {f.encode(): v for f, v in zip(_FIELDS, fields, strict=True) if v is not None}
-    if not raw:
+    if not raw or not tenants.visible(raw, tenant):
         return None
     status = as_status(text(raw, "status"))
     stage, error = text(raw, "stage"), text(raw, "error") or None

@@ -4,8 +4,9 @@
   list (a worker dying between pop and start loses nothing);
 - the JSON serializer and :class:`~services.core.jobs.AllowlistJob`: a job naming any
   function outside the allowlist fails without anything being imported;
-- a short worker TTL and maintenance interval, so a killed worker's job is found abandoned
-  within about a minute instead of up to 18 (RQ's defaults);
+- a short worker TTL, maintenance and job-monitoring interval, so a killed worker's job is
+  found abandoned (by the janitor, :mod:`services.core.janitor`) within
+  ``settings.abandoned_bound_s()`` instead of up to 18 minutes (RQ's defaults);
 - an optional ``before_fork`` hook that runs in the worker process before each work horse is
   forked: plans workers decode the job's map there once, and every horse inherits it.
 """
@@ -17,6 +18,7 @@ import os
 import socket
 from collections.abc import Callable
 
+from redis import Redis
 from rq import Worker
 from rq.job import Job
 from rq.queue import Queue
@@ -45,11 +47,14 @@ class SafeRouteWorker(Worker):
 
 
 def make_worker(
-    settings: Settings, queue_name: str, before_fork: BeforeFork | None = None
+    settings: Settings,
+    queue_name: str,
+    before_fork: BeforeFork | None = None,
+    connection: Redis | None = None,
 ) -> SafeRouteWorker:
     if queue_name not in QUEUES:
         raise ValueError(f"unknown queue {queue_name!r}; accepted: {', '.join(QUEUES)}")
-    conn = connect(settings, for_worker=True)
+    conn = connection if connection is not None else connect(settings, for_worker=True)
     worker = SafeRouteWorker(
         [jobs.queue(conn, queue_name)],
         name=f"{queue_name}.{socket.gethostname()}.{os.getpid()}",
@@ -58,6 +63,7 @@ def make_worker(
         job_class=jobs.AllowlistJob,
         worker_ttl=settings.worker_ttl_s,
         maintenance_interval=settings.maintenance_interval_s,
+        job_monitoring_interval=settings.job_monitoring_interval_s,
     )
     worker.before_fork = before_fork
     return worker

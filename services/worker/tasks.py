@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 from redis import Redis
+from redis.client import Pipeline
+from redis.exceptions import WatchError
 from rq import get_current_job
 from rq.job import Job
 
@@ -25,8 +27,8 @@ from saferoute.export import geojson, kml, preview, qgc_plan, waypoints_file
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.route import Route, plan_route
-from services.core import jobs, keys, maps, metrics
-from services.core.missions import mark_failed
+from services.core import jobs, keys, maps, metrics, tenants
+from services.core.missions import index_of, mark_failed
 from services.core.settings import get_settings
 from services.core.sources import MapSpec
 from services.core.status import FAILED, FINISHED, RUNNING, Reporter, move_index, now
@@ -44,10 +46,6 @@ def _current() -> tuple[Job, Redis]:
     return job, job.connection
 
 
-def _mission_index(status: str) -> str:
-    return keys.missions_by_status(status)
-
-
 # ---------------------------------------------------------------------------- plans
 
 
@@ -58,21 +56,26 @@ def plan_mission(mission_id: str, map_id: str) -> None:
     t0 = time.perf_counter()
     record = keys.mission_record(mission_id)
     row: list[bytes | None] = conn.hmget(  # type: ignore[assignment]
-        record, ["status", "request", "map_spec", "seq", "created_at"]
+        record, ["status", "request", "map_spec", "seq", "created_at", tenants.FIELD]
     )
-    status, request, map_spec, seq_raw, created = row
-    if request is None or map_spec is None:
+    status, request, map_spec, seq_raw, created, tenant = row
+    if request is None or map_spec is None or tenant is None:
         log.warning("mission %s has no record (expired?): nothing to do", mission_id)
         return
     if status == FINISHED.encode():
         return  # a re-delivered job whose first run completed
     seq = float(seq_raw or 0)
+    index = index_of(tenant.decode())
     report = Reporter(job)
     with conn.pipeline(transaction=True) as pipe:
+        pipe.watch(record)  # type: ignore[no-untyped-call]  # no "running" over a finished run
+        if _status(pipe, record) == FINISHED.encode():
+            return
+        pipe.multi()
         pipe.hset(record, mapping={"status": RUNNING, "stage": "load map", "started_at": now()})
         pipe.hincrby(record, "runs", 1)  # how often a plan job ran for it: 1 unless retried
-        move_index(pipe, _mission_index, mission_id, RUNNING, seq)
-        pipe.execute()
+        move_index(pipe, index, mission_id, RUNNING, seq)
+        _execute_watched(pipe, mission_id)
     report(0.05, "load map", force=True)
     loaded = CACHE.get(conn, map_id) or _wait_for_map(
         conn, mission_id, MapSpec.from_json(map_spec), report
@@ -105,6 +108,12 @@ def plan_mission(mission_id: str, map_id: str) -> None:
     finished_at = now()
     ttl = settings.record_ttl_s
     with conn.pipeline(transaction=True) as pipe:
+        # exactly once: a second run of this job (retried while the first horse still ran)
+        # that finds the mission finished, or sees it finish under its WATCH, writes nothing
+        pipe.watch(record)  # type: ignore[no-untyped-call]
+        if _status(pipe, record) == FINISHED.encode():
+            return
+        pipe.multi()
         pipe.set(keys.mission_route(mission_id), route_json, ex=ttl)
         pipe.delete(keys.mission_files(mission_id))
         pipe.hset(keys.mission_files(mission_id), mapping=files)
@@ -120,12 +129,27 @@ def plan_mission(mission_id: str, map_id: str) -> None:
             },
         )
         pipe.expire(record, ttl)
-        move_index(pipe, _mission_index, mission_id, FINISHED, seq)
+        move_index(pipe, index, mission_id, FINISHED, seq)
         metrics.count(pipe, "missions_finished")
         metrics.observe(pipe, "job_duration_plans", time.perf_counter() - t0)
         if created is not None:
             metrics.observe(pipe, "mission_latency", finished_at - float(created))
+        _execute_watched(pipe, mission_id)
+
+
+def _status(pipe: Pipeline, record: str) -> bytes | None:
+    """The record's status, read at once on a pipeline in WATCH mode."""
+    status: bytes | None = pipe.hget(record, "status")  # type: ignore[assignment]
+    return status
+
+
+def _execute_watched(pipe: Pipeline, mission_id: str) -> None:
+    try:
         pipe.execute()
+    except WatchError:
+        # another run of this job wrote the record since our WATCH: this run fails and is
+        # retried, and the retry finds the mission finished or writes it alone
+        raise RuntimeError(f"mission {mission_id} changed under this run; retrying") from None
 
 
 def _wait_for_map(

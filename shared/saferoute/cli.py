@@ -6,7 +6,8 @@ saferoute plan --map MAP.tif --start LAT,LON --goal LAT,LON [--altitude 50] [--s
 saferoute demo [--out DIR]
 saferoute traffic --osm PATH [--bbox SOUTH,WEST,NORTH,EAST] --duration S --vehicles N
                   --pedestrians M --seed K --out TRACKS.csv [--step 1]
-saferoute up   [--host 127.0.0.1] [--port 8000]
+saferoute up   [--host 127.0.0.1] [--port 8000] [--dev]
+saferoute keys new --tenant NAME
 """
 
 from __future__ import annotations
@@ -233,6 +234,26 @@ def cmd_experiment(args: argparse.Namespace) -> None:
     print("wrote " + " ".join(str(p) for p in written), file=sys.stderr)
 
 
+def cmd_keys_new(tenant: str) -> int:
+    """Print a new key (give it to the client) and its line (append it to the server's
+    ``SAFEROUTE_API_KEYS``); the server keeps only the hash."""
+    from services.core.tenants import new_key
+
+    try:
+        key, line = new_key(tenant)
+    except ValueError as exc:
+        print(f"saferoute keys: {exc}", file=sys.stderr)
+        return 2
+    print(f"key:  {key}")
+    print(f"line: {line}")
+    print(
+        "give the key to the client (header X-API-Key); add the line to the server's "
+        "SAFEROUTE_API_KEYS (comma-separated)",
+        file=sys.stderr,
+    )
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="saferoute", description="Risk-aware routes for small UAVs over cities."
@@ -321,6 +342,18 @@ def _parser() -> argparse.ArgumentParser:
     )
     u.add_argument("--host", default="127.0.0.1", help="API address (default 127.0.0.1)")
     u.add_argument("--port", type=int, default=8000, help="API port (default 8000)")
+    u.add_argument(
+        "--dev",
+        action="store_true",
+        help="without SAFEROUTE_API_KEYS: no keys, one tenant 'dev', loopback only",
+    )
+
+    k = sub.add_parser("keys", help="API keys of the service")
+    ksub = k.add_subparsers(dest="keys_command", required=True)
+    kn = ksub.add_parser(
+        "new", help="print a new API key and its SAFEROUTE_API_KEYS entry (tenant:sha256)"
+    )
+    kn.add_argument("--tenant", required=True, help="tenant name: a-z 0-9 _ -, at most 32")
     return p
 
 
@@ -330,7 +363,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # the service's dependencies (Redis, HTTP) stay out of the library's imports
         from services.up import run as run_service
 
-        return run_service(args.host, args.port)
+        return run_service(args.host, args.port, dev=args.dev)
+    if args.command == "keys":
+        return cmd_keys_new(args.tenant)
     try:
         if args.command == "map":
             cmd_map(args.osm, args.bbox, args.gsd, args.out, _weights(args.weights))

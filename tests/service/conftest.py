@@ -23,7 +23,7 @@ import httpx
 import pytest
 from redis import Redis
 
-from service_helpers import REPO, OverpassStub, Service
+from service_helpers import KEY_A, KEY_B, REPO, OverpassStub, Service, api_keys_setting
 from services.core.redis_server import RedisServer, free_port
 
 
@@ -96,6 +96,9 @@ def service(
         "REDIS_URL": redis_server.url,
         "SAFEROUTE_OVERPASS_URL": overpass_stub.url,
         "SAFEROUTE_TRACKS_DIR": str(tracks_dir),
+        "SAFEROUTE_API_KEYS": api_keys_setting(),
+        # the tests poll every 50 ms; the limit itself is tested in test_limits.py
+        "SAFEROUTE_RATE_LIMIT_PER_MIN": "1000000",
         "PYTHONUNBUFFERED": "1",
     }
     py = sys.executable
@@ -116,8 +119,10 @@ def service(
         url = f"http://127.0.0.1:{port}"
         _wait_ready(url, procs, logs)
         conn = Redis.from_url(redis_server.url)
-        with httpx.Client(base_url=url, timeout=30) as client:
-            yield Service(url, redis_server.url, conn, client, logs, overpass_stub, tracks_dir)
+        a = httpx.Client(base_url=url, timeout=30, headers={"X-API-Key": KEY_A})
+        b = httpx.Client(base_url=url, timeout=30, headers={"X-API-Key": KEY_B})
+        with a, b:
+            yield Service(url, redis_server.url, conn, a, logs, overpass_stub, tracks_dir, b)
         conn.close()
     finally:
         for p in procs.values():

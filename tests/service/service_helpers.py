@@ -15,6 +15,19 @@ from redis import Redis
 REPO = Path(__file__).resolve().parents[2]
 TERMINAL = {"finished", "failed"}
 
+# Two tenants with a key each (made like `saferoute keys new` makes them; fixed so that
+# failures reproduce). The service is configured with their hashes only.
+KEY_A = "sr_test-key-of-tenant-alpha-0123456789abcdef"
+KEY_B = "sr_test-key-of-tenant-bravo-0123456789abcdef"
+TENANT_A, TENANT_B = "alpha", "bravo"
+
+
+def api_keys_setting() -> str:
+    """``SAFEROUTE_API_KEYS`` for the two test tenants."""
+    from services.core.tenants import hash_key
+
+    return f"{TENANT_A}:{hash_key(KEY_A)},{TENANT_B}:{hash_key(KEY_B)}"
+
 # A 500 m x 560 m box in central Helsinki (inside the bundled sample extract).
 BBOX = {"south": 60.1665, "west": 24.9365, "north": 60.1715, "east": 24.9455}
 START = {"lat": 60.1680, "lon": 24.9380}
@@ -42,6 +55,8 @@ class Service:
     logs: Path
     overpass: OverpassStub
     tracks_dir: Path
+    other: httpx.Client
+    """The same service as tenant B (``http`` is tenant A)."""
 
     def wait(self, path: str, timeout_s: float = 60.0, poll_s: float = 0.05) -> dict[str, Any]:
         """GET ``path`` until its status is terminal."""

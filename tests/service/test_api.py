@@ -7,7 +7,6 @@ from typing import Any
 import pytest
 
 from service_helpers import BBOX, GOAL, START, Service, metric, mission_body
-from services.api.app import create_app
 from services.core.settings import Settings
 
 
@@ -99,25 +98,9 @@ def test_oversized_body_is_413(service: Service) -> None:
     assert r.status_code == 413
 
 
-@pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
-def test_api_key_when_configured(service: Service) -> None:
-    from fastapi.testclient import TestClient
-
-    settings = Settings(redis_url=service.redis_url, api_key="k3y-for-the-service-tests")  # type: ignore[arg-type]
-    with TestClient(create_app(settings)) as client:
-        r = client.get("/v1/missions")
-        assert r.status_code == 401 and r.headers["WWW-Authenticate"] == "APIKey"
-        assert client.get("/v1/missions", headers={"X-API-Key": "wrong"}).status_code == 401
-        ok = client.get("/v1/missions", headers={"X-API-Key": "k3y-for-the-service-tests"})
-        assert ok.status_code == 200
-        assert client.get("/healthz").status_code == 200
-
-
 def test_placeholder_secrets_are_refused() -> None:
     with pytest.raises(ValueError, match="placeholder password"):
         Settings(redis_url="redis://:changeme@redis:6379/0")
-    with pytest.raises(ValueError, match="at least 16 characters"):
-        Settings(api_key="short")  # type: ignore[arg-type]
 
 
 def test_default_box_is_shared_by_nearby_missions(service: Service) -> None:

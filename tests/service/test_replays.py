@@ -83,12 +83,27 @@ def test_replay_requests_are_checked(service: Service) -> None:
     assert nobody.status_code == 404
 
 
-def test_unreadable_tracks_fail_the_replay_with_the_reason(service: Service) -> None:
+def test_unreadable_tracks_are_refused_with_line_numbers(service: Service) -> None:
     mission_id = _finished_mission(service)
+    url = f"/v1/missions/{mission_id}/replays"
+    bad = b"track_id,time_s,lat,lon\np1,0,60.17,24.94\np1,1,abc,24.94\np1,2,60.17,999\n"
+    r = service.http.post(url, data={"strategy": "static"}, files={"tracks": ("t.csv", bad)})
+    assert r.status_code == 422, r.text
+    msg = r.json()["detail"][0]["msg"]
+    assert "line 3: lat 'abc' is not a number" in msg, msg
+    assert "line 4: lon 999.0 is outside -180..180" in msg, msg
+    assert "/tmp" not in msg and "saferoute-upload" not in msg, "no server path in the answer"
+    no_header = service.http.post(
+        url, data={"strategy": "static"}, files={"tracks": ("t.csv", b"1,2,3\n")}
+    )
+    assert no_header.status_code == 422 and "header" in no_header.text, no_header.text
+
+
+def test_a_bad_server_side_dataset_fails_the_replay_with_the_reason(service: Service) -> None:
+    mission_id = _finished_mission(service)
+    (service.tracks_dir / "broken.csv").write_bytes(b"track_id,time_s,lat,lon\np1,0,abc,24.94\n")
     r = service.http.post(
-        f"/v1/missions/{mission_id}/replays",
-        data={"strategy": "static"},
-        files={"tracks": ("t.csv", b"track_id,time_s,lat,lon\np1,0,abc,24.94\n")},
+        f"/v1/missions/{mission_id}/replays", data={"strategy": "static", "dataset": "broken"}
     )
     assert r.status_code == 202, r.text
     done = service.wait(f"/v1/replays/{r.json()['replay_id']}", timeout_s=60)

@@ -17,15 +17,38 @@ from service_helpers import REPO, START
 from services.core.redis_server import free_port
 
 
+SAFEROUTE = Path(sys.executable).parent / "saferoute"
+
+
+def _env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("REDIS_URL", "SAFEROUTE_"))}
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def test_up_without_keys_refuses_to_start_unless_dev() -> None:
+    port = str(free_port())
+    r = subprocess.run(
+        [str(SAFEROUTE), "up", "--port", port], env=_env(), capture_output=True, timeout=60
+    )
+    assert r.returncode == 2, r.stderr
+    assert b"no API keys configured" in r.stderr and b"saferoute keys new" in r.stderr
+    wide = subprocess.run(
+        [str(SAFEROUTE), "up", "--dev", "--host", "0.0.0.0", "--port", port],
+        env=_env(),
+        capture_output=True,
+        timeout=60,
+    )
+    assert wide.returncode == 2 and b"loopback only" in wide.stderr, wide.stderr
+
+
 @pytest.mark.slow
 def test_up_starts_everything_with_a_private_redis_and_stops_it(tmp_path: Path) -> None:
     port = free_port()
-    env = {k: v for k, v in os.environ.items() if k != "REDIS_URL"}
-    env["PYTHONUNBUFFERED"] = "1"
-    saferoute = Path(sys.executable).parent / "saferoute"
+    env = _env()
     log = (tmp_path / "up.log").open("wb")
     proc = subprocess.Popen(
-        [str(saferoute), "up", "--port", str(port)],
+        [str(SAFEROUTE), "up", "--dev", "--port", str(port)],
         env=env,
         cwd=REPO,
         stdout=subprocess.PIPE,
@@ -41,6 +64,8 @@ def test_up_starts_everything_with_a_private_redis_and_stops_it(tmp_path: Path) 
         )
         sock = re.search(r"unix://(\S+redis\.sock)", second)
         assert sock, second
+        assert "dev mode" in second and "password" not in second, second
+        assert (redis_dir / "appendonly.aof").is_file(), "the private Redis keeps an AOF"
         redis_dir = Path(sock.group(1)).parent
         assert redis_dir.is_dir()
         base = f"http://127.0.0.1:{port}"

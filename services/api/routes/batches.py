@@ -8,11 +8,11 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Path, status
 
 from services.api import convert
-from services.api.deps import RedisDep, SettingsDep
+from services.api.deps import RedisDep, SettingsDep, TenantDep
 from services.api.errors import invalid
 from services.api.routes.missions import summary
 from services.api.schemas import BatchAccepted, BatchRequest, BatchView
-from services.core import keys, missions
+from services.core import keys, missions, tenants
 from services.core.status import STATUSES, TERMINAL
 
 router = APIRouter(prefix="/batches", tags=["batches"])
@@ -21,7 +21,9 @@ BatchId = Annotated[str, Path(pattern=r"^bat-[0-9a-f]{32}$", examples=["bat-" + 
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=BatchAccepted)
-def create_batch(req: BatchRequest, conn: RedisDep, settings: SettingsDep) -> BatchAccepted:
+def create_batch(
+    req: BatchRequest, conn: RedisDep, settings: SettingsDep, tenant: TenantDep
+) -> BatchAccepted:
     """Submit missions together. Each is idempotent like ``POST /v1/missions``; the batch id
     is the content address of its mission ids. Missions over one map share one build."""
     if len(req.missions) > settings.max_batch:
@@ -31,13 +33,14 @@ def create_batch(req: BatchRequest, conn: RedisDep, settings: SettingsDep) -> Ba
         )
     extracts = convert.catalogue(conn, settings, req.missions)
     specs = [
-        convert.mission_spec(conn, settings, m, ("body", "missions", i), extracts)
+        convert.mission_spec(conn, settings, m, tenant, ("body", "missions", i), extracts)
         for i, m in enumerate(req.missions)
     ]
     submitted = missions.submit(conn, settings, specs)
     ids = [s.mission_id for s in submitted]
-    batch_id = keys.content_id("bat", ids)
-    conn.set(keys.batch_record(batch_id), json.dumps(ids), ex=settings.record_ttl_s)
+    batch_id = tenants.scoped_id("bat", tenant, ids)
+    record = {tenants.FIELD: tenant, "mission_ids": ids}
+    conn.set(keys.batch_record(batch_id), json.dumps(record), ex=settings.record_ttl_s)
     return BatchAccepted(
         batch_id=batch_id,
         mission_ids=ids,
@@ -46,14 +49,15 @@ def create_batch(req: BatchRequest, conn: RedisDep, settings: SettingsDep) -> Ba
 
 
 @router.get("/{batch_id}", response_model=BatchView)
-def get_batch(batch_id: BatchId, conn: RedisDep) -> BatchView:
+def get_batch(batch_id: BatchId, conn: RedisDep, tenant: TenantDep) -> BatchView:
     """Per-mission status, counts per status, and the aggregate progress (mean of the
     missions' progress; finished and failed missions count as done)."""
     raw = conn.get(keys.batch_record(batch_id))
-    if raw is None:
+    record = json.loads(raw) if raw is not None else {}  # type: ignore[arg-type]
+    if record.get(tenants.FIELD) != tenant:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no batch {batch_id}")
-    ids: list[str] = json.loads(raw)  # type: ignore[arg-type]
-    found = missions.views(conn, ids, full=False)
+    ids: list[str] = record["mission_ids"]
+    found = missions.views(conn, ids, tenant, full=False)
     views = [v for v in found if v is not None]
     counts: dict[str, int] = {s: 0 for s in STATUSES}
     for v in views:

@@ -6,9 +6,10 @@ from enum import StrEnum
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from redis import Redis
 
 from services.api import convert
-from services.api.deps import RedisDep, SettingsDep
+from services.api.deps import RedisDep, SettingsDep, TenantDep
 from services.api.schemas import (
     MissionAccepted,
     MissionList,
@@ -65,16 +66,18 @@ def summary(v: CoreView) -> MissionSummary:
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=MissionAccepted)
-def create_mission(req: MissionRequest, conn: RedisDep, settings: SettingsDep) -> MissionAccepted:
+def create_mission(
+    req: MissionRequest, conn: RedisDep, settings: SettingsDep, tenant: TenantDep
+) -> MissionAccepted:
     """Plan the least-risk route from ``start`` to ``goal``.
 
     Idempotent: the mission id is the sha256 of the canonical request (defaults filled in), so
     sending the same request again returns the same mission and starts nothing new. Without a
     ``bbox`` the map covers start and goal padded by the server's margin.
     """
-    spec = convert.mission_spec(conn, settings, req)
+    spec = convert.mission_spec(conn, settings, req, tenant)
     (sub,) = missions.submit(conn, settings, [spec])
-    (view,) = missions.views(conn, [sub.mission_id], full=False)
+    (view,) = missions.views(conn, [sub.mission_id], tenant, full=False)
     return MissionAccepted(
         mission_id=sub.mission_id,
         map_id=sub.map_id,
@@ -87,29 +90,30 @@ def create_mission(req: MissionRequest, conn: RedisDep, settings: SettingsDep) -
 @router.get("", response_model=MissionList)
 def list_missions(
     conn: RedisDep,
+    tenant: TenantDep,
     status_: Annotated[Status | None, Query(alias="status")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     cursor: Annotated[str | None, Query(pattern=r"^\d+$")] = None,
 ) -> MissionList:
-    """Newest first. Pass ``next_cursor`` back as ``cursor`` for the next page."""
-    items, nxt = missions.listing(conn, status_, limit, int(cursor) if cursor else None)
+    """Your missions, newest first. Pass ``next_cursor`` back as ``cursor`` for the next page."""
+    items, nxt = missions.listing(conn, tenant, status_, limit, int(cursor) if cursor else None)
     return MissionList(
         items=[summary(v) for v in items], next_cursor=str(nxt) if nxt is not None else None
     )
 
 
-def _view(conn: RedisDep, mission_id: str) -> CoreView:
-    (v,) = missions.views(conn, [mission_id])
+def _view(conn: Redis, mission_id: str, tenant: str) -> CoreView:
+    (v,) = missions.views(conn, [mission_id], tenant)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id}")
     return v
 
 
 @router.get("/{mission_id}", response_model=MissionView)
-def get_mission(mission_id: MissionId, conn: RedisDep) -> MissionView:
+def get_mission(mission_id: MissionId, conn: RedisDep, tenant: TenantDep) -> MissionView:
     """Status (``queued``, ``running``, ``finished``, ``failed``), stage, progress 0-1, the
     risk receipt once finished, or the reason it failed."""
-    v = _view(conn, mission_id)
+    v = _view(conn, mission_id, tenant)
     return MissionView(
         **summary(v).model_dump(),
         request=v.request,
@@ -124,11 +128,13 @@ def get_mission(mission_id: MissionId, conn: RedisDep) -> MissionView:
     response_class=Response,
     responses={200: {"content": {m.split(";")[0]: {} for m in MEDIA_TYPES.values()}}},
 )
-def get_route(mission_id: MissionId, fmt: RouteFormat, conn: RedisDep) -> Response:
+def get_route(
+    mission_id: MissionId, fmt: RouteFormat, conn: RedisDep, tenant: TenantDep
+) -> Response:
     """The route as GeoJSON, KML, Mission Planner ``.waypoints``, QGroundControl ``.plan``,
     a PNG preview over the class map, or JSON (mission, receipt and optimal pixel path).
     Altitudes are metres above home (MAVLink frame 3)."""
-    v = _view(conn, mission_id)
+    v = _view(conn, mission_id, tenant)
     if v.status != FINISHED:
         detail = f"mission {mission_id} is {v.status}" + (f": {v.error}" if v.error else "")
         raise HTTPException(status.HTTP_409_CONFLICT, detail)

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import tempfile
+from pathlib import Path as FilePath
 from typing import Annotated
 
 from fastapi import APIRouter, File, Form, HTTPException, Path, UploadFile, status
 
-from services.api.deps import RedisDep, SettingsDep
+from services.api.deps import RedisDep, SettingsDep, TenantDep
 from services.api.errors import invalid
 from services.api.routes.missions import MissionId
 from services.api.schemas import ReplayAccepted, ReplayView
@@ -32,6 +34,27 @@ def _strategies() -> frozenset[str] | None:
     return frozenset(names) if names is not None else None
 
 
+def check_tracks(data: bytes, max_rows: int) -> str | None:
+    """Why an uploaded tracks file cannot be replayed (row limit, or the library reader's
+    errors with their line numbers), or None. Checked here so a bad upload is a 422 now,
+    not a failed replay later."""
+    from saferoute.errors import SafeRouteError
+    from saferoute.tracks import read_tracks
+
+    rows = data.count(b"\n") + (not data.endswith(b"\n"))
+    if rows > max_rows:
+        return f"the tracks file has {rows:,} lines; at most {max_rows:,} are accepted"
+    with tempfile.TemporaryDirectory(prefix="saferoute-upload-") as tmp:
+        path = FilePath(tmp) / "tracks.csv"
+        path.write_bytes(data)
+        try:
+            read_tracks(path, max_bytes=len(data) + 1)
+        except SafeRouteError as exc:
+            # the reader names the file: name the upload, not a temporary path on the server
+            return str(exc).replace(str(path), "tracks")
+    return None
+
+
 @router.post(
     "/missions/{mission_id}/replays",
     status_code=status.HTTP_202_ACCEPTED,
@@ -41,6 +64,7 @@ def create_replay(
     mission_id: MissionId,
     conn: RedisDep,
     settings: SettingsDep,
+    tenant: TenantDep,
     strategy: Annotated[str, Form(pattern=r"^[a-z][a-z0-9_-]{0,31}$")],
     speed_mps: Annotated[float | None, Form(gt=0.0, le=15.0)] = None,
     dataset: Annotated[str | None, Form(pattern=DATASET_PATTERN)] = None,
@@ -63,9 +87,12 @@ def create_replay(
             raise invalid(["body", "tracks"], f"tracks exceed {settings.max_tracks_bytes:,} bytes")
         if not csv.strip():
             raise invalid(["body", "tracks"], "the tracks file is empty")
+        problem = check_tracks(csv, settings.max_tracks_rows)
+        if problem:
+            raise invalid(["body", "tracks"], problem)
     elif settings.tracks_dir is None or not (settings.tracks_dir / f"{dataset}.csv").is_file():
         raise invalid(["body", "dataset"], f"no track dataset {dataset!r} on this server")
-    (v,) = missions.views(conn, [mission_id])
+    (v,) = missions.views(conn, [mission_id], tenant)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id}")
     if v.status != FINISHED or v.map_id is None or v.request is None:
@@ -74,9 +101,17 @@ def create_replay(
         )
     speed = speed_mps if speed_mps is not None else float(v.request["speed_mps"])
     replay_id, created = replays.submit(
-        conn, settings, mission_id, v.map_id, strategy, speed, tracks_csv=csv, dataset=dataset
+        conn,
+        settings,
+        mission_id,
+        v.map_id,
+        strategy,
+        speed,
+        tenant=tenant,
+        tracks_csv=csv,
+        dataset=dataset,
     )
-    view = replays.view(conn, replay_id)
+    view = replays.view(conn, replay_id, tenant)
     return ReplayAccepted(
         replay_id=replay_id,
         mission_id=mission_id,
@@ -86,9 +121,9 @@ def create_replay(
 
 
 @router.get("/replays/{replay_id}", response_model=ReplayView)
-def get_replay(replay_id: ReplayId, conn: RedisDep) -> ReplayView:
+def get_replay(replay_id: ReplayId, conn: RedisDep, tenant: TenantDep) -> ReplayView:
     """Status, stage, progress, and once finished the replay's metrics."""
-    v = replays.view(conn, replay_id)
+    v = replays.view(conn, replay_id, tenant)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no replay {replay_id}")
     return ReplayView(**v.__dict__)

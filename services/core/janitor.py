@@ -1,0 +1,127 @@
+"""The janitor: every job abandoned by a dead worker reaches a final state in bounded time.
+
+RQ notices abandoned jobs only during a live worker's maintenance (every 10 min by default,
+and only between jobs), so with every worker of a queue dead -- or busy -- a job can stay
+``started`` for a long time. The janitor sweeps every ``janitor_interval_s`` instead:
+
+- each queue's ``StartedJobRegistry``: a job whose heartbeat expired (its worker and work
+  horse are gone; the heartbeat is renewed every ``job_monitoring_interval_s`` and expires 60 s
+  later) is retried while it has retries left, else failed with our failure callback, which
+  writes the reason into the mission/map/replay record;
+- each queue's intermediate list: a job popped (BLMOVE) by a worker that died before
+  starting it is failed or retried once RQ has seen it stuck for a minute;
+- stranded missions: queued, with no job and no map to wait for (the submitter or Redis went
+  away between filing and enqueueing) get their job (``missions.heal_stranded``).
+
+So a job abandoned at time t is final by ``t + settings.abandoned_bound_s()`` (<=
+``abandoned_final_s``, 120 s by default). ``python -m services.core.janitor`` runs it; one or
+more per deployment (sweeps take RQ's cleanup lock, so extra janitors are harmless).
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import time
+from dataclasses import dataclass
+from types import FrameType
+
+from redis import Redis
+from redis.exceptions import RedisError
+from rq import Queue
+from rq.intermediate_queue import IntermediateQueue
+from rq.job import JobStatus
+from rq.registry import StartedJobRegistry
+from rq.serializers import JSONSerializer
+
+from services.core import jobs, missions
+from services.core.connection import connect
+from services.core.keys import QUEUES
+from services.core.settings import Settings, get_settings
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    abandoned: int
+    """Jobs found started with an expired heartbeat (retried or failed)."""
+    stuck: int
+    """Jobs found stuck between dequeue and start (retried or failed)."""
+    healed: int
+    """Queued missions that had no job, given one."""
+
+
+def sweep(conn: Redis, settings: Settings) -> Sweep:
+    """One pass over every queue and the stranded missions."""
+    abandoned = stuck = 0
+    for name in QUEUES:
+        q = jobs.queue(conn, name)
+        registry = StartedJobRegistry(
+            name, connection=conn, job_class=jobs.AllowlistJob, serializer=JSONSerializer
+        )
+        expired = registry.get_expired_job_ids()
+        if expired:
+            registry.cleanup()  # retries, or fails and runs our failure callback
+            abandoned += len(expired)
+        stuck += _unstick(conn, settings, q)
+    healed = missions.heal_stranded(conn, settings)
+    return Sweep(abandoned, stuck, len(healed))
+
+
+def _unstick(conn: Redis, settings: Settings, q: Queue) -> int:
+    """RQ's own intermediate-list cleanup, then our failure callback for the jobs it failed
+    (RQ's ``handle_job_failure`` does not run callbacks)."""
+    from services.core.runner import make_worker  # the worker object RQ's cleanup needs
+
+    inter = IntermediateQueue(q.key, connection=conn)
+    before = set(inter.get_job_ids())
+    if not before:
+        return 0
+    inter.cleanup(make_worker(settings, q.name, connection=conn), q)
+    gone = before - set(inter.get_job_ids())
+    for job in jobs.fetch_many(conn, sorted(gone)):
+        if job is not None and job.get_status(refresh=False) == JobStatus.FAILED:
+            reason = RuntimeError("its worker died between taking and starting it")
+            callback = job.failure_callback
+            if callback is not None:
+                callback(job, conn, RuntimeError, reason, None)
+    return len(gone)
+
+
+def run(settings: Settings, once: bool = False) -> None:
+    conn = connect(settings)
+    stop = {"now": False}
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop["now"] = True
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, on_signal)
+    log.info(
+        "janitor: sweeping every %d s; abandoned jobs final within %d s",
+        settings.janitor_interval_s,
+        settings.abandoned_bound_s(),
+    )
+    while not stop["now"]:
+        try:
+            done = sweep(conn, settings)
+            if done.abandoned or done.stuck or done.healed:
+                log.info("janitor: %s", done)
+        except RedisError as exc:  # Redis restarting: try again next round
+            log.warning("janitor: sweep failed: %s", exc)
+        if once:
+            return
+        deadline = time.monotonic() + settings.janitor_interval_s
+        while not stop["now"] and time.monotonic() < deadline:
+            time.sleep(0.2)
+
+
+def main() -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    run(get_settings())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
