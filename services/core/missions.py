@@ -119,13 +119,14 @@ def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Su
     Raises
     ------
     QueueFullError
-        The plans queue holds ``max_queued_jobs`` already (nothing is created).
+        Back-pressure: the plans queue, plus the missions waiting for one of these maps,
+        would exceed ``max_queued_jobs`` (nothing is created).
     """
-    queued = jobs.queue(conn, keys.QUEUE_PLANS).count
-    if queued + len(specs) > settings.max_queued_jobs:
+    pending = _pending(conn, {s.map.map_id for s in specs})
+    if pending + len(specs) > settings.max_queued_jobs:
         raise QueueFullError(
-            f"the plans queue holds {queued} jobs (limit {settings.max_queued_jobs}); "
-            f"{len(specs)} more do not fit: retry later"
+            f"{pending} missions are queued or waiting for their map (limit "
+            f"{settings.max_queued_jobs}); {len(specs)} more do not fit: retry later"
         )
     by_id: dict[str, MissionSpec] = {}
     for spec in specs:
@@ -184,6 +185,15 @@ redis.call('ZADD', KEYS[4], seq, ARGV[7])
 redis.call('SADD', KEYS[5], ARGV[5])
 return seq
 """
+
+
+def _pending(conn: Redis, map_ids: set[str]) -> int:
+    """Plan jobs queued, plus missions parked on any of ``map_ids`` (a queue too)."""
+    with conn.pipeline(transaction=False) as pipe:
+        pipe.llen(jobs.queue(conn, keys.QUEUE_PLANS).key)
+        for map_id in sorted(map_ids):
+            pipe.scard(keys.map_waiting(map_id))
+        return sum(int(n) for n in pipe.execute())
 
 
 def _stale(conn: Redis, old: list[str]) -> list[str]:

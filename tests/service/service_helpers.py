@@ -58,11 +58,17 @@ class Service:
     other: httpx.Client
     """The same service as tenant B (``http`` is tenant A)."""
 
-    def wait(self, path: str, timeout_s: float = 60.0, poll_s: float = 0.05) -> dict[str, Any]:
-        """GET ``path`` until its status is terminal."""
+    def wait(
+        self,
+        path: str,
+        timeout_s: float = 60.0,
+        poll_s: float = 0.05,
+        client: httpx.Client | None = None,
+    ) -> dict[str, Any]:
+        """GET ``path`` (as tenant A, or ``client``) until its status is terminal."""
         deadline = time.monotonic() + timeout_s
         while True:
-            r = self.http.get(path)
+            r = (client or self.http).get(path)
             r.raise_for_status()
             body: dict[str, Any] = r.json()
             if body["status"] in TERMINAL:
