@@ -132,31 +132,7 @@ def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Su
     for spec in specs:
         by_id.setdefault(spec.mission_id, spec)
     order = list(by_id)
-    create = conn.register_script(_CREATE)
-    t = now()
-    with conn.pipeline(transaction=False) as pipe:
-        for mid in order:
-            spec = by_id[mid]
-            create(
-                keys=[
-                    keys.mission_record(mid),
-                    keys.MISSION_SEQ,
-                    keys.missions_of(spec.tenant),
-                    keys.missions_by_status(spec.tenant, QUEUED),
-                    keys.TENANTS,
-                ],
-                args=[
-                    keys.canonical_json(spec.request()),
-                    spec.map.map_id,
-                    spec.map.to_json(),
-                    t,
-                    spec.tenant,
-                    settings.record_ttl_s,
-                    mid,
-                ],
-                client=pipe,
-            )
-        created = [bool(c) for c in pipe.execute()]
+    created = file_records(conn, settings, [by_id[mid] for mid in order], now())
     new = [mid for mid, c in zip(order, created, strict=True) if c]
     old = [mid for mid, c in zip(order, created, strict=True) if not c]
     heal = _stale(conn, old)
@@ -169,6 +145,37 @@ def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Su
         pipe.execute()
     created_by_id = dict(zip(order, created, strict=True))
     return [Submitted(s.mission_id, s.map.map_id, created_by_id[s.mission_id]) for s in specs]
+
+
+def file_records(
+    conn: Redis, settings: Settings, specs: list[MissionSpec], created_at: float
+) -> list[bool]:
+    """File each mission's record with its index entries, atomically per mission; whether
+    each was new. (Enqueueing is the next step: see :func:`submit`.)"""
+    create = conn.register_script(_CREATE)
+    with conn.pipeline(transaction=False) as pipe:
+        for spec in specs:
+            mid = spec.mission_id
+            create(
+                keys=[
+                    keys.mission_record(mid),
+                    keys.MISSION_SEQ,
+                    keys.missions_of(spec.tenant),
+                    keys.missions_by_status(spec.tenant, QUEUED),
+                    keys.TENANTS,
+                ],
+                args=[
+                    keys.canonical_json(spec.request()),
+                    spec.map.map_id,
+                    spec.map.to_json(),
+                    created_at,
+                    spec.tenant,
+                    settings.record_ttl_s,
+                    mid,
+                ],
+                client=pipe,
+            )
+        return [bool(c) for c in pipe.execute()]
 
 
 # The whole record and its index entries in one step, or nothing: a crash (of the API or of

@@ -10,6 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 from fastapi.testclient import TestClient
+from test_replays import tracks_csv
 
 from service_helpers import (
     KEY_A,
@@ -22,7 +23,6 @@ from service_helpers import (
 from services.api.app import create_app
 from services.core import keys, tenants
 from services.core.settings import Settings
-from test_replays import tracks_csv
 
 pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
 

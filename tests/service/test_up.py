@@ -16,7 +16,6 @@ import pytest
 from service_helpers import REPO, START
 from services.core.redis_server import free_port
 
-
 SAFEROUTE = Path(sys.executable).parent / "saferoute"
 
 
@@ -65,9 +64,9 @@ def test_up_starts_everything_with_a_private_redis_and_stops_it(tmp_path: Path) 
         sock = re.search(r"unix://(\S+redis\.sock)", second)
         assert sock, second
         assert "dev mode" in second and "password" not in second, second
-        assert (redis_dir / "appendonly.aof").is_file(), "the private Redis keeps an AOF"
         redis_dir = Path(sock.group(1)).parent
         assert redis_dir.is_dir()
+        assert (redis_dir / "appendonly.aof").is_file(), "the private Redis keeps an AOF"
         base = f"http://127.0.0.1:{port}"
         assert httpx.get(f"{base}/readyz").json()["ready"] is True
         r = httpx.post(
