@@ -20,6 +20,7 @@ import sys
 import time
 import urllib.request
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import FrameType
 
 from services.core.redis_server import RedisServer
@@ -58,16 +59,32 @@ def children(host: str, port: int, plans_workers: int = 1) -> list[Child]:
 
 class Supervisor:
     def __init__(
-        self, kids: list[Child], env: dict[str, str], max_restarts: int = MAX_RESTARTS
+        self,
+        kids: list[Child],
+        env: dict[str, str],
+        max_restarts: int = MAX_RESTARTS,
+        log_dir: Path | None = None,
     ) -> None:
         self.kids = kids
         self.env = env
         self.max_restarts = max_restarts
+        self.log_dir = log_dir
+        """Each child's output appended to ``<name>.log`` here (default: ours)."""
         self.stopping = False
 
     def start(self, kid: Child) -> None:
         # a session of its own: a Ctrl-C reaches only us, and we stop the children in order
-        kid.proc = subprocess.Popen(kid.argv, env=self.env, start_new_session=True)
+        if self.log_dir is None:
+            kid.proc = subprocess.Popen(kid.argv, env=self.env, start_new_session=True)
+            return
+        with (self.log_dir / f"{kid.name}.log").open("ab") as log:
+            kid.proc = subprocess.Popen(
+                kid.argv,
+                env=self.env,
+                start_new_session=True,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
 
     def start_all(self) -> None:
         for kid in self.kids:

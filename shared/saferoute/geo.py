@@ -139,6 +139,10 @@ def local_crs(center: LatLon) -> CRS:
     )
 
 
+MAX_GRID_SPAN_DEG = 10.0
+"""The widest box a grid covers, in latitude and in longitude [deg] (a city is < 0.5)."""
+
+
 @dataclass(frozen=True)
 class Grid:
     """The raster grid of a map: a north-up grid of square pixels in a metric CRS.
@@ -158,6 +162,14 @@ class Grid:
         """The smallest grid in the local CRS that covers ``bbox`` at ``gsd_m`` metres/pixel."""
         if not (math.isfinite(gsd_m) and 0.05 <= gsd_m <= 100.0):
             raise InputError(f"gsd must be between 0.05 and 100 m/px, got {gsd_m!r}")
+        span = max(bbox.north - bbox.south, bbox.east - bbox.west)
+        if span > MAX_GRID_SPAN_DEG:
+            # the grid is a local projection centred on the box: far from its centre it
+            # distorts, and half a world away it has no finite coordinates at all
+            raise InputError(
+                f"bbox spans {span:.4g} deg; a map covers at most {MAX_GRID_SPAN_DEG:g} deg "
+                "of latitude and of longitude"
+            )
         crs = local_crs(bbox.center)
         fwd = Transformer.from_crs(CRS.from_epsg(4326), crs, always_xy=True)
         lons = np.array(

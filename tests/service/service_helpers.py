@@ -28,6 +28,7 @@ def api_keys_setting() -> str:
 
     return f"{TENANT_A}:{hash_key(KEY_A)},{TENANT_B}:{hash_key(KEY_B)}"
 
+
 # A 500 m x 560 m box in central Helsinki (inside the bundled sample extract).
 BBOX = {"south": 60.1665, "west": 24.9365, "north": 60.1715, "east": 24.9455}
 START = {"lat": 60.1680, "lon": 24.9380}

@@ -104,9 +104,7 @@ def test_missions_waiting_for_a_map_count_against_the_queue(quiet_redis: Redis) 
 
 def test_track_uploads_over_the_row_limit_are_refused(service: Service) -> None:
     settings, a, _ = _keyed(redis_url=service.redis_url, max_tracks_rows=3, rate_limit_per_min=0)
-    rows = b"track_id,time_s,lat,lon\n" + b"".join(
-        b"p,%d,60.17,24.94\n" % t for t in range(5)
-    )
+    rows = b"track_id,time_s,lat,lon\n" + b"".join(b"p,%d,60.17,24.94\n" % t for t in range(5))
     with _client(settings) as client:
         r = client.post(
             "/v1/missions/msn-" + "0" * 32 + "/replays",
@@ -136,8 +134,6 @@ def test_hostile_numbers_are_422(service: Service, body: dict[str, Any]) -> None
     # json.dumps writes NaN and Infinity as Python's json module reads them (not JSON, but
     # what a hostile client sends); httpx's json= would refuse to
     raw = json.dumps({**mission_body("hostile"), **body})
-    r = service.http.post(
-        "/v1/missions", content=raw, headers={"Content-Type": "application/json"}
-    )
+    r = service.http.post("/v1/missions", content=raw, headers={"Content-Type": "application/json"})
     assert r.status_code == 422, r.text
     assert r.json()["detail"][0]["msg"]

@@ -1,0 +1,294 @@
+"""Fault injection: nothing accepted is lost while workers die and Redis restarts.
+
+The whole service runs for real (API, mapper, two plans workers, the janitor) on its own
+redis-server with AOF. While 240 missions are submitted, worker processes -- the RQ parent
+and its work horse -- are SIGKILLed at random, and redis-server is SIGKILLed and restarted
+from its AOF twice. Invariants:
+
+- lost == 0: every accepted mission reaches exactly one final state (finished or failed with
+  its reason) within BOUND_S of its acceptance;
+- no duplicate results: one record per accepted mission, each in exactly one status index,
+  and the "finished" counter (incremented with each stored result) equals the finished count;
+- every finished route loads in the real readers (MAVSDK for .plan and .waypoints,
+  pymavlink, the OGC KML schema, geojson-validator).
+
+The harness prints accepted / finished / failed (reasons) / lost / max time to final.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import geojson_validator
+import httpx
+import pytest
+from redis import Redis
+
+from readers import MavsdkImporter, kml_errors, pymavlink_load
+from service_helpers import BBOX, KEY_A, START, api_keys_setting, weights_for
+from services.core import keys
+from services.core.redis_server import RedisServer, free_port
+from services.core.settings import Settings
+from services.up import Child, Supervisor
+
+MISSIONS = 240
+SEED = 6
+BOUND_S = 300.0
+"""Acceptance -> final state, for every mission: queueing behind up to 240 missions on two
+workers that keep dying (~2 min) plus the janitor's abandonment bound (120 s)."""
+TERMINAL = ("finished", "failed")
+
+
+def _goal(i: int) -> dict[str, float]:
+    """240 distinct goals on a 16 x 15 grid inside BBOX (one shared map)."""
+    return {
+        "lat": round(60.1685 + (i % 16) * 0.0002, 6),
+        "lon": round(24.9400 + (i // 16) * 0.0003, 6),
+    }
+
+
+def _horses(pid: int) -> list[int]:
+    """The work horses (forked children) of an RQ worker process."""
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(p) for p in text.split()]
+
+
+class Chaos(threading.Thread):
+    """SIGKILLs a plans worker's parent or work horse (or the mapper) every 0.7-2 s."""
+
+    def __init__(self, sup: Supervisor, rng: random.Random) -> None:
+        super().__init__(daemon=True)
+        self.sup, self.rng = sup, rng
+        self.stop = threading.Event()
+        self.kills: Counter[str] = Counter()
+
+    def run(self) -> None:
+        while not self.stop.wait(self.rng.uniform(0.7, 2.0)):
+            kid = self.rng.choice(
+                [k for k in self.sup.kids if k.name.startswith("plans")]
+                + [k for k in self.sup.kids if k.name == "mapper"] * (self.rng.random() < 0.15)
+            )
+            if kid.proc is None or kid.proc.poll() is not None:
+                continue
+            horses = _horses(kid.proc.pid)
+            target = "horse" if horses and self.rng.random() < 0.5 else "parent"
+            pid = self.rng.choice(horses) if target == "horse" else kid.proc.pid
+            try:
+                os.kill(pid, signal.SIGKILL)
+                self.kills[f"{kid.name.split('-')[0]} {target}"] += 1
+            except ProcessLookupError:
+                pass
+
+
+@pytest.mark.slow
+def test_nothing_accepted_is_lost_while_workers_and_redis_die(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rng = random.Random(SEED)
+    redis = RedisServer(
+        port=free_port(),
+        password="fault-harness-password",
+        appendonly=True,
+        data_dir=tmp_path / "redis",
+    ).start()
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    port = free_port()
+    env = {
+        **{k: v for k, v in os.environ.items() if not k.startswith("SAFEROUTE_")},
+        "REDIS_URL": redis.url,
+        "SAFEROUTE_API_KEYS": api_keys_setting(),
+        "SAFEROUTE_RATE_LIMIT_PER_MIN": "0",
+        "PYTHONUNBUFFERED": "1",
+    }
+    py = sys.executable
+    kids = [
+        Child("api", [py, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port)], False),
+        Child("mapper", [py, "-m", "services.mapper"], True),
+        Child("plans-1", [py, "-m", "services.worker", "plans"], True),
+        Child("plans-2", [py, "-m", "services.worker", "plans"], True),
+        Child("janitor", [py, "-m", "services.core.janitor"], True),
+    ]
+    sup = Supervisor(kids, env, max_restarts=10_000, log_dir=logs)
+    url = f"http://127.0.0.1:{port}"
+    http = httpx.Client(base_url=url, timeout=10, headers={"X-API-Key": KEY_A})
+    chaos = Chaos(sup, rng)
+    accepted: dict[str, float] = {}
+    final_at: dict[str, float] = {}
+    restarts: list[float] = []
+    try:
+        sup.start_all()
+        _wait_ready(http, sup)
+
+        def supervise_until(t_end: float) -> None:
+            while time.monotonic() < t_end:
+                problem = sup.check()
+                assert problem is None, problem
+                time.sleep(0.1)
+
+        chaos.start()
+        for i in range(MISSIONS):
+            body = {
+                "start": START,
+                "goal": _goal(i),
+                "bbox": BBOX,
+                "weights": weights_for("faults"),
+            }
+            mission_id = _submit(http, sup, body)
+            accepted[mission_id] = time.monotonic()
+            if i in (MISSIONS // 3, 2 * MISSIONS // 3):  # Redis dies, comes back from its AOF
+                redis.kill()
+                supervise_until(time.monotonic() + 1.0)
+                redis.start()
+                restarts.append(time.monotonic())
+            sup.check()
+            time.sleep(0.05)
+        supervise_until(time.monotonic() + 10.0)  # chaos goes on after the last submission
+        chaos.stop.set()
+        chaos.join()
+
+        deadline = max(accepted.values()) + BOUND_S
+        while len(final_at) < len(accepted) and time.monotonic() < deadline:
+            for m in _listing(http):
+                if m["status"] in TERMINAL and m["mission_id"] not in final_at:
+                    final_at[m["mission_id"]] = time.monotonic()
+            supervise_until(time.monotonic() + 0.5)
+        states = {m["mission_id"]: m for m in _listing(http)}
+        _check_and_report(
+            http, redis, accepted, final_at, states, chaos, restarts, tmp_path, capsys
+        )
+    finally:
+        chaos.stop.set()
+        sup.stop_all()
+        http.close()
+        redis.stop()
+
+
+def _wait_ready(http: httpx.Client, sup: Supervisor) -> None:
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        assert sup.check() is None
+        try:
+            r = http.get("/readyz")
+            if r.status_code == 200 and r.json()["workers"]["plans"] == 2:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise AssertionError("the service did not become ready")
+
+
+def _submit(http: httpx.Client, sup: Supervisor, body: dict[str, Any]) -> str:
+    """POST until accepted: 503 (Redis away) and dropped connections are retried; any other
+    answer is a failure. Resubmitting is safe: the mission id is the request's address."""
+    for _ in range(600):
+        try:
+            r = http.post("/v1/missions", json=body)
+        except httpx.HTTPError:
+            r = None
+        if r is not None and r.status_code == 202:
+            mission_id: str = r.json()["mission_id"]
+            return mission_id
+        assert r is None or r.status_code == 503, (r.status_code, r.text)
+        sup.check()
+        time.sleep(0.2)
+    raise AssertionError("a mission was never accepted")
+
+
+def _listing(http: httpx.Client) -> list[dict[str, Any]]:
+    for _ in range(100):
+        try:
+            r = http.get("/v1/missions", params={"limit": 500})
+            if r.status_code == 200:
+                items: list[dict[str, Any]] = r.json()["items"]
+                return items
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise AssertionError("the listing did not answer")
+
+
+def _check_and_report(
+    http: httpx.Client,
+    redis: RedisServer,
+    accepted: dict[str, float],
+    final_at: dict[str, float],
+    states: dict[str, dict[str, Any]],
+    chaos: Chaos,
+    restarts: list[float],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    conn = Redis.from_url(redis.url)
+    finished = [m for m in accepted if states.get(m, {}).get("status") == "finished"]
+    failed = [m for m in accepted if states.get(m, {}).get("status") == "failed"]
+    lost = [m for m in accepted if m not in final_at]
+    reasons = Counter(str(states[m]["error"]).split(":")[0] for m in failed)
+    times = [final_at[m] - accepted[m] for m in final_at]
+
+    # no duplicates: one record each, one status index each, one stored result each
+    records = {
+        k.decode().split(":")[2] for k in conn.scan_iter("sr:mission:msn-*") if k.count(b":") == 2
+    }
+    in_indexes: Counter[str] = Counter()
+    for status in ("queued", "running", "finished", "failed"):
+        for m in conn.zrange(keys.missions_by_status("alpha", status), 0, -1):
+            in_indexes[m.decode()] += 1
+    stored = int(conn.hget(keys.METRIC_COUNTERS, "missions_finished") or 0)
+    runs = Counter(int(conn.hget(keys.mission_record(m), "runs") or 0) for m in accepted)
+
+    # every finished route in the real readers
+    bad_routes: list[str] = []
+    with MavsdkImporter() as importer:
+        for m in finished:
+            files = {
+                f: http.get(f"/v1/missions/{m}/route.{f}")
+                for f in ("plan", "waypoints", "kml", "geojson")
+            }
+            if any(r.status_code != 200 for r in files.values()):
+                bad_routes.append(f"{m}: download failed")
+                continue
+            (tmp_path / "r.waypoints").write_bytes(files["waypoints"].content)
+            try:
+                plan = importer.import_text(files["plan"].text, "plan").mission
+                wps = importer.import_text(files["waypoints"].text, "waypoints").mission
+                assert len(plan) >= 3 and len(wps) >= 4
+                assert len(pymavlink_load(tmp_path / "r.waypoints")) == len(wps)
+                assert kml_errors(files["kml"].content) == []
+                gj = json.loads(files["geojson"].content)
+                assert geojson_validator.validate_structure(gj, check_crs=True) == {}
+            except Exception as exc:  # noqa: BLE001 (collected, asserted below)
+                bad_routes.append(f"{m}: {exc}")
+    conn.close()
+
+    with capsys.disabled():
+        print("\nfault harness (2 plans workers, mapper, janitor; redis-server with AOF)")
+        print(
+            f"  kills: {dict(chaos.kills)}; redis-server SIGKILLed and restarted {len(restarts)}x"
+        )
+        counts = f"finished {len(finished)} / failed {len(failed)} {dict(reasons)}"
+        print(f"  accepted {len(accepted)} / {counts}")
+        print(f"  lost {len(lost)} / max time to final {max(times):.1f} s (bound {BOUND_S:.0f} s)")
+        print(f"  plan runs per mission {dict(sorted(runs.items()))}; stored results {stored}")
+
+    assert len(accepted) == MISSIONS
+    assert lost == [], f"{len(lost)} missions never reached a final state: {lost[:5]}"
+    assert len(finished) + len(failed) == len(accepted)
+    assert records == set(accepted), "one record per accepted mission, no others"
+    assert all(in_indexes[m] == 1 for m in accepted), "each mission in exactly one status"
+    assert stored == len(finished), "each finished mission's result stored exactly once"
+    assert bad_routes == [], bad_routes[:5]
+    assert Settings().abandoned_final_s <= BOUND_S
+    assert sum(chaos.kills.values()) >= 20 and len(restarts) == 2
