@@ -57,6 +57,8 @@ def read_pairs(path: Path) -> list[Pair]:
                     raise DataError(f"{path}: line {i}: {exc}") from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read pairs: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: cannot read pairs: not UTF-8 text") from None
     if not pairs:
         raise DataError(f"{path}: no pairs")
     return pairs

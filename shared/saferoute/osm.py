@@ -270,6 +270,10 @@ def _osmium_file(path: Path) -> osmium.io.File:
     return osmium.io.File(str(path), "pbf" if detect_format(path) == "pbf" else "osm")
 
 
+OSMIUM_ERRORS = (RuntimeError, ValueError, osmium.InvalidLocationError)
+"""What osmium raises on a damaged file (a bad coordinate is none of the builtin errors)."""
+
+
 def _osmium_error(path: Path, exc: Exception) -> DataError:
     return DataError(f"cannot read {path}: {exc}; accepted: {ACCEPTED_FORMATS}")
 
@@ -278,7 +282,7 @@ def _osmium_header_box(path: Path) -> BBox | None:
     try:
         with osmium.io.Reader(_osmium_file(path), osmium.osm.NOTHING) as reader:
             box = reader.header().box()
-    except (RuntimeError, ValueError) as exc:
+    except OSMIUM_ERRORS as exc:
         raise _osmium_error(path, exc) from None
     if not box.valid():
         return None
@@ -301,7 +305,7 @@ def _osmium_node_bounds(path: Path) -> BBox:
             if loc.valid():
                 lons.append(loc.lon)
                 lats.append(loc.lat)
-    except (RuntimeError, ValueError) as exc:
+    except OSMIUM_ERRORS as exc:
         raise _osmium_error(path, exc) from None
     return _bounds_box(lons, lats, path)
 
@@ -343,7 +347,7 @@ def _osmium_features(path: Path, keys: Collection[str] | None) -> list[Feature]:
             tag_list.append({t.k: t.v for t in obj.tags})
             ids.append(osm_id)
             blobs.append(blob)
-    except (RuntimeError, ValueError) as exc:
+    except OSMIUM_ERRORS as exc:
         raise _osmium_error(path, exc) from None
     geoms = shapely.from_wkb(blobs) if blobs else []
     return [Feature(k, t, g, i) for k, t, g, i in zip(kinds, tag_list, geoms, ids, strict=True)]
@@ -406,6 +410,8 @@ def _point(p: Any) -> tuple[float, float] | None:
     lat, lon = p.get("lat"), p.get("lon")
     if not isinstance(lat, int | float) or not isinstance(lon, int | float):
         return None
+    if isinstance(lat, bool) or isinstance(lon, bool):  # JSON true is not a coordinate
+        return None
     if not (math.isfinite(lat) and math.isfinite(lon)):
         return None
     return (float(lon), float(lat))
@@ -428,9 +434,15 @@ def _overpass_extent(doc: Mapping[str, Any], path: Path) -> BBox:
 def _geometry_lists(el: Mapping[str, Any]) -> Iterator[list[Any]]:
     if isinstance(el.get("geometry"), list):
         yield el["geometry"]
-    for m in el.get("members") or []:
-        if isinstance(m, dict) and isinstance(m.get("geometry"), list):
+    for m in _members(el):
+        if isinstance(m.get("geometry"), list):
             yield m["geometry"]
+
+
+def _members(el: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """A relation's members that are objects (a damaged file may hold anything there)."""
+    members = el.get("members")
+    return [m for m in members if isinstance(m, dict)] if isinstance(members, list) else []
 
 
 def _tags(el: Mapping[str, Any]) -> dict[str, str]:
@@ -478,7 +490,7 @@ def _overpass_features(doc: Mapping[str, Any], keys: Collection[str] | None) -> 
         tags = _tags(el)
         if tags.get("type") not in _AREA_RELATION_TYPES or not _wanted(tags, keys):
             continue
-        members = [m for m in el.get("members") or [] if isinstance(m, dict)]
+        members = _members(el)
         pieces: list[Coords] = []
         for m in members:
             if m.get("type") != "way" or m.get("role", "") not in _RING_ROLES:

@@ -22,6 +22,7 @@ north, clockwise, in ``[0, 2 pi)``, so that a point ``D`` metres ahead is
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import re
@@ -29,7 +30,7 @@ import xml.parsers.expat
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, ParamSpec, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -517,6 +518,27 @@ def _open_text(path: Path, max_bytes: int) -> IO[str]:
         raise DataError(f"cannot read {path}: {exc.strerror or exc}") from None
 
 
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+
+
+def _utf8_only(reader: Callable[_P, _R]) -> Callable[_P, _R]:
+    """Text is decoded lazily while a reader iterates: bytes that are not UTF-8 anywhere in
+    the file become one clear DataError instead of escaping as a UnicodeDecodeError."""
+
+    @functools.wraps(reader)
+    def read(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        try:
+            return reader(*args, **kwargs)
+        except UnicodeDecodeError as exc:
+            raise DataError(
+                f"cannot read {args[0] if args else 'the file'}: not UTF-8 text "
+                f"(found byte 0x{exc.object[exc.start]:02x}); accepted: UTF-8 CSV or XML"
+            ) from None
+
+    return read
+
+
 def _number(text: str, what: str, problems: _Problems, line: int) -> float | None:
     try:
         value = float(text)
@@ -532,6 +554,7 @@ def _number(text: str, what: str, problems: _Problems, line: int) -> float | Non
 # ---------------------------------------------------------------------------- tracks CSV
 
 
+@_utf8_only
 def read_csv(
     path: str | Path,
     *,
@@ -700,6 +723,7 @@ def _csv_field(text: str) -> str:
 # ---------------------------------------------------------------------------- SUMO FCD
 
 
+@_utf8_only
 def read_fcd(
     path: str | Path,
     *,
@@ -984,6 +1008,7 @@ def _net_to_lonlat(net: Path, x: FloatArray, y: FloatArray) -> tuple[FloatArray,
 # ---------------------------------------------------------------------------- MOTChallenge
 
 
+@_utf8_only
 def load_homography(source: str | Path | npt.ArrayLike) -> FloatArray:
     """A 3x3 homography from a ``.npy`` file, a JSON file (a 3x3 nested list, 9 numbers, or
     an object with key ``H`` or ``homography``), a text file of 9 numbers, or an array.
@@ -1045,6 +1070,7 @@ MOT_CLASSES: dict[int, str] = {
 occluders, reflections) are not objects and are skipped when classes are read."""
 
 
+@_utf8_only
 def read_mot(
     path: str | Path,
     homography: str | Path | npt.ArrayLike,
@@ -1173,6 +1199,7 @@ def read_mot(
     return Tracks.from_samples(ids, t, lat, lon, kind=kinds, width_m=width_m)
 
 
+@_utf8_only
 def read_tracks(path: str | Path, **kwargs: Any) -> Tracks:
     """Read a tracks CSV or SUMO FCD (XML or CSV), chosen by content; keyword arguments go
     to :func:`read_csv` or :func:`read_fcd`."""
