@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +30,10 @@ from services.core.status import (
     number,
     text,
 )
+
+
+DATASET_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+"""A server-side track dataset is ``<tracks_dir>/<name>.csv`` with such a name, never a path."""
 
 
 @dataclass(frozen=True)

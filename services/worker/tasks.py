@@ -27,7 +27,7 @@ from saferoute.export import geojson, kml, preview, qgc_plan, waypoints_file
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.route import Route, plan_route
-from services.core import jobs, keys, maps, metrics, tenants
+from services.core import jobs, keys, maps, metrics, replays, tenants
 from services.core.missions import index_of, mark_failed
 from services.core.settings import get_settings
 from services.core.sources import MapSpec
@@ -37,6 +37,7 @@ from services.worker.mapcache import CACHE, LoadedMap
 log = logging.getLogger(__name__)
 
 ROUTE_FILES = (".geojson", ".kml", ".waypoints", ".plan", ".png")
+
 
 
 def _current() -> tuple[Job, Redis]:
@@ -295,10 +296,14 @@ def run_replay(replay_id: str, map_id: str) -> None:
 
 def _tracks_file(conn: Redis, tracks: dict[str, str], folder: Path) -> Path:
     if "dataset" in tracks:
+        name = str(tracks["dataset"])
+        if not replays.DATASET_NAME.match(name):
+            # the API allows only such names; a record planted in Redis gets no further
+            raise SafeRouteError(f"track dataset name {name!r} is not a plain name")
         base = get_settings().tracks_dir
         if base is None:
             raise SafeRouteError("this server has no track datasets (SAFEROUTE_TRACKS_DIR)")
-        path = base / f"{tracks['dataset']}.csv"
+        path = base / f"{name}.csv"
         if not path.is_file():
             raise SafeRouteError(f"track dataset {tracks['dataset']!r} does not exist")
         return path

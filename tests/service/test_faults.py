@@ -46,6 +46,7 @@ BOUND_S = 300.0
 """Acceptance -> final state, for every mission: queueing behind up to 240 missions on two
 workers that keep dying (~2 min) plus the janitor's abandonment bound (120 s)."""
 TERMINAL = ("finished", "failed")
+PASSWORD = "fault-harness-redis-password"
 
 
 def _goal(i: int) -> dict[str, float]:
@@ -99,7 +100,7 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
     rng = random.Random(SEED)
     redis = RedisServer(
         port=free_port(),
-        password="fault-harness-password",
+        password=PASSWORD,
         appendonly=True,
         data_dir=tmp_path / "redis",
     ).start()
@@ -169,6 +170,10 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
         _check_and_report(
             http, redis, accepted, final_at, states, chaos, restarts, tmp_path, capsys
         )
+        # through crashes and reconnects no process logged the Redis password or a key
+        for log in logs.glob("*.log"):
+            text = log.read_text(errors="replace")
+            assert PASSWORD not in text and KEY_A not in text, log.name
     finally:
         chaos.stop.set()
         sup.stop_all()

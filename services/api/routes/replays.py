@@ -20,7 +20,7 @@ from services.core.status import FINISHED
 router = APIRouter(tags=["replays"])
 
 ReplayId = Annotated[str, Path(pattern=r"^rpl-[0-9a-f]{32}$", examples=["rpl-" + "0" * 32])]
-DATASET_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$"
+DATASET_PATTERN = replays.DATASET_NAME.pattern
 
 
 def _strategies() -> frozenset[str] | None:
