@@ -1,6 +1,7 @@
 # saferoute in production: Redis (private, durable), the API, the mapper and the workers.
 #
 #   export REDIS_PASSWORD=$(openssl rand -hex 24)
+#   export SAFEROUTE_API_KEYS=ops:<sha256>,...   # `saferoute keys new --tenant ops` prints one
 #   docker compose up -d --build
 #   docker compose up -d --scale worker=4      # more plans workers (or on other hosts: docs/service.md)
 #
@@ -9,7 +10,9 @@
 
 x-saferoute-env: &saferoute-env
   REDIS_URL: redis://:${REDIS_PASSWORD:?set REDIS_PASSWORD to a real secret}@redis:6379/0
-  SAFEROUTE_API_KEY: ${SAFEROUTE_API_KEY:-}
+  # tenant:sha256hex pairs; the API refuses to start without them (no dev mode in compose)
+  SAFEROUTE_API_KEYS: ${SAFEROUTE_API_KEYS:?set SAFEROUTE_API_KEYS (saferoute keys new --tenant NAME)}
+  SAFEROUTE_CORS_ORIGINS: ${SAFEROUTE_CORS_ORIGINS:-[]}
   # empty: the OSM sample extracts that ship in the image; /data/extracts: the mounted folder
   SAFEROUTE_EXTRACTS_DIR: ${SAFEROUTE_EXTRACTS_DIR:-}
   SAFEROUTE_OVERPASS_URL: ${SAFEROUTE_OVERPASS_URL:-}
@@ -125,6 +128,17 @@ services:
       timeout: 10s
       start_period: 60s
       retries: 3
+
+  # abandoned jobs (a worker killed mid-job) final within 2 minutes; see services/core/janitor.py
+  janitor:
+    <<: *saferoute-service
+    image: saferoute-worker
+    build:
+      context: .
+      dockerfile: services/worker/Dockerfile
+    command: ["python", "-m", "services.core.janitor"]
+    healthcheck:
+      disable: true
 
 volumes:
   redis-data:

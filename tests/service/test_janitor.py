@@ -142,3 +142,34 @@ def test_a_mission_filed_without_a_job_gets_one_and_finishes(service: Service) -
     # a second sweep finds nothing more to do for it
     janitor.sweep(service.redis, settings)
     assert service.redis.hget(keys.mission_record(spec.mission_id), "runs") == b"1"
+
+
+def test_a_poison_job_ends_failed_with_its_reason_after_bounded_retries(service: Service) -> None:
+    """A mission whose map blob is garbage crashes every run of its plan job: it is retried
+    ``job_retries`` times, then ends failed with the reason, not retried forever."""
+    from services.core import maps
+
+    settings = _settings(service)
+    spec_map = MapSpec(
+        "osm-extracts",
+        "poison.osm.pbf",
+        "sha256:" + "7" * 64,
+        (60.1665, 24.9365, 60.1715, 24.9455),
+        1.0,
+        {"safe": 5.0, "neutral": 20.0, "danger": 100.0, "nodata": 100.0},
+    )
+    service.redis.hset(
+        keys.map_record(spec_map.map_id),
+        mapping={"spec": spec_map.to_json(), "status": "finished", "width": 9, "height": 9},
+    )
+    service.redis.set(keys.map_cog(spec_map.map_id), b"this is not a GeoTIFF")
+    assert maps.is_ready(service.redis, spec_map.map_id)
+    spec = MissionSpec((60.168, 24.938), (60.1702, 24.944), 50.0, 8.0, spec_map, TENANT_A)
+    (sub,) = missions.submit(service.redis, settings, [spec])
+    done = service.wait(f"/v1/missions/{sub.mission_id}")
+    assert done["status"] == "failed", done
+    assert "DataError: cannot read class map" in done["error"], done["error"]
+    runs = service.redis.hget(keys.mission_record(sub.mission_id), "runs")
+    assert runs is not None and int(runs) == settings.job_retries + 1, "bounded: 1 + retries"
+    job = jobs.fetch(service.redis, sub.mission_id)
+    assert job is not None and job.retries_left == 0
