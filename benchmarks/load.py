@@ -120,7 +120,7 @@ def run_level(url: str, clients: int, total: int, time_limit_s: float, seed: int
 def start_service(port: int) -> subprocess.Popen[bytes]:
     env = {k: v for k, v in os.environ.items() if k != "REDIS_URL"}
     return subprocess.Popen(
-        [sys.executable, "-m", "services.up", "--port", str(port), "--plans-workers", "2"],
+        [sys.executable, "-m", "services.up", "--dev", "--port", str(port), "--plans-workers", "2"],
         cwd=REPO,
         env=env,
         stdout=subprocess.DEVNULL,
