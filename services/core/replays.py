@@ -31,7 +31,6 @@ from services.core.status import (
     text,
 )
 
-
 DATASET_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 """A server-side track dataset is ``<tracks_dir>/<name>.csv`` with such a name, never a path."""
 

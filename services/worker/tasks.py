@@ -39,7 +39,6 @@ log = logging.getLogger(__name__)
 ROUTE_FILES = (".geojson", ".kml", ".waypoints", ".plan", ".png")
 
 
-
 def _current() -> tuple[Job, Redis]:
     job = get_current_job()
     if job is None:
