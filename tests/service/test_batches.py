@@ -9,6 +9,7 @@ import pytest
 
 from service_helpers import GOAL, START, Service, mission_body
 from services.core import jobs, keys
+from services.core import missions as core_missions
 
 
 def _missions(name: str, n: int) -> list[dict[str, Any]]:
@@ -75,5 +76,8 @@ def test_batch_of_1000_is_accepted_in_one_post(service: Service) -> None:
     assert q.count + running >= 1000 - 50, "the jobs were enqueued"
     state = service.http.get(f"/v1/batches/{r.json()['batch_id']}").json()
     assert state["total"] == 1000 and sum(state["counts"].values()) == 1000
-    # keep the suite short: drop the rest of this batch's queued jobs
+    # keep the suite short: drop the rest of this batch's queued jobs, and end their missions
+    # (left queued without a job, the janitor would rightly give them their jobs back)
     q.empty()
+    unfinished = [m["mission_id"] for m in state["missions"] if m["status"] == "queued"]
+    core_missions.mark_failed(service.redis, unfinished, "dropped by the test")
