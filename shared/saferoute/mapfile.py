@@ -173,7 +173,11 @@ def from_bytes(data: bytes) -> ClassMap:
     with tempfile.TemporaryDirectory(prefix="saferoute-map-") as tmp:
         path = Path(tmp) / "map.tif"
         path.write_bytes(data)
-        return load(path)
+        try:
+            return load(path)
+        except DataError as exc:
+            # the temporary file is ours, not the caller's: name the bytes instead
+            raise DataError(str(exc).replace(str(path), "<bytes>")) from None
 
 
 def validate_cog(path: str | Path) -> tuple[bool, list[str], list[str]]:

@@ -168,7 +168,8 @@ def test_a_poison_job_ends_failed_with_its_reason_after_bounded_retries(service:
     (sub,) = missions.submit(service.redis, settings, [spec])
     done = service.wait(f"/v1/missions/{sub.mission_id}")
     assert done["status"] == "failed", done
-    assert "DataError: cannot read class map" in done["error"], done["error"]
+    assert "DataError: cannot read class map <bytes>" in done["error"], done["error"]
+    assert "/tmp" not in done["error"], "no server path in the answer"
     runs = service.redis.hget(keys.mission_record(sub.mission_id), "runs")
     assert runs is not None and int(runs) == settings.job_retries + 1, "bounded: 1 + retries"
     job = jobs.fetch(service.redis, sub.mission_id)
