@@ -1,7 +1,8 @@
 """Records of requests that are one job each (uploads, checks): file, read, end.
 
-A record is a Redis hash holding the canonical request, the status and, once the job ends,
-its result or the reason it failed. While the job runs, stage and progress come from the RQ
+A record is a Redis hash holding its tenant, the canonical request, the status and, once the
+job ends, its result or the reason it failed; only its tenant can read it (others get None,
+the API's 404). While the job runs, stage and progress come from the RQ
 job; a job RQ marked failed behind our back (worker lost, retries exhausted) is written back
 to the record on the next read, like missions and replays.
 """
@@ -14,7 +15,7 @@ from typing import Any
 
 from redis import Redis, WatchError
 
-from services.core import jobs, keys
+from services.core import jobs, keys, tenants
 from services.core.missions import HEAL_AFTER_S
 from services.core.status import (
     FAILED,
@@ -48,6 +49,7 @@ def file(
     conn: Redis,
     record: str,
     request: dict[str, Any],
+    tenant: str,
     ttl_s: int,
     *,
     again_when: frozenset[str] = frozenset(),
@@ -59,6 +61,7 @@ def file(
     means doing again). A queued or running one is never duplicated.
     """
     fields = {
+        tenants.FIELD: tenant,
         "request": keys.canonical_json(request),
         "status": QUEUED,
         "stage": "queued",
@@ -125,14 +128,24 @@ def fail(conn: Redis, record: str, reason: str) -> None:
     )
 
 
-_FIELDS = ("request", "status", "stage", "error", "result", "created_at", "finished_at")
+_FIELDS = (
+    tenants.FIELD,
+    "request",
+    "status",
+    "stage",
+    "error",
+    "result",
+    "created_at",
+    "finished_at",
+)
 
 
-def view(conn: Redis, record: str, record_id: str) -> RecordView | None:
-    """The record's state; ``record_id`` is also its job's id."""
+def view(conn: Redis, record: str, record_id: str, tenant: str) -> RecordView | None:
+    """The record's state, None unless it exists and is ``tenant``'s; ``record_id`` is also
+    its job's id."""
     values: list[bytes | None] = conn.hmget(record, list(_FIELDS))  # type: ignore[assignment]
     raw = {f.encode(): v for f, v in zip(_FIELDS, values, strict=True) if v is not None}
-    if not raw:
+    if not raw or not tenants.visible(raw, tenant):
         return None
     status = as_status(text(raw, "status"))
     stage, error = text(raw, "stage"), text(raw, "error") or None

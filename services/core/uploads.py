@@ -1,6 +1,6 @@
 """Uploads of a planned mission to a vehicle named in the server's settings.
 
-The upload id is the content address of (mission, vehicle, fence, buffer): sending the same
+The upload id is the content address of (tenant, mission, vehicle, fence, buffer): sending the same
 request while it is queued or running starts nothing new; once it has ended, sending it again
 uploads again (the vehicle may have been reset since). One transfer at a time talks to a
 vehicle (a Redis lock in the task), and the ``uploads`` queue runs on its own worker.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from redis import Redis
 
-from services.core import jobs, keys, records
+from services.core import jobs, keys, records, tenants
 from services.core.records import RecordView
 from services.core.settings import Settings
 from services.core.status import TERMINAL
@@ -19,6 +19,7 @@ from services.core.status import TERMINAL
 def submit(
     conn: Redis,
     settings: Settings,
+    tenant: str,
     mission_id: str,
     vehicle: str,
     fence: bool,
@@ -31,10 +32,12 @@ def submit(
         "fence": fence,
         "fence_buffer_m": fence_buffer_m,
     }
-    upload_id = keys.content_id("upl", request)
+    upload_id = tenants.scoped_id("upl", tenant, request)
     record = keys.upload_record(upload_id)
-    view(conn, upload_id)  # a job RQ failed behind the record's back: the record learns it
-    created = records.file(conn, record, request, settings.record_ttl_s, again_when=TERMINAL)
+    view(conn, upload_id, tenant)  # a job RQ failed behind the record's back: it learns it
+    created = records.file(
+        conn, record, request, tenant, settings.record_ttl_s, again_when=TERMINAL
+    )
     if created or records.orphaned(conn, record, upload_id):
         old = jobs.fetch(conn, upload_id)
         if old is not None:  # the failed job of an earlier attempt: keep its id free
@@ -47,5 +50,5 @@ def submit(
     return upload_id, created
 
 
-def view(conn: Redis, upload_id: str) -> RecordView | None:
-    return records.view(conn, keys.upload_record(upload_id), upload_id)
+def view(conn: Redis, upload_id: str, tenant: str) -> RecordView | None:
+    return records.view(conn, keys.upload_record(upload_id), upload_id, tenant)

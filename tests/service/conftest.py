@@ -24,7 +24,7 @@ import httpx
 import pytest
 from redis import Redis
 
-from service_helpers import API_KEY, REPO, OverpassStub, Service
+from service_helpers import KEY_A, KEY_B, REPO, OverpassStub, Service, api_keys_setting
 from services.core.redis_server import RedisServer, free_port
 from vehicles import MavsdkVehicle, StrictAutopilot, free_udp_port
 
@@ -110,6 +110,9 @@ def service(
         "SAFEROUTE_VEHICLES": json.dumps(
             {k: v if isinstance(v, str) else v.url for k, v in vehicle_peers.items()}
         ),
+        "SAFEROUTE_API_KEYS": api_keys_setting(),
+        # the tests poll every 50 ms; the limit itself is tested in test_limits.py
+        "SAFEROUTE_RATE_LIMIT_PER_MIN": "1000000",
         "PYTHONUNBUFFERED": "1",
     }
     py = sys.executable
@@ -131,9 +134,11 @@ def service(
         url = f"http://127.0.0.1:{port}"
         _wait_ready(url, procs, logs)
         conn = Redis.from_url(redis_server.url)
-        with httpx.Client(base_url=url, timeout=30) as client:
+        a = httpx.Client(base_url=url, timeout=30, headers={"X-API-Key": KEY_A})
+        b = httpx.Client(base_url=url, timeout=30, headers={"X-API-Key": KEY_B})
+        with a, b:
             yield Service(
-                url, redis_server.url, conn, client, logs, overpass_stub, tracks_dir, vehicle_peers
+                url, redis_server.url, conn, a, logs, overpass_stub, tracks_dir, b, vehicle_peers
             )
         conn.close()
     finally:
@@ -149,19 +154,19 @@ def service(
 
 
 @pytest.fixture(scope="session")
-def keyed_api(service: Service, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """A second API process on the same Redis and workers, with ``SAFEROUTE_API_KEY`` set
-    (:data:`API_KEY`); yields its URL."""
+def dev_api(service: Service) -> Iterator[str]:
+    """A second API process on the same Redis and workers in dev mode (no keys, tenant
+    ``dev``, loopback only); yields its URL."""
     port = free_port()
-    env = {**os.environ, "REDIS_URL": service.redis_url, "SAFEROUTE_API_KEY": API_KEY}
+    env = {**os.environ, "REDIS_URL": service.redis_url, "SAFEROUTE_DEV": "1"}
     env["SAFEROUTE_TRACKS_DIR"] = str(service.tracks_dir)
-    log_path = service.logs / "api-keyed.log"
+    log_path = service.logs / "api-dev.log"
     argv = [sys.executable, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port)]
     with log_path.open("wb") as log:
         proc = subprocess.Popen(argv, env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     try:
-        _wait_ready(url, {"api-keyed": proc}, service.logs)
+        _wait_ready(url, {"api-dev": proc}, service.logs)
         yield url
     finally:
         proc.send_signal(signal.SIGTERM)

@@ -53,20 +53,20 @@ def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[BrowserContext
 
 
 @pytest.fixture(scope="module")
-def page(browser: BrowserContext, keyed_api: str) -> Iterator[Page]:
+def page(browser: BrowserContext, service: Service) -> Iterator[Page]:
     """One tab for the whole module (the API key lives in the tab's sessionStorage)."""
     tab = browser.new_page()
     errors: list[str] = []
     tab.on("pageerror", lambda exc: errors.append(str(exc)))
     tab.set_default_timeout(30_000)
-    tab.goto(keyed_api + "/")
+    tab.goto(service.url + "/")
     yield tab
     assert errors == [], errors  # no uncaught script error in any test
     tab.close()
 
 
-def keyed(keyed_api: str) -> httpx.Client:
-    return httpx.Client(base_url=keyed_api, headers={"X-API-Key": API_KEY}, timeout=30)
+def keyed(url: str) -> httpx.Client:
+    return httpx.Client(base_url=url, headers={"X-API-Key": API_KEY}, timeout=30)
 
 
 def shot(page: Page, name: str) -> Path:
@@ -91,7 +91,7 @@ def click_at(page: Page, svg: str, lat: float, lon: float, georef: dict[str, Any
 
 
 def test_a_mission_planned_by_clicking_on_the_map(
-    page: Page, keyed_api: str, tmp_path: Path
+    page: Page, service: Service, tmp_path: Path
 ) -> None:
     # without a key the page says what is missing
     expect(page.locator("#notice")).to_contain_text("needs an API key")
@@ -101,7 +101,7 @@ def test_a_mission_planned_by_clicking_on_the_map(
     expect(page.locator("#notice")).to_be_empty()
     expect(page.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
     map_id = page.locator("#plan-map").get_attribute("data-map-id")
-    with keyed(keyed_api) as http:
+    with keyed(service.url) as http:
         georef = http.get(f"/v1/maps/{map_id}/georef").json()
     click_at(page, "#plan-map", START["lat"], START["lon"], georef)
     click_at(page, "#plan-map", GOAL["lat"], GOAL["lon"], georef)
@@ -120,14 +120,14 @@ def test_a_mission_planned_by_clicking_on_the_map(
     page.wait_for_url("**/#/missions/msn-*")
     mission_id = page.url.rsplit("/", 1)[1]
     expect(page.locator("#route-status")).to_contain_text("Mission finished", timeout=SLOW_MS)
-    with keyed(keyed_api) as http:
+    with keyed(service.url) as http:
         view = http.get(f"/v1/missions/{mission_id}").json()
     assert view["status"] == "finished" and view["map_id"] == map_id
     receipt = view["receipt"]
     # the route drawn: the planner's path, its waypoints, the dashed straight line
     points = page.locator("#route-map polyline.route").get_attribute("points") or ""
     doc_path = httpx.get(
-        f"{keyed_api}/v1/missions/{mission_id}/route.json", headers={"X-API-Key": API_KEY}
+        f"{service.url}/v1/missions/{mission_id}/route.json", headers={"X-API-Key": API_KEY}
     ).json()["pixel_path"]
     assert len(points.split()) == len(doc_path) > 2
     expect(page.locator("#route-map circle.waypoint")).to_have_count(
@@ -214,13 +214,13 @@ def test_batch_csv_shows_the_error_of_each_bad_line(page: Page) -> None:
     )
 
 
-def test_replay_view_animates_the_three_strategies(page: Page, keyed_api: str) -> None:
+def test_replay_view_animates_the_three_strategies(page: Page, service: Service) -> None:
     body = {"start": START, "goal": GOAL, "bbox": page_area(page)}
-    with keyed(keyed_api) as http:
+    with keyed(service.url) as http:
         mission_id = http.post("/v1/missions", json=body).json()["mission_id"]
     open_view(page, f"#/missions/{mission_id}")
     expect(page.locator("#route-status")).to_contain_text("Mission finished", timeout=SLOW_MS)
-    with keyed(keyed_api) as http:
+    with keyed(service.url) as http:
         route = http.get(f"/v1/missions/{mission_id}/route.json").json()
     walkers = tracks_csv() + crossing_the_route(route["mission"]["waypoints"])
     page.get_by_label("Tracks CSV file").set_input_files(
@@ -233,7 +233,7 @@ def test_replay_view_animates_the_three_strategies(page: Page, keyed_api: str) -
     expect(page.locator("#replay-progress li")).to_have_count(3)
     # the flights are on the canvas once all three are done and their frames loaded
     expect(page.locator("#replay-clock")).to_contain_text("frame 1 of", timeout=SLOW_MS)
-    with keyed(keyed_api) as http:
+    with keyed(service.url) as http:
         metrics = {
             r["request"]["strategy"]: r["metrics"]
             for r in (http.get(f"/v1/replays/{i}").json() for i in ids)
@@ -287,10 +287,10 @@ def test_replay_view_animates_the_three_strategies(page: Page, keyed_api: str) -
     shot(page, "07-replay-zoomed-straight")
 
 
-def test_a_server_without_a_key_needs_none(browser: BrowserContext, service: Service) -> None:
+def test_a_server_without_a_key_needs_none(browser: BrowserContext, dev_api: str) -> None:
     tab = browser.new_page()
     try:
-        tab.goto(service.url + "/")
+        tab.goto(dev_api + "/")
         expect(tab.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
         expect(tab.locator("#notice")).to_be_empty()
         assert tab.evaluate("() => sessionStorage.getItem('saferoute.apiKey')") is None
@@ -298,9 +298,9 @@ def test_a_server_without_a_key_needs_none(browser: BrowserContext, service: Ser
         tab.close()
 
 
-def test_failures_are_shown_with_their_reasons(page: Page, keyed_api: str) -> None:
+def test_failures_are_shown_with_their_reasons(page: Page, service: Service) -> None:
     off_map = {"start": {"lat": 60.1640, "lon": START["lon"]}, "goal": GOAL}
-    with keyed(keyed_api) as http:
+    with keyed(service.url) as http:
         failed = http.post("/v1/missions", json={**off_map, "bbox": page_area(page)}).json()
         fine = http.post("/v1/missions", json={"start": START, "goal": GOAL}).json()
     open_view(page, f"#/missions/{failed['mission_id']}")

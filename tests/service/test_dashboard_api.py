@@ -31,8 +31,8 @@ def _finished_map(service: Service, name: str) -> str:
     return map_id
 
 
-def test_the_page_and_its_scripts_are_served_without_a_key(keyed_api: str) -> None:
-    with httpx.Client(base_url=keyed_api, timeout=10) as http:
+def test_the_page_and_its_scripts_are_served_without_a_key(service: Service) -> None:
+    with httpx.Client(base_url=service.url, timeout=10) as http:
         page = http.get("/")
         assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
         assert "<title>saferoute dashboard</title>" in page.text
@@ -99,6 +99,7 @@ def test_replay_frames_follow_the_flight(service: Service) -> None:
         data={"strategy": "dynamic"},
         files={"tracks": ("t.csv", tracks_csv())},
     )
+    assert sent.status_code == 202, sent.text
     replay_id = sent.json()["replay_id"]
     done = service.wait(f"/v1/replays/{replay_id}", timeout_s=120)
     assert done["status"] == "finished", done
@@ -115,8 +116,8 @@ def test_replay_frames_follow_the_flight(service: Service) -> None:
         data={"strategy": "static"},
         files={"tracks": ("t.csv", b"track_id,time_s,lat,lon\np1,0,abc,24.94\n")},
     )
-    failed_id = bad.json()["replay_id"]
-    assert service.wait(f"/v1/replays/{failed_id}", timeout_s=60)["status"] == "failed"
-    refused = service.http.get(f"/v1/replays/{failed_id}/frames")
-    assert refused.status_code == 409 and "is not a number" in refused.json()["detail"]
+    # bad tracks are refused when sent, with their line (no replay to fail later)
+    assert bad.status_code == 422 and "line 2" in bad.text, bad.text
+    # the frames are the tenant's: another tenant, or an unknown id, gets a 404
+    assert service.other.get(f"/v1/replays/{replay_id}/frames").status_code == 404
     assert service.http.get("/v1/replays/rpl-" + "0" * 32 + "/frames").status_code == 404

@@ -68,6 +68,25 @@ def test_upload_to_a_vehicle_verified(service: Service) -> None:
     assert service.wait(again["links"]["self"], timeout_s=120)["status"] == "finished"
 
 
+def test_uploads_and_checks_belong_to_their_tenant(service: Service) -> None:
+    mission = _finished_mission(service, "tenants")
+    mid = mission["mission_id"]
+    # tenant B cannot upload tenant A's mission, nor see A's upload or check
+    r = service.other.post(f"/v1/missions/{mid}/upload", json={"vehicle": "tiny"})
+    assert r.status_code == 404
+    upload = service.http.post(
+        f"/v1/missions/{mid}/upload", json={"vehicle": "tiny", "fence": False}
+    ).json()
+    assert service.other.get(upload["links"]["self"]).status_code == 404
+    files = {"mission": ("drawn.waypoints", _straight_line_waypoints())}
+    check = service.http.post("/v1/checks", data={"map_id": mission["map_id"]}, files=files)
+    assert service.other.get(check.json()["links"]["self"]).status_code == 404
+    # the same file checked by B is B's own check (maps are shared)
+    theirs = service.other.post("/v1/checks", data={"map_id": mission["map_id"]}, files=files)
+    assert theirs.status_code == 202 and theirs.json()["check_id"] != check.json()["check_id"]
+    assert service.wait(upload["links"]["self"], timeout_s=120)["status"] == "failed"
+
+
 def test_upload_rejected_by_the_vehicle_fails_with_its_reason(service: Service) -> None:
     mid = _finished_mission(service)["mission_id"]
     r = service.http.post(f"/v1/missions/{mid}/upload", json={"vehicle": "tiny", "fence": False})

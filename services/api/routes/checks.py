@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, HTTPException, Path, UploadFile, status
 
 from saferoute import missionfile
-from services.api.deps import RedisDep, SettingsDep
+from services.api.deps import RedisDep, SettingsDep, TenantDep
 from services.api.errors import invalid
 from services.api.schemas import CheckAccepted, CheckView
 from services.core import checks, maps
@@ -23,6 +23,7 @@ CheckId = Annotated[str, Path(pattern=r"^chk-[0-9a-f]{32}$", examples=["chk-" + 
 def create_check(
     conn: RedisDep,
     settings: SettingsDep,
+    tenant: TenantDep,
     map_id: Annotated[str, Form(pattern=r"^map-[0-9a-f]{32}$")],
     mission: Annotated[UploadFile, File(description=".waypoints, .plan, .kml or .geojson")],
 ) -> CheckAccepted:
@@ -49,8 +50,8 @@ def create_check(
         raise HTTPException(
             status.HTTP_409_CONFLICT, f"map {map_id} is {state.status}; check once it is finished"
         )
-    check_id, created = checks.submit(conn, settings, map_id, data, fmt, name)
-    view = checks.view(conn, check_id)
+    check_id, created = checks.submit(conn, settings, tenant, map_id, data, fmt, name)
+    view = checks.view(conn, check_id, tenant)
     return CheckAccepted(
         check_id=check_id,
         map_id=map_id,
@@ -61,9 +62,9 @@ def create_check(
 
 
 @router.get("/{check_id}", response_model=CheckView)
-def get_check(check_id: CheckId, conn: RedisDep) -> CheckView:
+def get_check(check_id: CheckId, conn: RedisDep, tenant: TenantDep) -> CheckView:
     """Status and progress; once finished the leg-by-leg report."""
-    v = checks.view(conn, check_id)
+    v = checks.view(conn, check_id, tenant)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no check {check_id}")
     data = v.__dict__.copy()

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, status
 
-from services.api.deps import RedisDep, SettingsDep
+from services.api.deps import RedisDep, SettingsDep, TenantDep
 from services.api.errors import invalid
 from services.api.routes.missions import MissionId
 from services.api.schemas import UploadAccepted, UploadRequest, UploadView, VehicleList
@@ -30,7 +30,11 @@ def list_vehicles(settings: SettingsDep) -> VehicleList:
     response_model=UploadAccepted,
 )
 def create_upload(
-    mission_id: MissionId, req: UploadRequest, conn: RedisDep, settings: SettingsDep
+    mission_id: MissionId,
+    req: UploadRequest,
+    conn: RedisDep,
+    settings: SettingsDep,
+    tenant: TenantDep,
 ) -> UploadAccepted:
     """Upload a finished mission over MAVLink (and, with ``fence``, its geofence corridor),
     then read it back and compare item by item. Runs as a job: follow ``links.self``. The
@@ -41,7 +45,7 @@ def create_upload(
         raise invalid(
             ["body", "vehicle"], f"no vehicle {req.vehicle!r} on this server; accepted: {known}"
         )
-    (v,) = missions.views(conn, [mission_id], full=False)
+    (v,) = missions.views(conn, [mission_id], tenant, full=False)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id}")
     if v.status != FINISHED:
@@ -49,9 +53,9 @@ def create_upload(
             status.HTTP_409_CONFLICT, f"mission {mission_id} is {v.status}; upload it once finished"
         )
     upload_id, created = uploads.submit(
-        conn, settings, mission_id, req.vehicle, req.fence, req.fence_buffer_m
+        conn, settings, tenant, mission_id, req.vehicle, req.fence, req.fence_buffer_m
     )
-    view = uploads.view(conn, upload_id)
+    view = uploads.view(conn, upload_id, tenant)
     return UploadAccepted(
         upload_id=upload_id,
         mission_id=mission_id,
@@ -63,10 +67,10 @@ def create_upload(
 
 
 @router.get("/uploads/{upload_id}", response_model=UploadView)
-def get_upload(upload_id: UploadId, conn: RedisDep) -> UploadView:
+def get_upload(upload_id: UploadId, conn: RedisDep, tenant: TenantDep) -> UploadView:
     """Status, stage and progress; once finished the vehicle and what was verified, or why
     the upload failed."""
-    v = uploads.view(conn, upload_id)
+    v = uploads.view(conn, upload_id, tenant)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no upload {upload_id}")
     data = v.__dict__.copy()
