@@ -37,6 +37,8 @@ from saferoute.errors import DataError, InputError
 from saferoute.geo import Grid
 
 FORMAT_TAG = "saferoute-classmap/1"
+RGB_FORMAT_TAG = "saferoute-rgb/1"
+"""Format tag of RGB base layers (the satellite mosaic) written by :func:`save_rgb`."""
 BLOCK_PX = 512
 
 
@@ -72,27 +74,66 @@ def save(cmap: ClassMap, path: str | Path) -> Path:
     DataError
         The file cannot be written.
     """
-    path = Path(path)
-    tags = _tags(cmap)
-    grid = cmap.grid
-    profile = {
+    return _write_cog(cmap.classes[np.newaxis], cmap.grid, _tags(cmap), Path(path), "class map")
+
+
+def save_rgb(
+    rgb: npt.NDArray[np.uint8], grid: Grid, path: str | Path, meta: dict[str, Any]
+) -> Path:
+    """Write an RGB image on ``grid`` (a satellite mosaic) as a Cloud-Optimized GeoTIFF.
+
+    ``rgb`` is ``(height, width, 3)``; ``meta`` goes into ``SAFEROUTE_META``, the format tag
+    is :data:`RGB_FORMAT_TAG`. JPEG-compressed (a photo), bilinear overviews.
+
+    Raises
+    ------
+    InputError
+        ``rgb`` does not fit ``grid``, or ``meta`` holds non-JSON values.
+    DataError
+        The file cannot be written.
+    """
+    if rgb.dtype != np.uint8 or rgb.shape != (*grid.shape, 3):
+        raise InputError(f"an RGB image on this grid is uint8 {(*grid.shape, 3)}, got {rgb.shape}")
+    tags = {
+        "SAFEROUTE_FORMAT": RGB_FORMAT_TAG,
+        "SAFEROUTE_META": _meta_json(meta),
+        "SAFEROUTE_CRS_WKT": grid.crs_wkt,
+    }
+    return _write_cog(np.moveaxis(rgb, 2, 0), grid, tags, Path(path), "RGB image")
+
+
+def _write_cog(
+    bands: npt.NDArray[np.uint8], grid: Grid, tags: dict[str, str], path: Path, what: str
+) -> Path:
+    """``bands`` ``(count, height, width)`` on ``grid`` as a COG, atomically (temp + rename).
+
+    One band is a class raster (DEFLATE, nodata 0, nearest overviews); three are RGB (JPEG,
+    bilinear overviews).
+    """
+    rgb = bands.shape[0] == 3
+    profile: dict[str, Any] = {
         "driver": "GTiff",
         "dtype": "uint8",
-        "count": 1,
+        "count": bands.shape[0],
         "width": grid.width,
         "height": grid.height,
         "crs": rasterio.crs.CRS.from_wkt(grid.crs_wkt),
         "transform": Affine.from_gdal(*grid.geotransform),
-        "nodata": NODATA,
     }
+    if rgb:
+        profile["photometric"] = "RGB"
+    else:
+        profile["nodata"] = NODATA
     cog = {
         "driver": "GTiff",
         "tiled": True,
         "blockxsize": BLOCK_PX,
         "blockysize": BLOCK_PX,
-        "compress": "DEFLATE",
+        "compress": "JPEG" if rgb else "DEFLATE",
         "interleave": "pixel",
     }
+    if rgb:
+        cog.update({"photometric": "YCbCr", "quality": 90})
     tmp: Path | None = None
     try:
         fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -100,14 +141,14 @@ def save(cmap: ClassMap, path: str | Path) -> Path:
         tmp = Path(name)
         with MemoryFile() as mem:
             with mem.open(**profile) as dst:
-                dst.write(cmap.classes, 1)
+                dst.write(bands)
                 dst.update_tags(**tags)
             with mem.open() as src:
                 cog_translate(
                     src,
                     tmp,
                     cog,
-                    overview_resampling="nearest",
+                    overview_resampling="bilinear" if rgb else "nearest",
                     in_memory=True,
                     quiet=True,
                 )
@@ -116,7 +157,7 @@ def save(cmap: ClassMap, path: str | Path) -> Path:
         os.replace(tmp, path)
         tmp = None
     except (OSError, RasterioError) as exc:
-        raise DataError(f"cannot write class map {path}: {exc}") from None
+        raise DataError(f"cannot write {what} {path}: {exc}") from None
     finally:
         if tmp is not None:
             with contextlib.suppress(OSError):
@@ -185,16 +226,21 @@ def validate_cog(path: str | Path) -> tuple[bool, list[str], list[str]]:
     return bool(valid), list(errors), list(warnings)
 
 
-def _tags(cmap: ClassMap) -> dict[str, str]:
+def _meta_json(meta: dict[str, Any]) -> str:
     try:
-        meta = json.dumps(cmap.meta, sort_keys=True, allow_nan=False)
+        text = json.dumps(meta, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise InputError(f"class map meta must hold JSON values only: {exc}") from None
-    if json.loads(meta) != cmap.meta:
+    if json.loads(text) != meta:
         raise InputError(
             "class map meta must hold JSON values only (dict with str keys, list, str, number, "
             "bool, None); tuples and non-str keys would not load back equal"
         )
+    return text
+
+
+def _tags(cmap: ClassMap) -> dict[str, str]:
+    meta = _meta_json(cmap.meta)
     return {
         "SAFEROUTE_FORMAT": FORMAT_TAG,
         "SAFEROUTE_CLASSES": json.dumps({str(k): v for k, v in CLASS_NAMES.items()}),

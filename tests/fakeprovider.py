@@ -1,0 +1,318 @@
+"""A static-map imagery provider on 127.0.0.1 that draws the real OSM sample (the fake provider
+of the imagery tests, in the role Google Static Maps plays for the paper).
+
+It speaks the Static Maps API subset saferoute uses (``center zoom size scale maptype style
+key``) and XYZ tiles (``/tiles/{layer}/{z}/{x}/{y}.png``), and renders every answer from the
+features of an OSM extract in Web Mercator pixels:
+
+- ``roadmap`` with styles: the style rules (``feature:...|element:...|color:0x...``,
+  ``visibility:...``) are applied to its four feature types -- ``landscape.natural`` (the
+  ground), ``landscape.man_made`` (buildings), ``water`` and ``road`` (every feature the OSM
+  class rules make danger, at its width) -- drawn anti-aliased;
+- ``satellite``: ground, roofs, water and asphalt with a texture fixed to the world (so
+  overlaps correlate) and per-image sensor noise.
+
+Like a real provider a static image is JPEG-compressed, carries a logo and an attribution box
+in its bottom 24 px, and is placed a few pixels off the centre asked for (``jitter_px``,
+deterministic per request, recorded in ``log``). ``failures`` makes the first attempts at each
+URL answer with those HTTP codes (429 with ``Retry-After: 0``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import shapely
+
+from saferoute import mapbuild, osm
+from saferoute.classes import DANGER, SAFE
+from saferoute.imagery import grid
+
+Colour = tuple[int, int, int]
+FEATURES = ("landscape.natural", "landscape.man_made", "water", "road")
+DEFAULT_COLOURS: dict[str, Colour] = {
+    "landscape.natural": (242, 240, 233),
+    "landscape.man_made": (224, 220, 212),
+    "water": (170, 218, 255),
+    "road": (255, 255, 255),
+}
+LOGO_PX = 24
+_SHIFT = 8
+
+
+def _seed(*parts: object) -> int:
+    return int(hashlib.sha256(repr(parts).encode()).hexdigest()[:12], 16)
+
+
+class Renderer:
+    """The extract's features, projected once per (zoom, scale), drawn into any window."""
+
+    def __init__(self, pbf: Path) -> None:
+        extract = osm.read_extract(pbf, keys=mapbuild.CLASS_KEYS)
+        self.features: list[tuple[str, Any, float]] = []  # (kind, lon/lat geometry, width m)
+        for f in extract.features:
+            rule = mapbuild.classify(f)
+            if rule is None or rule.code is None:
+                continue
+            if rule.code == DANGER:
+                self.features.append(("road", f.geometry, rule.width_m or 0.0))
+            elif rule.code == SAFE:
+                kind = "water" if rule.layer == "water" else "landscape.man_made"
+                self.features.append((kind, f.geometry, 0.0))
+        self._cache: dict[tuple[int, int], dict[str, tuple[Any, Any]]] = {}
+        self._lock = threading.Lock()
+        rng = np.random.default_rng(7)
+        self._waves = rng.uniform(0.02, 1.2, (24, 2)) * rng.choice([-1, 1], (24, 2))
+        self._phases = rng.uniform(0, 2 * np.pi, 24)
+
+    def _projected(self, zoom: int, scale: int) -> dict[str, tuple[Any, Any]]:
+        with self._lock:
+            if (zoom, scale) not in self._cache:
+                self._cache[(zoom, scale)] = self._project(zoom, scale)
+            return self._cache[(zoom, scale)]
+
+    def _project(self, zoom: int, scale: int) -> dict[str, tuple[Any, Any]]:
+        def to_px(lonlat: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+            x, y = grid.to_world(lonlat[:, 1], lonlat[:, 0], zoom, scale)
+            return np.column_stack([x, y])
+
+        out: dict[str, list[Any]] = {k: [] for k in FEATURES}
+        for kind, geom, width_m in self.features:
+            g = shapely.transform(geom, to_px)
+            if kind == "road" and g.geom_type in ("LineString", "MultiLineString"):
+                lat = shapely.centroid(geom).y
+                half = max(width_m / grid.gsd_m(lat, zoom, scale), 1.0) / 2
+                g = shapely.buffer(g, half, quad_segs=4)
+            out[kind].append(g)
+        return {k: (np.array(v, dtype=object), shapely.STRtree(v)) for k, v in out.items() if v}
+
+    def styled(
+        self,
+        x0: int,
+        y0: int,
+        w: int,
+        h: int,
+        zoom: int,
+        scale: int,
+        colours: dict[str, Colour | None],
+    ) -> npt.NDArray[np.uint8]:
+        """An RGB window of the world at ``(x0, y0)`` in the given colours (None: hidden)."""
+        img = np.empty((h, w, 3), dtype=np.uint8)
+        img[:] = colours["landscape.natural"] or (255, 255, 255)
+        layers = self._projected(zoom, scale)
+        for kind in ("water", "landscape.man_made", "road"):
+            colour = colours[kind]
+            if colour is not None and kind in layers:
+                self._fill(img, layers[kind], x0, y0, colour)
+        return img
+
+    def satellite(
+        self, x0: int, y0: int, w: int, h: int, zoom: int, scale: int
+    ) -> npt.NDArray[np.uint8]:
+        yy, xx = np.mgrid[y0 : y0 + h, x0 : x0 + w].astype(np.float64)
+        # a texture fixed to the world pixels (of zoom 18 scale 1), so every image agrees
+        k = 2.0 ** (18 - zoom) / scale
+        t = np.zeros((h, w))
+        for (a, b), phi in zip(self._waves, self._phases, strict=True):
+            t += np.sin((a * xx + b * yy) * k + phi)
+        t /= np.sqrt(len(self._phases) / 2)  # unit standard deviation
+        img = np.empty((h, w, 3), dtype=np.float64)
+        for i, (base, amp) in enumerate(((78, 40), (104, 45), (62, 30))):
+            img[..., i] = base + amp * t
+        out = np.clip(img, 0, 255).astype(np.uint8)
+        layers = self._projected(zoom, scale)
+        if "water" in layers:
+            self._fill(out, layers["water"], x0, y0, (32, 62, 88))
+        if "landscape.man_made" in layers:
+            geoms, tree = layers["landscape.man_made"]
+            box = shapely.box(x0 - 1, y0 - 1, x0 + w + 1, y0 + h + 1)
+            for i in tree.query(box):
+                shade = 90 + _seed("roof", int(i)) % 120
+                self._fill_one(out, geoms[i], x0, y0, (shade, shade - 10, shade - 25))
+        if "road" in layers:
+            self._fill(out, layers["road"], x0, y0, (96, 96, 100))
+        return out
+
+    def _fill(self, img: Any, layer: tuple[Any, Any], x0: int, y0: int, colour: Colour) -> None:
+        geoms, tree = layer
+        h, w = img.shape[:2]
+        box = shapely.box(x0 - 1, y0 - 1, x0 + w + 1, y0 + h + 1)
+        for i in tree.query(box):
+            self._fill_one(img, geoms[i], x0, y0, colour)
+
+    @staticmethod
+    def _fill_one(img: Any, geom: Any, x0: int, y0: int, colour: Colour) -> None:
+        h, w = img.shape[:2]
+        clipped = shapely.clip_by_rect(geom, x0 - 4, y0 - 4, x0 + w + 4, y0 + h + 4)
+        for part in shapely.get_parts(clipped):
+            if part.geom_type != "Polygon" or part.is_empty:
+                continue
+            rings = [part.exterior, *part.interiors]
+            # cv2 puts pixel centres at integers, the world grid its pixel edges
+            pts = [
+                np.round((np.asarray(r.coords) - (x0 + 0.5, y0 + 0.5)) * (1 << _SHIFT)).astype(
+                    np.int32
+                )
+                for r in rings
+            ]
+            cv2.fillPoly(img, pts, colour, cv2.LINE_AA, _SHIFT)
+
+
+def style_colours(styles: list[str]) -> dict[str, Colour | None]:
+    """The colour of each feature type after the Static Maps style rules, in order."""
+    colours: dict[str, Colour | None] = dict(DEFAULT_COLOURS)
+    for rule in styles:
+        parts = dict(p.split(":", 1) for p in rule.split("|") if ":" in p)
+        feature, element = parts.get("feature", "all"), parts.get("element", "all")
+        if element not in ("all", "geometry", "geometry.fill"):
+            continue
+        for ft in FEATURES:
+            if feature == "all" or ft == feature or ft.startswith(feature + "."):
+                if parts.get("visibility") == "off":
+                    colours[ft] = None
+                if "color" in parts:
+                    v = int(parts["color"].removeprefix("0x").removeprefix("#"), 16)
+                    colours[ft] = ((v >> 16) & 255, (v >> 8) & 255, v & 255)
+    return colours
+
+
+@dataclass
+class FakeProvider:
+    url: str
+    """The static-map endpoint."""
+    tiles_url: str
+    """The XYZ URL template."""
+    key: str
+    log: list[dict[str, Any]] = field(default_factory=list)
+    failures: list[int] = field(default_factory=list)
+    jitter_px: int = 3
+    attempts: dict[str, int] = field(default_factory=dict)
+
+    def reset(self, failures: list[int] | None = None) -> None:
+        self.log.clear()
+        self.attempts.clear()
+        self.failures = failures or []
+
+
+def _logo(img: npt.NDArray[np.uint8], scale: int) -> None:
+    h, w = img.shape[:2]
+    s = scale
+    cv2.putText(
+        img, "Fake", (6 * s, h - 6 * s), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * s, (66, 133, 244), 2 * s
+    )
+    cv2.rectangle(img, (w - 190 * s, h - 16 * s), (w, h), (245, 245, 245), -1)
+    cv2.putText(
+        img,
+        "Map data (c) Fake 2026",
+        (w - 186 * s, h - 4 * s),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.35 * s,
+        (80, 80, 80),
+        1,
+    )
+
+
+def serve(renderer: Renderer, key: str) -> tuple[FakeProvider, ThreadingHTTPServer]:
+    """Start the provider on a free 127.0.0.1 port (stop it with ``server.shutdown()``)."""
+    state = FakeProvider("", "", key)
+    lock = threading.Lock()
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+            parts = urlsplit(self.path)
+            qs = parse_qs(parts.query)
+            public = self.path.split("&key=")[0]
+            with lock:
+                n = state.attempts.get(public, 0)
+                state.attempts[public] = n + 1
+            entry: dict[str, Any] = {"path": parts.path, "query": qs}
+            state.log.append(entry)
+            if n < len(state.failures):
+                entry["status"] = state.failures[n]
+                return self._send(state.failures[n], b"try again", "text/plain")
+            if parts.path.startswith("/tiles/"):
+                return self._tile(parts.path, entry)
+            if qs.get("key", [""])[0] != state.key:
+                entry["status"] = 403
+                return self._send(403, b"The provided API key is invalid.", "text/plain")
+            try:
+                lat, lon = (float(v) for v in qs["center"][0].split(","))
+                zoom = int(qs["zoom"][0])
+                w, h = (int(v) for v in qs["size"][0].split("x"))
+                scale = int(qs.get("scale", ["1"])[0])
+            except (KeyError, ValueError):
+                entry["status"] = 400
+                return self._send(400, b"bad parameters", "text/plain")
+            W, H = w * scale, h * scale
+            cx, cy = grid.to_world(lat, lon, zoom, scale)
+            maptype = qs.get("maptype", ["roadmap"])[0]
+            styles = qs.get("style", [])
+            rng = np.random.default_rng(_seed(qs["center"][0], zoom, maptype, styles))
+            jx, jy = (int(v) for v in rng.integers(-state.jitter_px, state.jitter_px + 1, 2))
+            x0 = round(float(cx) - W / 2) + jx
+            y0 = round(float(cy) - H / 2) + jy
+            entry.update(center=qs["center"][0], maptype=maptype, styles=styles, jitter=(jx, jy))
+            if maptype == "satellite":
+                img = renderer.satellite(x0, y0, W, H, zoom, scale)
+                noise = rng.normal(0, 4, img.shape)
+                img = np.clip(img + noise, 0, 255).astype(np.uint8)
+            else:
+                img = renderer.styled(x0, y0, W, H, zoom, scale, style_colours(styles))
+            _logo(img, scale)
+            ok, jpg = cv2.imencode(
+                ".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 80]
+            )
+            entry["status"] = 200
+            self._send(200, jpg.tobytes(), "image/jpeg")
+
+        def _tile(self, path: str, entry: dict[str, Any]) -> None:
+            _, _, layer, z, x, y = path.removesuffix(".png").split("/")
+            zoom, tx, ty = int(z), int(x), int(y)
+            if layer == "satellite":
+                img = renderer.satellite(tx * 256, ty * 256, 256, 256, zoom, 1)
+            else:
+                styles = {"roads": LAYER_STYLES["roads"], "buildings": LAYER_STYLES["buildings"]}
+                img = renderer.styled(
+                    tx * 256, ty * 256, 256, 256, zoom, 1, style_colours(styles[layer])
+                )
+            ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            entry["status"] = 200
+            self._send(200, png.tobytes(), "image/png")
+
+        def _send(self, code: int, body: bytes, ctype: str) -> None:
+            self.send_response(code)
+            if code == 429:
+                self.send_header("Retry-After", "0")
+            self.send_header("Content-Type", ctype)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, format: str, *args: Any) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    base = f"http://127.0.0.1:{server.server_address[1]}"
+    state.url = f"{base}/staticmap"
+    state.tiles_url = base + "/tiles/{layer}/{z}/{x}/{y}.png"
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return state, server
+
+
+def _layer_styles() -> dict[str, list[str]]:
+    from saferoute.imagery.providers import LAYERS
+
+    return {n: [v for k, v in LAYERS[n].params if k == "style"] for n in ("roads", "buildings")}
+
+
+LAYER_STYLES = _layer_styles()
+"""The tile server renders its layers with the same styles the static client asks for."""
