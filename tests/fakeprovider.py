@@ -46,6 +46,8 @@ DEFAULT_COLOURS: dict[str, Colour] = {
     "road": (255, 255, 255),
 }
 LOGO_PX = 24
+KEY = "fake-imagery-key-0123456789"
+"""The API key the provider accepts."""
 _SHIFT = 8
 
 

@@ -1,6 +1,8 @@
 """The ``saferoute`` command line (contract fixed: other tools call it).
 
 saferoute map  --osm PATH [--bbox SOUTH,WEST,NORTH,EAST] [--gsd 0.5] --out MAP.tif
+saferoute map  --imagery PROVIDER --bbox SOUTH,WEST,NORTH,EAST --zoom 18 [--url-template URL]
+               [--satellite SAT.tif] [--cache DIR] --out MAP.tif     (key: SAFEROUTE_IMAGERY_KEY)
 saferoute plan --map MAP.tif --start LAT,LON --goal LAT,LON [--altitude 50] [--speed 8]
                --out FILE [--out FILE ...]
 saferoute demo [--out DIR]
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -34,6 +37,9 @@ from saferoute.experiment import (
 from saferoute.fileio import write_json
 from saferoute.frames import FrameWriter
 from saferoute.geo import BBox, LatLon
+from saferoute.imagery.build import build_from_imagery
+from saferoute.imagery.fetch import Fetcher
+from saferoute.imagery.providers import PROVIDERS, get_provider
 from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, check_speed
 from saferoute.planner import Landmarks
 from saferoute.replay import STRATEGIES, ReplayConfig, run_replay
@@ -109,6 +115,53 @@ def cmd_map(
     h, w = cmap.grid.shape
     print(f"wrote {out} ({w} x {h} px at {gsd_m} m/px)", file=sys.stderr)
     return cmap
+
+
+def default_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/saferoute/imagery`` (``~/.cache/saferoute/imagery``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "saferoute" / "imagery"
+
+
+def cmd_map_imagery(args: argparse.Namespace, weights: Weights) -> mapfile.ClassMap:
+    """``saferoute map --imagery``: fetch, stitch, classify; the class map and the satellite."""
+    if args.bbox is None:
+        raise InputError("--imagery needs --bbox SOUTH,WEST,NORTH,EAST (the area to fetch)")
+    out: Path = args.out
+    satellite: Path = args.satellite or out.with_name(f"{out.stem}-satellite.tif")
+    for path in (out, satellite):
+        if not path.parent.is_dir():
+            raise InputError(f"cannot write {path}: folder {path.parent} does not exist")
+    provider = get_provider(args.imagery, args.url_template, args.attribution)
+    fetcher = Fetcher(
+        cache_dir=None if args.no_cache else args.cache or default_cache_dir(), rate_per_s=args.rate
+    )
+    with _bar("map") as progress:
+        result = build_from_imagery(
+            provider,
+            args.bbox,
+            args.zoom,
+            key=os.environ.get("SAFEROUTE_IMAGERY_KEY") or None,
+            fetcher=fetcher,
+            scale=args.scale,
+            gsd_m=args.gsd,
+            weights=weights,
+            progress=progress,
+        )
+        progress(0.97, "write COGs")
+        mapfile.save(result.cmap, out)
+        if result.satellite is not None:
+            mapfile.save_rgb(result.satellite, result.cmap.grid, satellite, result.cmap.meta)
+    for warning in result.warnings:
+        print(f"saferoute map: warning: {warning}", file=sys.stderr)
+    h, w = result.cmap.grid.shape
+    print(
+        f"wrote {out} and {satellite} ({w} x {h} px at {result.cmap.grid.gsd_m} m/px; "
+        f"{fetcher.requests} requests, {fetcher.cache_hits} from the cache; "
+        f"{provider.attribution})",
+        file=sys.stderr,
+    )
+    return result.cmap
 
 
 def cmd_plan(
@@ -239,16 +292,47 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
 
-    m = sub.add_parser("map", help="build a class map (COG) from an OpenStreetMap extract")
-    m.add_argument("--osm", type=Path, required=True, help=".osm.pbf, .osm XML or Overpass JSON")
+    m = sub.add_parser(
+        "map", help="build a class map (COG) from an OpenStreetMap extract or imagery"
+    )
+    src = m.add_mutually_exclusive_group(required=True)
+    src.add_argument("--osm", type=Path, help=".osm.pbf, .osm XML or Overpass JSON")
+    src.add_argument(
+        "--imagery",
+        metavar="PROVIDER",
+        help=f"static-map imagery provider: {', '.join(sorted(PROVIDERS))} "
+        "(API key from SAFEROUTE_IMAGERY_KEY)",
+    )
     m.add_argument(
         "--bbox",
         type=_arg(BBox.parse),
-        help="SOUTH,WEST,NORTH,EAST [deg]; default: the extract's extent",
+        help="SOUTH,WEST,NORTH,EAST [deg]; default: the extract's extent (needed with --imagery)",
     )
-    m.add_argument("--gsd", type=float, default=0.5, help="metres per pixel (default 0.5)")
+    m.add_argument(
+        "--gsd",
+        type=float,
+        help="metres per pixel (default 0.5; with --imagery: the zoom level's)",
+    )
     m.add_argument("--weights", help="class weights, e.g. safe=5,neutral=20,danger=100")
     m.add_argument("--out", type=Path, required=True, help="output .tif")
+    im = m.add_argument_group("imagery (with --imagery)")
+    im.add_argument("--zoom", type=int, default=18, help="Web Mercator zoom 1..22 (default 18)")
+    im.add_argument("--scale", type=int, default=1, help="static-map scale 1 or 2 (default 1)")
+    im.add_argument(
+        "--url-template",
+        help="provider endpoint (static) or tile URL with {layer} {z} {x} {y} [{key}] (xyz)",
+    )
+    im.add_argument("--attribution", help="credit line kept in the map (default: the provider's)")
+    im.add_argument(
+        "--satellite", type=Path, help="satellite mosaic RGB COG (default: OUT-satellite.tif)"
+    )
+    im.add_argument(
+        "--cache", type=Path, help="tile cache folder (default ~/.cache/saferoute/imagery)"
+    )
+    im.add_argument("--no-cache", action="store_true", help="fetch every image again")
+    im.add_argument(
+        "--rate", type=float, default=10.0, help="at most this many requests/s (default 10)"
+    )
 
     pl = sub.add_parser("plan", help="plan the least-risk route; prints the receipt as JSON")
     pl.add_argument("--map", type=Path, required=True)
@@ -332,8 +416,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return run_service(args.host, args.port)
     try:
-        if args.command == "map":
-            cmd_map(args.osm, args.bbox, args.gsd, args.out, _weights(args.weights))
+        if args.command == "map" and args.imagery:
+            cmd_map_imagery(args, _weights(args.weights))
+        elif args.command == "map":
+            cmd_map(args.osm, args.bbox, args.gsd or 0.5, args.out, _weights(args.weights))
         elif args.command == "traffic":
             run = cmd_traffic(
                 args.osm,

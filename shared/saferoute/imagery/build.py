@@ -95,6 +95,7 @@ def build_from_imagery(
         raise InputError(
             f"the {provider.name} provider needs an API key: set SAFEROUTE_IMAGERY_KEY"
         )
+    grid.check_zoom(zoom)
     native = grid.gsd_m(bbox.center.lat, zoom, scale)
     out_gsd = round(native, 6) if gsd_m is None else gsd_m
     out_grid = _checked_grid(bbox, out_gsd, max_pixels)
@@ -164,8 +165,6 @@ def build_from_imagery(
             "native_gsd_m": round(native, 6),
             "images_per_layer": n_images,
             "grid": [layout.rows, layout.cols],
-            "requests": fetcher.requests,
-            "cache_hits": fetcher.cache_hits,
             "fallback_pairs": {
                 n: sum(1 for p in m.pairs if not p.confident) for n, m in mosaics.items()
             },

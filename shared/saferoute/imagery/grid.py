@@ -33,6 +33,12 @@ def gsd_m(lat_deg: float, zoom: int, scale: int = 1) -> float:
     return float(MERCATOR_GSD_EQUATOR_M * math.cos(math.radians(lat_deg)) / (2**zoom * scale))
 
 
+def check_zoom(zoom: int) -> None:
+    """Raise :class:`InputError` unless ``zoom`` is a Web Mercator zoom level 1..22."""
+    if isinstance(zoom, bool) or not isinstance(zoom, int) or not 1 <= zoom <= 22:
+        raise InputError(f"zoom must be an integer from 1 to 22, got {zoom!r}")
+
+
 def world_px(zoom: int, scale: int = 1) -> int:
     """Side of the Web Mercator world square at this zoom and scale [px]."""
     return int(TILE_PX * 2**zoom * scale)
@@ -111,8 +117,7 @@ class TileGrid:
             Zoom, scale, size, crop or overlap out of range, or more than ``max_images``.
         """
         crop = crop or Crop()
-        if isinstance(zoom, bool) or not isinstance(zoom, int) or not 1 <= zoom <= 22:
-            raise InputError(f"zoom must be an integer from 1 to 22, got {zoom!r}")
+        check_zoom(zoom)
         if scale not in (1, 2, 4):
             raise InputError(f"scale must be 1, 2 or 4, got {scale!r}")
         w, h = size
@@ -218,8 +223,7 @@ class TileRange:
         InputError
             Zoom or tile size out of range, or more than ``max_images`` tiles.
         """
-        if isinstance(zoom, bool) or not isinstance(zoom, int) or not 1 <= zoom <= 22:
-            raise InputError(f"zoom must be an integer from 1 to 22, got {zoom!r}")
+        check_zoom(zoom)
         if tile_px not in (256, 512):
             raise InputError(f"XYZ tiles are 256 or 512 px, got {tile_px!r}")
         scale = tile_px // TILE_PX
