@@ -51,6 +51,11 @@ def map_preview(map_id: str) -> str:
     return f"{PREFIX}:map:{map_id}:png"
 
 
+def map_satellite(map_id: str) -> str:
+    """String: the satellite mosaic of an ``imagery`` map (RGB COG bytes)."""
+    return f"{PREFIX}:map:{map_id}:sat"
+
+
 def map_waiting(map_id: str) -> str:
     """Set: missions waiting for this map; whoever SREMs/SPOPs a member enqueues it."""
     return f"{PREFIX}:map:{map_id}:waiting"

@@ -54,7 +54,12 @@ _FIELDS = ("status", "error", "permanent", "spec", "meta", "builds", "created_at
 
 
 def blob_keys(map_id: str) -> list[str]:
-    return [keys.map_cog(map_id), keys.map_landmarks(map_id), keys.map_preview(map_id)]
+    return [
+        keys.map_cog(map_id),
+        keys.map_landmarks(map_id),
+        keys.map_preview(map_id),
+        keys.map_satellite(map_id),
+    ]
 
 
 def is_ready(conn: Redis, map_id: str) -> bool:
@@ -141,8 +146,10 @@ def read(conn: Redis, map_id: str) -> MapState | None:
         with conn.pipeline(transaction=False) as pipe:
             for key in blob_keys(map_id):
                 pipe.strlen(key)
-            cog, lm, png = pipe.execute()
+            cog, lm, png, sat = pipe.execute()
         sizes = {"classes_tif_bytes": cog, "landmarks_bytes": lm, "preview_png_bytes": png}
+        if sat:
+            sizes["satellite_tif_bytes"] = sat
     return MapState(
         map_id=map_id,
         status=status,

@@ -14,7 +14,7 @@ from urllib.parse import urlsplit
 from pydantic import AliasChoices, Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-Source = Literal["osm-extracts", "overpass"]
+Source = Literal["osm-extracts", "overpass", "imagery"]
 
 PLACEHOLDER_SECRETS = frozenset(
     {"changeme", "change-me", "changethis", "password", "secret", "xxx"}
@@ -51,6 +51,22 @@ class Settings(BaseSettings):
     tracks_dir: Path | None = None
     """Server-side folder of track datasets ``NAME.csv`` for replays."""
 
+    imagery_provider: str | None = None
+    """A provider of :data:`saferoute.imagery.providers.PROVIDERS` (``google-static``,
+    ``xyz``); unset disables the ``imagery`` source. Clients only ever name the source: the
+    provider, its URL and key are the server's, so the server never fetches from a host a
+    client chose."""
+    imagery_url_template: str | None = None
+    """The provider's endpoint (``static``) or tile URL template (``xyz``); default its own."""
+    imagery_key: SecretStr | None = None
+    imagery_attribution: str | None = None
+    imagery_zoom: int = Field(default=18, ge=1, le=22)
+    """Finest zoom fetched; a coarser ``gsd_m`` asks for the coarsest zoom that still has it."""
+    imagery_scale: int = Field(default=1, ge=1, le=2)
+    imagery_cache_dir: Path | None = None
+    """On-disk tile cache shared by this host's mappers; unset: none (every build fetches)."""
+    imagery_rate_per_s: float = Field(default=10.0, gt=0, le=1000)
+
     default_source: Source = "osm-extracts"
     default_gsd_m: float = Field(default=1.0, ge=0.05, le=100.0)
     mission_pad_m: float = Field(default=150.0, ge=0.0, le=5000.0)
@@ -80,7 +96,18 @@ class Settings(BaseSettings):
     worker_map_cache: int = Field(default=4, ge=0)
     """Decoded maps (with landmarks) a plans / replays worker keeps in memory."""
 
-    @field_validator("api_key", "extracts_dir", "overpass_url", "tracks_dir", mode="before")
+    @field_validator(
+        "api_key",
+        "extracts_dir",
+        "overpass_url",
+        "tracks_dir",
+        "imagery_provider",
+        "imagery_url_template",
+        "imagery_key",
+        "imagery_attribution",
+        "imagery_cache_dir",
+        mode="before",
+    )
     @classmethod
     def _empty_is_unset(cls, value: object) -> object:
         # docker-compose passes `VAR: ${VAR:-}` as an empty string: that means "not set"
@@ -94,6 +121,20 @@ class Settings(BaseSettings):
         return value
 
     @model_validator(mode="after")
+    def _imagery_provider(self) -> Settings:
+        if self.imagery_provider is not None:
+            from saferoute.errors import InputError
+            from saferoute.imagery.providers import get_provider
+
+            try:
+                provider = get_provider(self.imagery_provider, self.imagery_url_template)
+            except InputError as exc:
+                raise ValueError(f"SAFEROUTE_IMAGERY_*: {exc}") from None
+            if provider.needs_key and self.imagery_key is None:
+                raise ValueError(f"imagery provider {provider.name} needs SAFEROUTE_IMAGERY_KEY")
+        return self
+
+    @model_validator(mode="after")
     def _no_placeholder_secrets(self) -> Settings:
         password = urlsplit(self.redis_url).password
         if password is not None and password.lower() in PLACEHOLDER_SECRETS:
@@ -101,6 +142,9 @@ class Settings(BaseSettings):
         key = self.api_key.get_secret_value() if self.api_key else None
         if key is not None and (key.lower() in PLACEHOLDER_SECRETS or len(key) < 16):
             raise ValueError("SAFEROUTE_API_KEY must be a real key of at least 16 characters")
+        imagery_key = self.imagery_key.get_secret_value() if self.imagery_key else None
+        if imagery_key is not None and imagery_key.lower() in PLACEHOLDER_SECRETS:
+            raise ValueError("SAFEROUTE_IMAGERY_KEY holds a placeholder: set the real key")
         return self
 
     def extracts_folder(self) -> Path:

@@ -6,6 +6,10 @@ covering a bbox and name its version without having the files itself.
 
 ``overpass``: a configured Overpass API endpoint. Its data changes under the same URL, so its
 version is the URL plus the UTC day: Overpass maps are rebuilt at most once a day.
+
+``imagery``: the server's static-map imagery provider (``SAFEROUTE_IMAGERY_*``). Its version
+is the provider's URL, the zoom and the UTC day, like Overpass; the zoom is the coarsest one
+fine enough for the map's GSD, up to ``SAFEROUTE_IMAGERY_ZOOM``.
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ from redis import Redis
 
 from saferoute.errors import InputError
 from saferoute.geo import BBox, Grid
+from saferoute.imagery import build as imagery_build
+from saferoute.imagery.grid import zoom_for_gsd
+from saferoute.imagery.providers import Provider, get_provider
 from saferoute.mapbuild import CLASS_RULES_VERSION
 from services.core import keys
 from services.core.settings import Settings, Source
@@ -69,9 +76,11 @@ class MapSpec:
     gsd_m: float
     weights: dict[str, float] = field(hash=False)
     class_rules: str = CLASS_RULES_VERSION
+    zoom: int | None = None
+    """Web Mercator zoom of an ``imagery`` map; ``None`` for the OSM sources."""
 
     def key(self) -> dict[str, Any]:
-        return {
+        key = {
             "source": self.source,
             "source_version": self.source_version,
             "bbox": list(self.bbox),
@@ -79,6 +88,7 @@ class MapSpec:
             "weights": self.weights,
             "class_rules": self.class_rules,
         }
+        return key if self.zoom is None else {**key, "zoom": self.zoom}
 
     @property
     def map_id(self) -> str:
@@ -101,6 +111,7 @@ class MapSpec:
             gsd_m=float(d["gsd_m"]),
             weights={k: float(v) for k, v in d["weights"].items()},
             class_rules=d["class_rules"],
+            zoom=d.get("zoom"),
         )
 
 
@@ -248,11 +259,43 @@ def resolve(
             )
         pick = pick_extract(catalogue, bbox)
         return MapSpec(source, pick.name, f"sha256:{pick.sha256}", box, gsd_m, weights)
+    day = today or datetime.now(UTC).strftime("%Y-%m-%d")
+    if source == "imagery":
+        provider = imagery_provider(settings)
+        zoom = zoom_for_gsd(bbox.center.lat, gsd_m, settings.imagery_scale, settings.imagery_zoom)
+        url = provider.url_template
+        return MapSpec(
+            source,
+            f"{provider.name} {url}",
+            f"{url}@z{zoom}@{day}",
+            box,
+            gsd_m,
+            weights,
+            imagery_build.CLASS_RULES_VERSION,
+            zoom,
+        )
     if not settings.overpass_url:
         raise InputError(
             "source 'overpass' is not configured on this server (SAFEROUTE_OVERPASS_URL); "
             "accepted here: osm-extracts"
         )
-    day = today or datetime.now(UTC).strftime("%Y-%m-%d")
     url = settings.overpass_url
     return MapSpec(source, url, f"{url}@{day}", box, gsd_m, weights)
+
+
+def imagery_provider(settings: Settings) -> Provider:
+    """The server's imagery provider.
+
+    Raises
+    ------
+    InputError
+        The ``imagery`` source is not configured here.
+    """
+    if settings.imagery_provider is None:
+        raise InputError(
+            "source 'imagery' is not configured on this server (SAFEROUTE_IMAGERY_PROVIDER); "
+            "accepted here: osm-extracts" + (", overpass" if settings.overpass_url else "")
+        )
+    return get_provider(
+        settings.imagery_provider, settings.imagery_url_template, settings.imagery_attribution
+    )

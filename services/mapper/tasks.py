@@ -13,6 +13,7 @@ import logging
 import tempfile
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 
@@ -23,11 +24,13 @@ from rq.job import Job
 from saferoute import mapbuild, mapfile
 from saferoute.classes import Weights
 from saferoute.errors import DataError, SafeRouteError
+from saferoute.imagery.build import build_from_imagery
+from saferoute.imagery.fetch import Fetcher, ProviderUnavailableError
 from saferoute.planner import Landmarks
 from services.core import blobs, jobs, keys, maps, metrics
 from services.core.missions import drain_waiting
 from services.core.settings import Settings, get_settings
-from services.core.sources import MapSpec, file_sha256
+from services.core.sources import MapSpec, file_sha256, imagery_provider
 from services.core.status import FINISHED, RUNNING, Reporter, now
 from services.mapper import overpass
 from services.mapper.render import preview_png
@@ -81,17 +84,21 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
     def progress(fraction: float, stage: str) -> None:
         report(0.05 + 0.6 * fraction, stage)
 
+    satellite = b""
     try:
         with tempfile.TemporaryDirectory(prefix="saferoute-map-") as tmp:
-            path = _source_file(settings, spec, Path(tmp), report)
-            cmap = mapbuild.build_from_file(
-                path,
-                spec.bbox_obj(),
-                spec.gsd_m,
-                Weights.from_dict(spec.weights),
-                settings.max_map_pixels,
-                progress=progress,
-            )
+            if spec.source == "imagery":
+                cmap, satellite = _from_imagery(settings, spec, Path(tmp), progress)
+            else:
+                path = _source_file(settings, spec, Path(tmp), report)
+                cmap = mapbuild.build_from_file(
+                    path,
+                    spec.bbox_obj(),
+                    spec.gsd_m,
+                    Weights.from_dict(spec.weights),
+                    settings.max_map_pixels,
+                    progress=progress,
+                )
         cmap.meta.update(
             {
                 "map_id": map_id,
@@ -113,6 +120,9 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
             lm = blobs.landmarks_to_bytes(landmarks)
         report(0.96, "store", force=True)
         png = preview_png(cmap.classes)
+    except ProviderUnavailableError as exc:
+        # the provider's outage, not the request's fault: let RQ retry the job
+        raise RuntimeError(str(exc)) from None
     except SafeRouteError as exc:
         # bad data or a request the data cannot serve: building again would fail again
         maps.fail(conn, map_id, str(exc), permanent=True)
@@ -125,6 +135,8 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
         else:
             pipe.delete(keys.map_landmarks(map_id))
         pipe.set(keys.map_preview(map_id), png, ex=ttl)
+        if satellite:
+            pipe.set(keys.map_satellite(map_id), satellite, ex=ttl)
         pipe.hset(
             record,
             mapping={
@@ -142,6 +154,37 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
         metrics.observe(pipe, "job_duration_maps", time.perf_counter() - t0)
         pipe.execute()
     log.info("map %s built: %d x %d px in %.1f s", map_id, w, h, time.perf_counter() - t0)
+
+
+def _from_imagery(
+    settings: Settings, spec: MapSpec, folder: Path, progress: Callable[[float, str], None]
+) -> tuple[mapfile.ClassMap, bytes]:
+    """The class map and the satellite mosaic (RGB COG bytes) from the server's provider."""
+    assert spec.zoom is not None
+    key = settings.imagery_key.get_secret_value() if settings.imagery_key else None
+    fetcher = Fetcher(cache_dir=settings.imagery_cache_dir, rate_per_s=settings.imagery_rate_per_s)
+    result = build_from_imagery(
+        imagery_provider(settings),
+        spec.bbox_obj(),
+        spec.zoom,
+        key=key,
+        fetcher=fetcher,
+        scale=settings.imagery_scale,
+        gsd_m=spec.gsd_m,
+        weights=Weights.from_dict(spec.weights),
+        max_pixels=settings.max_map_pixels,
+        progress=progress,
+    )
+    for warning in result.warnings:
+        log.warning("map %s: %s", spec.map_id, warning)
+    result.cmap.meta["imagery"]["warnings"] = result.warnings[:50]
+    satellite = b""
+    if result.satellite is not None:
+        path = mapfile.save_rgb(
+            result.satellite, result.cmap.grid, folder / "satellite.tif", result.cmap.meta
+        )
+        satellite = path.read_bytes()
+    return result.cmap, satellite
 
 
 def _source_file(settings: Settings, spec: MapSpec, folder: Path, report: Reporter) -> Path:

@@ -1,5 +1,6 @@
 """The service under test, for real: a redis-server process on a free 127.0.0.1 port, a local
-Overpass stand-in (http.server on 127.0.0.1), and the API (uvicorn), the mapper, two plans
+Overpass stand-in (http.server on 127.0.0.1), the fake imagery provider of the root conftest,
+and the API (uvicorn), the mapper, two plans
 workers and a replays worker as subprocesses. Nothing is mocked; tests talk HTTP.
 
 Tests share one Redis and keep out of each other's way through content addressing: each test
@@ -23,6 +24,8 @@ import httpx
 import pytest
 from redis import Redis
 
+from fakeprovider import KEY as IMAGERY_KEY
+from fakeprovider import FakeProvider
 from service_helpers import REPO, OverpassStub, Service
 from services.core.redis_server import RedisServer, free_port
 
@@ -86,6 +89,7 @@ def _wait_ready(url: str, procs: dict[str, subprocess.Popen[bytes]], logs: Path)
 def service(
     redis_server: RedisServer,
     overpass_stub: OverpassStub,
+    fake_imagery_server: FakeProvider,
     tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[Service]:
     logs = tmp_path_factory.mktemp("service-logs")
@@ -96,6 +100,10 @@ def service(
         "REDIS_URL": redis_server.url,
         "SAFEROUTE_OVERPASS_URL": overpass_stub.url,
         "SAFEROUTE_TRACKS_DIR": str(tracks_dir),
+        "SAFEROUTE_IMAGERY_PROVIDER": "google-static",
+        "SAFEROUTE_IMAGERY_URL_TEMPLATE": fake_imagery_server.url,
+        "SAFEROUTE_IMAGERY_KEY": IMAGERY_KEY,
+        "SAFEROUTE_IMAGERY_CACHE_DIR": str(tmp_path_factory.mktemp("imagery-cache")),
         "PYTHONUNBUFFERED": "1",
     }
     py = sys.executable

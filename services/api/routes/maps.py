@@ -18,13 +18,16 @@ router = APIRouter(prefix="/maps", tags=["maps"])
 MapId = Annotated[str, Path(pattern=r"^map-[0-9a-f]{32}$", examples=["map-" + "0" * 32])]
 
 
-def links(map_id: str) -> dict[str, str]:
+def links(map_id: str, source: str | None = None) -> dict[str, str]:
     base = f"/v1/maps/{map_id}"
-    return {
+    out = {
         "self": base,
         "classes_tif": f"{base}/classes.tif",
         "preview_png": f"{base}/preview.png",
     }
+    if source == "imagery":
+        out["satellite_tif"] = f"{base}/satellite.tif"
+    return out
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=MapAccepted)
@@ -36,7 +39,9 @@ def create_map(req: MapRequest, conn: RedisDep, settings: SettingsDep) -> MapAcc
     """
     spec = convert.map_spec(conn, settings, req)
     state = maps.ensure(conn, settings, spec)
-    return MapAccepted(map_id=state.map_id, status=state.status, links=links(state.map_id))
+    return MapAccepted(
+        map_id=state.map_id, status=state.status, links=links(state.map_id, spec.source)
+    )
 
 
 def _state(conn: RedisDep, map_id: str) -> MapState:
@@ -69,7 +74,7 @@ def get_map(map_id: MapId, conn: RedisDep) -> MapView:
         sizes=s.sizes,
         created_at=s.created_at,
         finished_at=s.finished_at,
-        links=links(s.map_id),
+        links=links(s.map_id, spec.source if spec else None),
     )
 
 
@@ -106,3 +111,20 @@ def get_classes(map_id: MapId, conn: RedisDep) -> Response:
 def get_preview(map_id: MapId, conn: RedisDep) -> Response:
     """The classes in colour: grey nodata, green safe, beige neutral, red danger."""
     return _blob(conn, map_id, keys.map_preview(map_id), "image/png", f"{map_id}.png")
+
+
+@router.get(
+    "/{map_id}/satellite.tif",
+    response_class=Response,
+    responses={200: {"content": {"image/tiff": {}}}},
+)
+def get_satellite(map_id: MapId, conn: RedisDep) -> Response:
+    """The satellite mosaic of an ``imagery`` map: an RGB COG on the class map's grid."""
+    s = _state(conn, map_id)
+    if s.spec is not None and s.spec.source != "imagery":
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            f"map {map_id} comes from {s.spec.source}: only imagery maps have a satellite layer",
+        )
+    media = "image/tiff; application=geotiff; profile=cloud-optimized"
+    return _blob(conn, map_id, keys.map_satellite(map_id), media, f"{map_id}-satellite.tif")

@@ -139,7 +139,11 @@ def build_from_imagery(
 
     report(0.85, "resample")
     world = _WorldMap(out_grid, zoom, mosaics["roads"].scale)
-    on_grid = {name: _resample(m, world) for name, m in mosaics.items()}
+    # a coarser map than the imagery: blur first (about a box of the output pixel), so
+    # sampling averages the pixels it stands for instead of picking a few
+    ratio = out_gsd / native
+    blur = 0.3 * ratio if ratio > 1.25 else 0.0
+    on_grid = {name: _resample(m, world, blur) for name, m in mosaics.items()}
     report(0.92, "classify")
     roads = classify.nearest_palette(on_grid["roads"][0], LAYERS["roads"])
     buildings = classify.nearest_palette(on_grid["buildings"][0], LAYERS["buildings"])
@@ -257,9 +261,13 @@ class _WorldMap:
         return out[0], out[1]
 
 
-def _resample(mosaic: Mosaic, world: _WorldMap) -> tuple[Image, npt.NDArray[np.bool_]]:
-    """The mosaic on the output grid (bilinear) and which output pixels it covers."""
+def _resample(
+    mosaic: Mosaic, world: _WorldMap, blur_px: float
+) -> tuple[Image, npt.NDArray[np.bool_]]:
+    """The mosaic on the output grid (bilinear, after a Gaussian blur of ``blur_px`` mosaic
+    pixels when > 0) and which output pixels it covers."""
     mx, my = world.relative_to(mosaic.origin)
-    rgb = cv2.remap(mosaic.image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    src = cv2.GaussianBlur(mosaic.image, (0, 0), blur_px) if blur_px > 0 else mosaic.image
+    rgb = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     covered = cv2.remap(mosaic.covered.astype(np.uint8), mx, my, cv2.INTER_NEAREST, borderValue=0)
     return np.asarray(rgb, dtype=np.uint8), np.asarray(covered, dtype=bool)

@@ -33,6 +33,16 @@ def gsd_m(lat_deg: float, zoom: int, scale: int = 1) -> float:
     return float(MERCATOR_GSD_EQUATOR_M * math.cos(math.radians(lat_deg)) / (2**zoom * scale))
 
 
+def zoom_for_gsd(lat_deg: float, target_gsd_m: float, scale: int, max_zoom: int) -> int:
+    """The coarsest zoom (fewest images) whose GSD is at most ``target_gsd_m``, so the map is
+    never upsampled; ``max_zoom`` when even that one is coarser."""
+    check_zoom(max_zoom)
+    for zoom in range(1, max_zoom + 1):
+        if gsd_m(lat_deg, zoom, scale) <= target_gsd_m * (1 + 1e-9):
+            return zoom
+    return max_zoom
+
+
 def check_zoom(zoom: int) -> None:
     """Raise :class:`InputError` unless ``zoom`` is a Web Mercator zoom level 1..22."""
     if isinstance(zoom, bool) or not isinstance(zoom, int) or not 1 <= zoom <= 22:
