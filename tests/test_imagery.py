@@ -295,6 +295,14 @@ def test_cli_bad_input_exits_2_with_a_clear_message(
     assert fake_imagery.log == []
 
 
+def test_cli_imagery_options_are_refused_with_osm(helsinki_pbf: Path, tmp_path: Path) -> None:
+    done = saferoute(
+        "map", "--osm", str(helsinki_pbf), "--zoom", "18", "--out", str(tmp_path / "m.tif")
+    )
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "--zoom: only with --imagery, not with --osm" in done.stderr
+
+
 def test_cli_bad_key_is_refused_once_without_retries(
     fake_imagery: FakeProvider, tmp_path: Path
 ) -> None:

@@ -37,7 +37,7 @@ from saferoute.experiment import (
 from saferoute.fileio import write_json
 from saferoute.frames import FrameWriter
 from saferoute.geo import BBox, LatLon
-from saferoute.imagery.build import build_from_imagery
+from saferoute.imagery.build import DEFAULT_ZOOM, build_from_imagery
 from saferoute.imagery.fetch import Fetcher
 from saferoute.imagery.providers import PROVIDERS, get_provider
 from saferoute.mission import DEFAULT_ALTITUDE_M, DEFAULT_SPEED_MPS, check_speed
@@ -134,16 +134,17 @@ def cmd_map_imagery(args: argparse.Namespace, weights: Weights) -> mapfile.Class
             raise InputError(f"cannot write {path}: folder {path.parent} does not exist")
     provider = get_provider(args.imagery, args.url_template, args.attribution)
     fetcher = Fetcher(
-        cache_dir=None if args.no_cache else args.cache or default_cache_dir(), rate_per_s=args.rate
+        cache_dir=None if args.no_cache else args.cache or default_cache_dir(),
+        rate_per_s=Fetcher.rate_per_s if args.rate is None else args.rate,
     )
     with _bar("map") as progress:
         result = build_from_imagery(
             provider,
             args.bbox,
-            args.zoom,
+            DEFAULT_ZOOM if args.zoom is None else args.zoom,
             key=os.environ.get("SAFEROUTE_IMAGERY_KEY") or None,
             fetcher=fetcher,
-            scale=args.scale,
+            scale=1 if args.scale is None else args.scale,
             gsd_m=args.gsd,
             weights=weights,
             progress=progress,
@@ -162,6 +163,24 @@ def cmd_map_imagery(args: argparse.Namespace, weights: Weights) -> mapfile.Class
         file=sys.stderr,
     )
     return result.cmap
+
+
+IMAGERY_OPTIONS = (
+    "zoom",
+    "scale",
+    "url_template",
+    "attribution",
+    "satellite",
+    "cache",
+    "no_cache",
+    "rate",
+)
+
+
+def _no_imagery_options(args: argparse.Namespace) -> None:
+    given = [f"--{o.replace('_', '-')}" for o in IMAGERY_OPTIONS if getattr(args, o)]
+    if given:
+        raise InputError(f"{' '.join(given)}: only with --imagery, not with --osm")
 
 
 def cmd_plan(
@@ -316,8 +335,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--weights", help="class weights, e.g. safe=5,neutral=20,danger=100")
     m.add_argument("--out", type=Path, required=True, help="output .tif")
     im = m.add_argument_group("imagery (with --imagery)")
-    im.add_argument("--zoom", type=int, default=18, help="Web Mercator zoom 1..22 (default 18)")
-    im.add_argument("--scale", type=int, default=1, help="static-map scale 1 or 2 (default 1)")
+    im.add_argument("--zoom", type=int, help="Web Mercator zoom 1..22 (default 18)")
+    im.add_argument("--scale", type=int, help="static-map scale 1 or 2 (default 1)")
     im.add_argument(
         "--url-template",
         help="provider endpoint (static) or tile URL with {layer} {z} {x} {y} [{key}] (xyz)",
@@ -330,9 +349,7 @@ def _parser() -> argparse.ArgumentParser:
         "--cache", type=Path, help="tile cache folder (default ~/.cache/saferoute/imagery)"
     )
     im.add_argument("--no-cache", action="store_true", help="fetch every image again")
-    im.add_argument(
-        "--rate", type=float, default=10.0, help="at most this many requests/s (default 10)"
-    )
+    im.add_argument("--rate", type=float, help="at most this many requests/s (default 10)")
 
     pl = sub.add_parser("plan", help="plan the least-risk route; prints the receipt as JSON")
     pl.add_argument("--map", type=Path, required=True)
@@ -419,7 +436,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "map" and args.imagery:
             cmd_map_imagery(args, _weights(args.weights))
         elif args.command == "map":
-            cmd_map(args.osm, args.bbox, args.gsd or 0.5, args.out, _weights(args.weights))
+            _no_imagery_options(args)
+            gsd = 0.5 if args.gsd is None else args.gsd
+            cmd_map(args.osm, args.bbox, gsd, args.out, _weights(args.weights))
         elif args.command == "traffic":
             run = cmd_traffic(
                 args.osm,

@@ -29,6 +29,9 @@ from saferoute.imagery.stitch import Image, Mosaic, place_tiles, stitch
 from saferoute.mapbuild import DEFAULT_MAX_PIXELS, _checked_grid
 from saferoute.mapfile import ClassMap
 
+DEFAULT_ZOOM = 18
+"""The paper's zoom: 0.3 m/px at Helsinki's latitude, 0.6 m/px on the equator."""
+
 CLASS_RULES_VERSION = "imagery-classes/1"
 """Names the colour rules of :mod:`saferoute.imagery.classify`; stored in every map."""
 
