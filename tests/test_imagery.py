@@ -25,7 +25,7 @@ from saferoute.classes import NEUTRAL
 from saferoute.errors import DataError, InputError
 from saferoute.geo import BBox, ground_distance_m
 from saferoute.imagery import grid
-from saferoute.imagery.build import ImageryMap, build_from_imagery
+from saferoute.imagery.build import OVERLAP_PX, ImageryMap, build_from_imagery
 from saferoute.imagery.fetch import Fetcher, ProviderUnavailableError
 from saferoute.imagery.grid import Crop, TileGrid
 from saferoute.imagery.providers import LAYERS, get_provider
@@ -72,7 +72,7 @@ def _true_jitter(b: Built, layer: str) -> npt.NDArray[np.float64]:
         for e in b.log
         if e.get("status") == 200 and e["maptype"] == maptype and e["styles"] == styles
     }
-    g = TileGrid.cover(BBOX, ZOOM, 1, (640, 640), Crop(bottom=30), 64)
+    g = TileGrid.cover(BBOX, ZOOM, 1, (640, 640), Crop(bottom=30), OVERLAP_PX)
     out = np.zeros((g.rows, g.cols, 2))
     for r in range(g.rows):
         for c in range(g.cols):
@@ -388,8 +388,8 @@ def test_bad_build_arguments_are_refused(fake_imagery: FakeProvider) -> None:
     provider = get_provider("google-static", fake_imagery.url)
     with pytest.raises(InputError, match="image size for google-static must be 64..640 px"):
         build_from_imagery(provider, BBOX, ZOOM, key="k", size_px=1000)
-    with pytest.raises(InputError, match=r"search must be 1..16 px \(overlap / 4\)"):
-        build_from_imagery(provider, BBOX, ZOOM, key="k", search_px=20)
+    with pytest.raises(InputError, match=r"search must be 1..24 px \(overlap / 4\)"):
+        build_from_imagery(provider, BBOX, ZOOM, key="k", search_px=30)
     with pytest.raises(InputError, match="exceeds the limit"):
         build_from_imagery(provider, BBOX, ZOOM, key="k", max_pixels=1000)
     assert fake_imagery.log == []

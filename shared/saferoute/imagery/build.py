@@ -32,6 +32,12 @@ from saferoute.mapfile import ClassMap
 DEFAULT_ZOOM = 18
 """The paper's zoom: 0.3 m/px at Helsinki's latitude, 0.6 m/px on the equator."""
 
+OVERLAP_PX = 96
+"""Overlap of neighbouring static images [px at scale 1]: 29 m at zoom 18 in Helsinki. With
+64 px one overlap in eight had nothing to correlate in the buildings layer of the sample."""
+SEARCH_PX = 8
+"""Largest correction of a pair searched for [px at scale 1]: twice a few pixels of jitter."""
+
 CLASS_RULES_VERSION = "imagery-classes/1"
 """Names the colour rules of :mod:`saferoute.imagery.classify`; stored in every map."""
 
@@ -63,8 +69,8 @@ def build_from_imagery(
     fetcher: Fetcher | None = None,
     scale: int = 1,
     size_px: int | None = None,
-    overlap_px: int = 64,
-    search_px: int = 8,
+    overlap_px: int = OVERLAP_PX,
+    search_px: int = SEARCH_PX,
     gsd_m: float | None = None,
     weights: Weights | None = None,
     max_pixels: int = DEFAULT_MAX_PIXELS,
@@ -80,7 +86,8 @@ def build_from_imagery(
     size_px
         Side of a static image [px at scale 1]; default the provider's largest.
     overlap_px, search_px
-        Overlap of neighbours and the largest correction searched for [px at this scale].
+        Overlap of neighbours and the largest correction searched for [px at scale 1; both
+        grow with ``scale``, as the images do].
     gsd_m
         Ground metres per pixel of the class map; default the imagery's at the bbox centre.
     satellite
@@ -110,7 +117,7 @@ def build_from_imagery(
             raise InputError(
                 f"image size for {provider.name} must be 64..{provider.max_size_px} px, got {size}"
             )
-        layout = TileGrid.cover(bbox, zoom, scale, (size, size), provider.crop, overlap_px)
+        layout = TileGrid.cover(bbox, zoom, scale, (size, size), provider.crop, overlap_px * scale)
         if not 1 <= search_px <= overlap_px // 4:
             raise InputError(
                 f"search must be 1..{overlap_px // 4} px (overlap / 4), got {search_px}"
@@ -136,7 +143,7 @@ def build_from_imagery(
             images.append(row)
         report(0.8 * done / total, f"stitch {name}")
         if isinstance(layout, TileGrid):
-            mosaics[name] = stitch(images, layout, search_px, name)
+            mosaics[name] = stitch(images, layout, search_px * scale, name)
         else:
             mosaics[name] = place_tiles(images, layout)
 
