@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -202,6 +203,21 @@ def test_second_build_comes_from_the_cache(built: Built, fake_imagery: FakeProvi
     assert np.array_equal(again.cmap.classes, built.result.cmap.classes)
 
 
+def test_a_damaged_cache_file_is_fetched_again(
+    built: Built, fake_imagery: FakeProvider, tmp_path: Path
+) -> None:
+    cache = tmp_path / "cache"
+    shutil.copytree(built.cache, cache)
+    victim = sorted(p for p in cache.rglob("*") if p.is_file())[0]
+    victim.write_bytes(b"<html>quota exceeded</html>")
+    provider = get_provider("google-static", fake_imagery.url)
+    fetcher = Fetcher(cache_dir=cache)
+    again = build_from_imagery(provider, BBOX, ZOOM, key=IMAGERY_KEY, fetcher=fetcher)
+    assert fetcher.requests == 1 and fetcher.cache_hits == 26
+    assert victim.read_bytes().startswith(b"\xff\xd8")  # a JPEG again
+    assert np.array_equal(again.cmap.classes, built.result.cmap.classes)
+
+
 # ---------------------------------------------------------------------------- the CLI
 
 
@@ -364,6 +380,7 @@ def test_uniform_ground_falls_back_to_the_predicted_offset_with_a_warning(
     assert np.all(mosaics["roads"].offsets == 0)  # nothing to go by: the predicted places
     warning = "roads: images (0, 0) and (0, 1): uniform overlap; kept the predicted offset"
     assert warning in result.warnings, result.warnings
+    assert warning in result.cmap.meta["imagery"]["warnings"]
     # the photo has texture everywhere: its seams are matched
     assert all(p.confident for p in mosaics["satellite"].pairs)
     assert np.all(result.cmap.classes == NEUTRAL)
@@ -392,4 +409,6 @@ def test_bad_build_arguments_are_refused(fake_imagery: FakeProvider) -> None:
         build_from_imagery(provider, BBOX, ZOOM, key="k", search_px=30)
     with pytest.raises(InputError, match="exceeds the limit"):
         build_from_imagery(provider, BBOX, ZOOM, key="k", max_pixels=1000)
+    with pytest.raises(InputError, match="zoom 18 is 0.297 m/px, .* at 5.0 m/px; use zoom 14"):
+        build_from_imagery(provider, BBOX, ZOOM, key="k", gsd_m=5.0, max_pixels=10_000)
     assert fake_imagery.log == []

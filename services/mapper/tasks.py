@@ -177,7 +177,6 @@ def _from_imagery(
     )
     for warning in result.warnings:
         log.warning("map %s: %s", spec.map_id, warning)
-    result.cmap.meta["imagery"]["warnings"] = result.warnings[:50]
     satellite = b""
     if result.satellite is not None:
         path = mapfile.save_rgb(

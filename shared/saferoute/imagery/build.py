@@ -43,6 +43,11 @@ CLASS_RULES_VERSION = "imagery-classes/1"
 
 ProgressFn = Callable[[float, str], None]
 
+MAX_META_WARNINGS = 50
+"""Stitching warnings kept in the map's metadata (all of them are in the result)."""
+MAX_MOSAIC_SIDE_PX = 32_000
+"""OpenCV's remap reads images below 32 767 px a side."""
+
 _REMAP_STEP_PX = 16
 """Output pixels between exact projections; the mapping is smooth, bilinear in between."""
 
@@ -126,6 +131,7 @@ def build_from_imagery(
         if scale != 1:
             raise InputError("xyz tiles have no scale: their size is the provider's tile size")
         layout = TileRange.cover(bbox, zoom, provider.tile_px)
+    _check_mosaic_size(layout, out_gsd, native, max_pixels, bbox.center.lat)
     n_images = layout.rows * layout.cols
     total = n_images * len(names)
     done = 0
@@ -183,6 +189,7 @@ def build_from_imagery(
                 n: sum(1 for p in m.pairs if not p.confident) for n, m in mosaics.items()
             },
             "pairs": {n: len(m.pairs) for n, m in mosaics.items()},
+            "warnings": [w for m in mosaics.values() for w in m.warnings][:MAX_META_WARNINGS],
             "unmatched_colour_share": {
                 "roads": round(roads.unmatched_share, 6),
                 "buildings": round(buildings.unmatched_share, 6),
@@ -197,6 +204,25 @@ def build_from_imagery(
 
 def _no_progress(fraction: float, stage: str) -> None:
     pass
+
+
+def _check_mosaic_size(
+    layout: TileGrid | TileRange, out_gsd: float, native: float, max_pixels: int, lat: float
+) -> None:
+    """Refuse imagery far finer than the map asked for: it would be fetched (and paid for)
+    only to be averaged away, and its mosaics would not fit in memory."""
+    if isinstance(layout, TileGrid):
+        (uw, uh), (sx, sy) = layout.usable_px, layout.step_px
+        width, height = (layout.cols - 1) * sx + uw, (layout.rows - 1) * sy + uh
+    else:
+        width, height = layout.cols * layout.tile_px, layout.rows * layout.tile_px
+    if max(width, height) > MAX_MOSAIC_SIDE_PX or width * height > 4 * max_pixels:
+        scale = layout.scale
+        better = grid.zoom_for_gsd(lat, out_gsd, scale, layout.zoom)
+        raise InputError(
+            f"zoom {layout.zoom} is {native:.3f} m/px, a {width} x {height} px mosaic for a map "
+            f"at {out_gsd} m/px; use zoom {better} or a smaller bbox"
+        )
 
 
 def _fetch_one(

@@ -83,8 +83,13 @@ class Fetcher:
         """
         path = self._cache_path(public_url)
         if path is not None and path.is_file():
-            self.cache_hits += 1
-            return decode(path.read_bytes())
+            try:
+                value = decode(path.read_bytes())
+            except DataError:
+                path.unlink(missing_ok=True)  # a damaged cache file: fetch it again
+            else:
+                self.cache_hits += 1
+                return value
         body = self._download(url, public_url)
         value = decode(body)
         if path is not None:
