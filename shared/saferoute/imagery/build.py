@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import cv2
 import numpy as np
@@ -110,51 +109,30 @@ def build_from_imagery(
         raise InputError(
             f"the {provider.name} provider needs an API key: set SAFEROUTE_IMAGERY_KEY"
         )
-    grid.check_zoom(zoom)
-    native = grid.gsd_m(bbox.center.lat, zoom, scale)
+    layout = _layout(provider, bbox, zoom, scale, size_px, overlap_px, search_px)
+    native = grid.gsd_m(bbox.center.lat, zoom, layout.scale)
     out_gsd = round(native, 6) if gsd_m is None else gsd_m
     out_grid = _checked_grid(bbox, out_gsd, max_pixels)
-    names = ["roads", "buildings"] + (["satellite"] if satellite else [])
-    layout: TileGrid | TileRange
-    if provider.kind == "static":
-        size = size_px or provider.max_size_px
-        if not 64 <= size <= provider.max_size_px:
-            raise InputError(
-                f"image size for {provider.name} must be 64..{provider.max_size_px} px, got {size}"
-            )
-        layout = TileGrid.cover(bbox, zoom, scale, (size, size), provider.crop, overlap_px * scale)
-        if not 1 <= search_px <= overlap_px // 4:
-            raise InputError(
-                f"search must be 1..{overlap_px // 4} px (overlap / 4), got {search_px}"
-            )
-    else:
-        if scale != 1:
-            raise InputError("xyz tiles have no scale: their size is the provider's tile size")
-        layout = TileRange.cover(bbox, zoom, provider.tile_px)
     _check_mosaic_size(layout, out_gsd, native, max_pixels, bbox.center.lat)
-    n_images = layout.rows * layout.cols
-    total = n_images * len(names)
-    done = 0
 
+    names = ["roads", "buildings"] + (["satellite"] if satellite else [])
+    total = layout.rows * layout.cols * len(names)
     mosaics: dict[str, Mosaic] = {}
     for name in names:
-        layer = LAYERS[name]
-        images: list[list[Image]] = []
-        for r in range(layout.rows):
-            row: list[Image] = []
-            for c in range(layout.cols):
-                row.append(_fetch_one(provider, layout, layer, r, c, key, fetcher))
-                done += 1
-                report(0.8 * done / total, f"fetch {name} ({done}/{total})")
-            images.append(row)
-        report(0.8 * done / total, f"stitch {name}")
+        done = len(mosaics) * layout.rows * layout.cols
+
+        def fetched(n: int, name: str = name, done: int = done) -> None:
+            report(0.8 * (done + n) / total, f"fetch {name} ({done + n}/{total})")
+
+        images = _fetch_layer(provider, layout, LAYERS[name], key, fetcher, fetched)
+        report(0.8 * (done + layout.rows * layout.cols) / total, f"stitch {name}")
         if isinstance(layout, TileGrid):
-            mosaics[name] = stitch(images, layout, search_px * scale, name)
+            mosaics[name] = stitch(images, layout, search_px * layout.scale, name)
         else:
             mosaics[name] = place_tiles(images, layout)
 
     report(0.85, "resample")
-    world = _WorldMap(out_grid, zoom, mosaics["roads"].scale)
+    world = _WorldMap(out_grid, zoom, layout.scale)
     # a coarser map than the imagery: blur first (about a box of the output pixel), so
     # sampling averages the pixels it stands for instead of picking a few
     ratio = out_gsd / native
@@ -165,11 +143,7 @@ def build_from_imagery(
     buildings = classify.nearest_palette(on_grid["buildings"][0], LAYERS["buildings"])
     covered = on_grid["roads"][1] & on_grid["buildings"][1]
     classes = classify.combine(roads.codes, buildings.codes, covered)
-    shares = {
-        n: round(float(np.count_nonzero(classes == code) / classes.size), 6)
-        for code, n in CLASS_NAMES.items()
-    }
-    meta: dict[str, Any] = {
+    meta = {
         "bbox": [bbox.south, bbox.west, bbox.north, bbox.east],
         "extent": None,
         "gsd_m": float(out_gsd),
@@ -181,25 +155,71 @@ def build_from_imagery(
         "attribution": provider.attribution,
         "imagery": {
             "zoom": zoom,
-            "scale": mosaics["roads"].scale,
+            "scale": layout.scale,
             "native_gsd_m": round(native, 6),
-            "images_per_layer": n_images,
+            "images_per_layer": layout.rows * layout.cols,
             "grid": [layout.rows, layout.cols],
+            "pairs": {n: len(m.pairs) for n, m in mosaics.items()},
             "fallback_pairs": {
                 n: sum(1 for p in m.pairs if not p.confident) for n, m in mosaics.items()
             },
-            "pairs": {n: len(m.pairs) for n, m in mosaics.items()},
             "warnings": [w for m in mosaics.values() for w in m.warnings][:MAX_META_WARNINGS],
             "unmatched_colour_share": {
                 "roads": round(roads.unmatched_share, 6),
                 "buildings": round(buildings.unmatched_share, 6),
             },
         },
-        "class_shares": shares,
+        "class_shares": {
+            n: round(float(np.count_nonzero(classes == code) / classes.size), 6)
+            for code, n in CLASS_NAMES.items()
+        },
     }
     sat = on_grid["satellite"][0] if satellite else None
     report(1.0, "done")
     return ImageryMap(ClassMap(classes, out_grid, weights or Weights(), meta), sat, mosaics)
+
+
+def _layout(
+    provider: Provider,
+    bbox: BBox,
+    zoom: int,
+    scale: int,
+    size_px: int | None,
+    overlap_px: int,
+    search_px: int,
+) -> TileGrid | TileRange:
+    """The images to fetch: a grid of static-map centres, or a range of XYZ tiles."""
+    grid.check_zoom(zoom)
+    if provider.kind == "xyz":
+        if scale != 1:
+            raise InputError("xyz tiles have no scale: their size is the provider's tile size")
+        return TileRange.cover(bbox, zoom, provider.tile_px)
+    size = size_px or provider.max_size_px
+    if not 64 <= size <= provider.max_size_px:
+        raise InputError(
+            f"image size for {provider.name} must be 64..{provider.max_size_px} px, got {size}"
+        )
+    if not 1 <= search_px <= overlap_px // 4:
+        raise InputError(f"search must be 1..{overlap_px // 4} px (overlap / 4), got {search_px}")
+    return TileGrid.cover(bbox, zoom, scale, (size, size), provider.crop, overlap_px * scale)
+
+
+def _fetch_layer(
+    provider: Provider,
+    layout: TileGrid | TileRange,
+    layer: Layer,
+    key: str | None,
+    fetcher: Fetcher,
+    fetched: Callable[[int], None],
+) -> list[list[Image]]:
+    """The layer's images, ``[row][col]``, cropped; ``fetched(n)`` after the n-th."""
+    images: list[list[Image]] = []
+    for r in range(layout.rows):
+        images.append([])
+        for c in range(layout.cols):
+            images[-1].append(_fetch_one(provider, layout, layer, r, c, key, fetcher))
+            fetched(r * layout.cols + c + 1)
+    return images
 
 
 def _no_progress(fraction: float, stage: str) -> None:
