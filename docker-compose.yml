@@ -13,6 +13,11 @@ x-saferoute-env: &saferoute-env
   # empty: the OSM sample extracts that ship in the image; /data/extracts: the mounted folder
   SAFEROUTE_EXTRACTS_DIR: ${SAFEROUTE_EXTRACTS_DIR:-}
   SAFEROUTE_OVERPASS_URL: ${SAFEROUTE_OVERPASS_URL:-}
+  # empty: no "imagery" map source; google-static or xyz (docs/imagery.md)
+  SAFEROUTE_IMAGERY_PROVIDER: ${SAFEROUTE_IMAGERY_PROVIDER:-}
+  SAFEROUTE_IMAGERY_URL_TEMPLATE: ${SAFEROUTE_IMAGERY_URL_TEMPLATE:-}
+  SAFEROUTE_IMAGERY_KEY: ${SAFEROUTE_IMAGERY_KEY:-}
+  SAFEROUTE_IMAGERY_ZOOM: ${SAFEROUTE_IMAGERY_ZOOM:-18}
   SAFEROUTE_TRACKS_DIR: /data/tracks
   SAFEROUTE_MAX_MAP_PIXELS: ${SAFEROUTE_MAX_MAP_PIXELS:-16000000}
 

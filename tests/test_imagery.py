@@ -18,11 +18,12 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 import rasterio
+import scipy.ndimage
 
 from fakeprovider import KEY as IMAGERY_KEY
 from fakeprovider import FakeProvider
 from saferoute import mapbuild, mapfile
-from saferoute.classes import NEUTRAL
+from saferoute.classes import DANGER, NEUTRAL, SAFE
 from saferoute.errors import DataError, InputError
 from saferoute.geo import BBox, ground_distance_m
 from saferoute.imagery import grid
@@ -180,6 +181,19 @@ def test_classes_agree_with_the_osm_built_map(built: Built) -> None:
     )
     assert agreement >= 0.95
     assert min(per_class.values()) >= 0.85
+
+
+def test_satellite_mosaic_lies_on_the_class_map(built: Built) -> None:
+    """The fake photo paints roads as asphalt (96, 96, 100): the satellite mosaic must show it
+    under the OSM map's danger pixels (edges left out) and rarely elsewhere."""
+    sat = built.result.satellite
+    assert sat is not None and sat.shape == (*built.osm.grid.shape, 3)
+    asphalt = np.linalg.norm(sat.astype(float) - (96, 96, 100), axis=2) < 25
+    danger = scipy.ndimage.binary_erosion(built.osm.classes == DANGER, iterations=2)
+    safe = scipy.ndimage.binary_erosion(built.osm.classes == SAFE, iterations=2)
+    on_roads, on_roofs = float(asphalt[danger].mean()), float(asphalt[safe].mean())
+    print(f"\nasphalt-coloured satellite pixels: {on_roads:.3f} on roads, {on_roofs:.3f} on roofs")
+    assert on_roads >= 0.9 and on_roofs <= 0.2
 
 
 def test_map_metadata_keeps_the_attribution_and_no_key(built: Built, tmp_path: Path) -> None:
