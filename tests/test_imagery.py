@@ -19,6 +19,8 @@ import numpy.typing as npt
 import pytest
 import rasterio
 import scipy.ndimage
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fakeprovider import KEY as IMAGERY_KEY
 from fakeprovider import FakeProvider
@@ -96,6 +98,18 @@ def test_gsd_is_the_web_mercator_formula_and_matches_ground_distances() -> None:
     a, east, south = g.center(0, 0), g.center(0, 1), g.center(1, 0)
     assert ground_distance_m(a, east) == pytest.approx(step_x * g.gsd_m, rel=3e-3)
     assert ground_distance_m(a, south) == pytest.approx(step_y * g.gsd_m, rel=3e-3)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(-85.0, 85.0), st.floats(-180.0, 179.999), st.integers(1, 22), st.sampled_from([1, 2])
+)
+def test_world_pixels_round_trip(lat: float, lon: float, zoom: int, scale: int) -> None:
+    x, y = grid.to_world(lat, lon, zoom, scale)
+    back_lat, back_lon = grid.to_latlon(x, y, zoom, scale)
+    x2, y2 = grid.to_world(back_lat, back_lon, zoom, scale)
+    assert abs(float(x2 - x)) < 1e-3 and abs(float(y2 - y)) < 1e-3  # [px]
+    assert 0 <= float(x) <= grid.world_px(zoom, scale)
 
 
 def test_grid_centres_are_whole_pixels_a_pure_translation_apart() -> None:
