@@ -89,7 +89,11 @@ class MapRequest(Strict):
     gsd_m: Annotated[float, Field(strict=True, ge=0.05, le=100.0)] | None = Field(
         default=None, description="metres per pixel; default: the server's (1.0)"
     )
-    source: Source | None = Field(default=None, description="default: the server's (osm-extracts)")
+    source: Source | None = Field(
+        default=None,
+        description="osm-extracts, overpass or imagery (the server's provider, when it has "
+        "one); default: the server's (osm-extracts)",
+    )
     weights: WeightsIn | None = None
 
 

@@ -277,7 +277,7 @@ def resolve(
     if not settings.overpass_url:
         raise InputError(
             "source 'overpass' is not configured on this server (SAFEROUTE_OVERPASS_URL); "
-            "accepted here: osm-extracts"
+            f"accepted here: {_configured(settings)}"
         )
     url = settings.overpass_url
     return MapSpec(source, url, f"{url}@{day}", box, gsd_m, weights)
@@ -294,8 +294,16 @@ def imagery_provider(settings: Settings) -> Provider:
     if settings.imagery_provider is None:
         raise InputError(
             "source 'imagery' is not configured on this server (SAFEROUTE_IMAGERY_PROVIDER); "
-            "accepted here: osm-extracts" + (", overpass" if settings.overpass_url else "")
+            f"accepted here: {_configured(settings)}"
         )
     return get_provider(
         settings.imagery_provider, settings.imagery_url_template, settings.imagery_attribution
     )
+
+
+def _configured(settings: Settings) -> str:
+    """The sources this server serves, for error messages."""
+    on = ["osm-extracts"]
+    on += ["overpass"] if settings.overpass_url else []
+    on += ["imagery"] if settings.imagery_provider else []
+    return ", ".join(on)
