@@ -36,6 +36,7 @@ import shapely
 from saferoute import mapbuild, osm
 from saferoute.classes import DANGER, SAFE
 from saferoute.imagery import grid
+from saferoute.imagery.providers import LAYERS
 
 Colour = tuple[int, int, int]
 FEATURES = ("landscape.natural", "landscape.man_made", "water", "road")
@@ -45,7 +46,10 @@ DEFAULT_COLOURS: dict[str, Colour] = {
     "water": (170, 218, 255),
     "road": (255, 255, 255),
 }
-LOGO_PX = 24
+LAYER_STYLES = {
+    name: [v for k, v in LAYERS[name].params if k == "style"] for name in ("roads", "buildings")
+}
+"""The tile server renders its layers with the styles the static-map client asks for."""
 KEY = "fake-imagery-key-0123456789"
 """The API key the provider accepts."""
 _SHIFT = 8
@@ -254,23 +258,23 @@ def serve(renderer: Renderer, key: str) -> tuple[FakeProvider, ThreadingHTTPServ
             except (KeyError, ValueError):
                 entry["status"] = 400
                 return self._send(400, b"bad parameters", "text/plain")
-            W, H = w * scale, h * scale
+            width, height = w * scale, h * scale
             cx, cy = grid.to_world(lat, lon, zoom, scale)
             maptype = qs.get("maptype", ["roadmap"])[0]
             styles = qs.get("style", [])
             rng = np.random.default_rng(_seed(qs["center"][0], zoom, maptype, styles))
             jx, jy = (int(v) for v in rng.integers(-state.jitter_px, state.jitter_px + 1, 2))
-            x0 = round(float(cx) - W / 2) + jx
-            y0 = round(float(cy) - H / 2) + jy
+            x0 = round(float(cx) - width / 2) + jx
+            y0 = round(float(cy) - height / 2) + jy
             entry.update(center=qs["center"][0], maptype=maptype, styles=styles, jitter=(jx, jy))
             if maptype == "satellite":
-                img = renderer.satellite(x0, y0, W, H, zoom, scale)
+                img = renderer.satellite(x0, y0, width, height, zoom, scale)
                 noise = rng.normal(0, 4, img.shape)
                 img = np.clip(img + noise, 0, 255).astype(np.uint8)
             else:
-                img = renderer.styled(x0, y0, W, H, zoom, scale, style_colours(styles))
+                img = renderer.styled(x0, y0, width, height, zoom, scale, style_colours(styles))
             _logo(img, scale)
-            ok, jpg = cv2.imencode(
+            _, jpg = cv2.imencode(
                 ".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 80]
             )
             entry["status"] = 200
@@ -282,11 +286,9 @@ def serve(renderer: Renderer, key: str) -> tuple[FakeProvider, ThreadingHTTPServ
             if layer == "satellite":
                 img = renderer.satellite(tx * 256, ty * 256, 256, 256, zoom, 1)
             else:
-                styles = {"roads": LAYER_STYLES["roads"], "buildings": LAYER_STYLES["buildings"]}
-                img = renderer.styled(
-                    tx * 256, ty * 256, 256, 256, zoom, 1, style_colours(styles[layer])
-                )
-            ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                colours = style_colours(LAYER_STYLES[layer])
+                img = renderer.styled(tx * 256, ty * 256, 256, 256, zoom, 1, colours)
+            _, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             entry["status"] = 200
             self._send(200, png.tobytes(), "image/png")
 
@@ -308,13 +310,3 @@ def serve(renderer: Renderer, key: str) -> tuple[FakeProvider, ThreadingHTTPServ
     state.tiles_url = base + "/tiles/{layer}/{z}/{x}/{y}.png"
     threading.Thread(target=server.serve_forever, daemon=True).start()
     return state, server
-
-
-def _layer_styles() -> dict[str, list[str]]:
-    from saferoute.imagery.providers import LAYERS
-
-    return {n: [v for k, v in LAYERS[n].params if k == "style"] for n in ("roads", "buildings")}
-
-
-LAYER_STYLES = _layer_styles()
-"""The tile server renders its layers with the same styles the static client asks for."""
