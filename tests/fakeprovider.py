@@ -53,6 +53,9 @@ LAYER_STYLES = {
 KEY = "fake-imagery-key-0123456789"
 """The API key the provider accepts."""
 _SHIFT = 8
+SUPERSAMPLE = 4
+"""Styled maps are drawn at 4 x 4 samples a pixel and averaged: exact-coverage anti-aliasing,
+as map renderers do (OpenCV's own LINE_AA fill grows shapes by about half a pixel)."""
 
 
 def _seed(*parts: object) -> int:
@@ -98,7 +101,8 @@ class Renderer:
                 lat = shapely.centroid(geom).y
                 half = max(width_m / grid.gsd_m(lat, zoom, scale), 1.0) / 2
                 g = shapely.buffer(g, half, quad_segs=4)
-            out[kind].append(g)
+            # OpenCV fills every sample whose centre is within half a sample of the outline
+            out[kind].append(shapely.buffer(g, -0.5 / SUPERSAMPLE, join_style="mitre"))
         return {k: (np.array(v, dtype=object), shapely.STRtree(v)) for k, v in out.items() if v}
 
     def styled(
@@ -112,14 +116,15 @@ class Renderer:
         colours: dict[str, Colour | None],
     ) -> npt.NDArray[np.uint8]:
         """An RGB window of the world at ``(x0, y0)`` in the given colours (None: hidden)."""
-        img = np.empty((h, w, 3), dtype=np.uint8)
-        img[:] = colours["landscape.natural"] or (255, 255, 255)
+        ss = SUPERSAMPLE
+        fine = np.empty((h * ss, w * ss, 3), dtype=np.uint8)
+        fine[:] = colours["landscape.natural"] or (255, 255, 255)
         layers = self._projected(zoom, scale)
         for kind in ("water", "landscape.man_made", "road"):
             colour = colours[kind]
             if colour is not None and kind in layers:
-                self._fill(img, layers[kind], x0, y0, colour)
-        return img
+                self._fill(fine, layers[kind], x0, y0, colour, ss)
+        return np.asarray(cv2.resize(fine, (w, h), interpolation=cv2.INTER_AREA), dtype=np.uint8)
 
     def satellite(
         self, x0: int, y0: int, w: int, h: int, zoom: int, scale: int
@@ -148,29 +153,33 @@ class Renderer:
             self._fill(out, layers["road"], x0, y0, (96, 96, 100))
         return out
 
-    def _fill(self, img: Any, layer: tuple[Any, Any], x0: int, y0: int, colour: Colour) -> None:
+    def _fill(
+        self, img: Any, layer: tuple[Any, Any], x0: int, y0: int, colour: Colour, ss: int = 1
+    ) -> None:
         geoms, tree = layer
-        h, w = img.shape[:2]
+        h, w = img.shape[0] // ss, img.shape[1] // ss
         box = shapely.box(x0 - 1, y0 - 1, x0 + w + 1, y0 + h + 1)
         for i in tree.query(box):
-            self._fill_one(img, geoms[i], x0, y0, colour)
+            self._fill_one(img, geoms[i], x0, y0, colour, ss)
 
     @staticmethod
-    def _fill_one(img: Any, geom: Any, x0: int, y0: int, colour: Colour) -> None:
-        h, w = img.shape[:2]
+    def _fill_one(img: Any, geom: Any, x0: int, y0: int, colour: Colour, ss: int = 1) -> None:
+        """Fill ``geom`` (world pixels) into ``img``, ``ss`` samples a world pixel a side:
+        anti-aliased by OpenCV at ``ss=1``, sharp (to be averaged) above."""
+        h, w = img.shape[0] // ss, img.shape[1] // ss
         clipped = shapely.clip_by_rect(geom, x0 - 4, y0 - 4, x0 + w + 4, y0 + h + 4)
         for part in shapely.get_parts(clipped):
             if part.geom_type != "Polygon" or part.is_empty:
                 continue
             rings = [part.exterior, *part.interiors]
-            # cv2 puts pixel centres at integers, the world grid its pixel edges
+            # cv2 puts sample centres at integers, the world grid its pixel edges
             pts = [
-                np.round((np.asarray(r.coords) - (x0 + 0.5, y0 + 0.5)) * (1 << _SHIFT)).astype(
+                np.round(((np.asarray(r.coords) - (x0, y0)) * ss - 0.5) * (1 << _SHIFT)).astype(
                     np.int32
                 )
                 for r in rings
             ]
-            cv2.fillPoly(img, pts, colour, cv2.LINE_AA, _SHIFT)
+            cv2.fillPoly(img, pts, colour, cv2.LINE_AA if ss == 1 else cv2.LINE_8, _SHIFT)
 
 
 def style_colours(styles: list[str]) -> dict[str, Colour | None]:

@@ -23,8 +23,9 @@ import numpy.typing as npt
 from saferoute.classes import DANGER, NEUTRAL, NODATA, SAFE
 from saferoute.imagery.providers import Layer
 
-MAX_COLOUR_DISTANCE = 120.0
-"""RGB distance beyond which a pixel matches no palette colour."""
+MAX_COLOUR_DISTANCE = 60.0
+"""RGB distance from every palette colour and every blend of two beyond which a pixel
+matches nothing (JPEG noise is a few levels; a label or an unasked colour is far more)."""
 BLUR_SIGMA_PX = 0.6
 
 
@@ -43,10 +44,24 @@ def nearest_palette(rgb: npt.NDArray[np.uint8], layer: Layer) -> LayerClasses:
     codes = np.array([code for _, _, code in layer.palette], dtype=np.uint8)
     dist = np.stack([np.linalg.norm(smooth - c, axis=2) for c in colours])
     nearest = np.argmin(dist, axis=0)
-    unmatched = np.min(dist, axis=0) > MAX_COLOUR_DISTANCE
+    unmatched = _blend_distance(smooth, colours) > MAX_COLOUR_DISTANCE
     out = codes[nearest]
     out[unmatched] = NEUTRAL
     return LayerClasses(out, float(unmatched.mean()) if unmatched.size else 0.0)
+
+
+def _blend_distance(
+    rgb: npt.NDArray[np.float32], colours: npt.NDArray[np.float32]
+) -> npt.NDArray[np.float32]:
+    """Each pixel's RGB distance to the nearest blend ``(1 - t) a + t b`` of two palette
+    colours (an anti-aliased edge), ``0 <= t <= 1``."""
+    best = np.full(rgb.shape[:2], np.inf, dtype=np.float32)
+    for i, a in enumerate(colours):
+        for b in colours[i + 1 :]:
+            d = b - a
+            t = np.clip(((rgb - a) @ d) / float(d @ d), 0.0, 1.0)
+            best = np.minimum(best, np.linalg.norm(rgb - a - t[..., None] * d, axis=2))
+    return best
 
 
 def combine(

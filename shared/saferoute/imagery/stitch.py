@@ -32,6 +32,9 @@ MIN_CONTRAST = 2.5
 """The best correlation >= 3 px from the peak must be this many times further from a perfect
 match (1) than the peak: a lone straight road or edge correlates as well 3 px along itself,
 and noise lowers the peak and that neighbour alike."""
+MIN_LEAD = 0.005
+"""... and the peak must lead it by this much: a road along the strip gives a smooth ridge
+whose top is a pixel or two off (noise-free, both are near 1 and the ratio alone passes)."""
 MIN_STD = 10.0
 """Least grey-level standard deviation of an overlap worth correlating (uniform ground)."""
 FALLBACK_WEIGHT = 1e-3
@@ -100,7 +103,7 @@ def match_pair(
     rest = score.copy()
     rest[max(py - 2, 0) : py + 3, max(px - 2, 0) : px + 3] = -1.0
     second_best = float(rest.max())
-    if 1.0 - second_best < MIN_CONTRAST * (1.0 - peak):
+    if 1.0 - second_best < MIN_CONTRAST * (1.0 - peak) or peak - second_best < MIN_LEAD:
         return shift, peak, f"ambiguous correlation peak {peak:.3f} vs {second_best:.3f}"
     if max(abs(shift[0]), abs(shift[1])) == r:
         return shift, peak, f"correlation peak on the search border ({r} px)"
