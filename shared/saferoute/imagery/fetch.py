@@ -13,6 +13,7 @@ import urllib.error
 import urllib.request
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from http.client import HTTPException
 from pathlib import Path
 from typing import TypeVar
 
@@ -132,7 +133,8 @@ class Fetcher:
                 wait = max(
                     wait, min(_retry_after_s(exc.headers.get("Retry-After")), self.max_backoff_s)
                 )
-            except (urllib.error.URLError, TimeoutError, ConnectionError) as exc:
+            except (urllib.error.URLError, TimeoutError, ConnectionError, HTTPException) as exc:
+                # HTTPException: a connection cut mid-answer (IncompleteRead, BadStatusLine)
                 last = str(getattr(exc, "reason", exc))
             if attempt < self.retries:
                 time.sleep(wait)
