@@ -74,6 +74,33 @@ def test_imagery_map_and_mission(
     assert service.http.get(f"/v1/maps/{map_id}").json()["builds"] == 1
 
 
+@pytest.mark.slow
+def test_provider_outage_fails_the_map_with_the_reason_not_permanently(
+    service: Service, fake_imagery_server: FakeProvider
+) -> None:
+    """Every image fails 5 times (the fetcher's 1 + 4 retries, with backoff): each job
+    attempt gets one image further (the mapper's tile cache keeps the others), and after RQ's
+    2 retries the map is failed with the provider's reason -- an outage, not a bad request."""
+    bbox = {"south": 60.1720, "west": 24.9440, "north": 60.1730, "east": 24.9460}
+    body = {"bbox": bbox, "gsd_m": 0.6, "source": "imagery", "weights": weights_for("outage")}
+    fake_imagery_server.reset(failures=[500] * 5)
+    try:
+        map_id = service.http.post("/v1/maps", json=body).json()["map_id"]
+        failed = service.wait(f"/v1/maps/{map_id}", timeout_s=180)
+    finally:
+        log = list(fake_imagery_server.log)
+        fake_imagery_server.reset()
+    assert failed["status"] == "failed", failed
+    assert "imagery provider failed 5 times" in failed["error"] and "HTTP 500" in failed["error"]
+    assert IMAGERY_KEY not in failed["error"]
+    assert service.redis.hget(keys.map_record(map_id), "permanent") == b"0"
+    assert failed["builds"] == 3
+    statuses = [e["status"] for e in log]
+    # attempts 1-3: image 1 fails 5 times; image 1 answers, image 2 fails 5 times; image 1 from
+    # the cache, image 2 answers, image 3 fails 5 times
+    assert statuses == [500] * 5 + [200] + [500] * 5 + [200] + [500] * 5
+
+
 def test_clients_cannot_choose_the_imagery_host(service: Service) -> None:
     body = {"bbox": BBOX, "source": "imagery", "url_template": "http://169.254.169.254/{z}"}
     r = service.http.post("/v1/maps", json=body)
