@@ -1,7 +1,8 @@
 """Checks of a mission file against a cached map (``saferoute.check``), as a job.
 
 The check id is the content address of (tenant, map, file's sha256, format): the same file
-checked on the same map is checked once (again only if it failed). The file is stored under its sha256 for the job to read.
+checked on the same map is checked once (again only if it failed). The file is stored under
+its sha256 for the job to read.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """The service under test, for real: a redis-server process on a free 127.0.0.1 port, a local
-Overpass stand-in (http.server on 127.0.0.1), and the API (uvicorn), the mapper, two plans
+Overpass stand-in (http.server on 127.0.0.1), the fake imagery provider of the root conftest,
+and the API (uvicorn), the mapper, two plans
 workers and a replays worker as subprocesses. Nothing is mocked; tests talk HTTP.
 
 Tests share one Redis and keep out of each other's way through content addressing: each test
@@ -24,6 +25,8 @@ import httpx
 import pytest
 from redis import Redis
 
+from fakeprovider import KEY as IMAGERY_KEY
+from fakeprovider import FakeProvider
 from service_helpers import KEY_A, KEY_B, REPO, OverpassStub, Service, api_keys_setting
 from services.core.redis_server import RedisServer, free_port
 from vehicles import MavsdkVehicle, StrictAutopilot, free_udp_port
@@ -97,6 +100,7 @@ def service(
     redis_server: RedisServer,
     overpass_stub: OverpassStub,
     vehicle_peers: dict[str, Any],
+    fake_imagery_server: FakeProvider,
     tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[Service]:
     logs = tmp_path_factory.mktemp("service-logs")
@@ -113,6 +117,10 @@ def service(
         "SAFEROUTE_API_KEYS": api_keys_setting(),
         # the tests poll every 50 ms; the limit itself is tested in test_limits.py
         "SAFEROUTE_RATE_LIMIT_PER_MIN": "1000000",
+        "SAFEROUTE_IMAGERY_PROVIDER": "google-static",
+        "SAFEROUTE_IMAGERY_URL_TEMPLATE": fake_imagery_server.url,
+        "SAFEROUTE_IMAGERY_KEY": IMAGERY_KEY,
+        "SAFEROUTE_IMAGERY_CACHE_DIR": str(tmp_path_factory.mktemp("imagery-cache")),
         "PYTHONUNBUFFERED": "1",
     }
     py = sys.executable
