@@ -362,6 +362,15 @@ def cmd_keys_new(tenant: str) -> int:
     return 0
 
 
+def _fence_buffer(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument(
+        "--fence-buffer",
+        type=float,
+        default=DEFAULT_BUFFER_M,
+        help=f"half-width [m] of {what} (default {DEFAULT_BUFFER_M:g}, 5-1000)",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="saferoute", description="Risk-aware routes for small UAVs over cities."
@@ -425,12 +434,7 @@ def _parser() -> argparse.ArgumentParser:
         required=True,
         help=f"output file, format by extension: {' '.join(export.FORMATS)}; repeatable",
     )
-    pl.add_argument(
-        "--fence-buffer",
-        type=float,
-        default=DEFAULT_BUFFER_M,
-        help="half-width [m] of the geofence corridor written into a .plan (default 20)",
-    )
+    _fence_buffer(pl, "the geofence corridor written into a .plan")
 
     up = sub.add_parser("upload", help="upload a mission to a vehicle over MAVLink and verify it")
     up.add_argument(
@@ -447,12 +451,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also upload a geofence: the .plan's, or a corridor around the route",
     )
-    up.add_argument(
-        "--fence-buffer",
-        type=float,
-        default=DEFAULT_BUFFER_M,
-        help="corridor half-width [m] when the file has no fence (default 20)",
-    )
+    _fence_buffer(up, "the corridor uploaded when the file has no fence")
 
     ck = sub.add_parser("check", help="check a mission file against a map, leg by leg")
     ck.add_argument("--map", type=Path, required=True)
