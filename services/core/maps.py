@@ -14,7 +14,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from redis import Redis
+from redis import Redis, WatchError
 
 from services.core import jobs, keys, metrics
 from services.core.settings import Settings
@@ -96,11 +96,13 @@ def ensure(conn: Redis, settings: Settings, spec: MapSpec) -> MapState:
     if state is not None and state.status == FAILED and state.permanent:
         return state
     record = keys.map_record(map_id)
+    if state is not None and state.status == FAILED:
+        _clear_failed_build(conn, record, map_id)
     with conn.pipeline(transaction=False) as pipe:
         pipe.hsetnx(record, "spec", spec.to_json())
         pipe.hsetnx(record, "created_at", str(now()))
-        if state is None or state.status in TERMINAL:
-            # new, or failed transiently / its blobs expired: (re)queue it
+        if state is None or state.status == FINISHED:
+            # new, or its blobs expired: (re)queue it (a failed one was, just above)
             pipe.hset(record, mapping={"status": QUEUED, "error": "", "permanent": 0})
         if settings.map_ttl_s:
             pipe.expire(record, settings.map_ttl_s)
@@ -118,6 +120,31 @@ def ensure(conn: Redis, settings: Settings, spec: MapSpec) -> MapState:
     fresh = read(conn, map_id)
     assert fresh is not None
     return fresh
+
+
+def _clear_failed_build(conn: Redis, record: str, map_id: str) -> None:
+    """A map that failed for a passing reason (a provider outage) is built again when asked
+    for again: its failed RQ job, which would block the new one's id, goes first.
+
+    Only the caller that flips the record from failed to queued (WATCH/MULTI) deletes the old
+    job, and before anyone can enqueue the new one under the same id: concurrent callers
+    never delete a fresh build.
+    """
+    with conn.pipeline(transaction=True) as pipe:
+        try:
+            pipe.watch(record)  # type: ignore[no-untyped-call]
+            status: bytes | None = pipe.hget(record, "status")  # type: ignore[assignment]
+            if status != FAILED.encode():
+                pipe.unwatch()
+                return
+            pipe.multi()
+            pipe.hset(record, mapping={"status": QUEUED, "error": "", "permanent": 0})
+            pipe.execute()
+        except WatchError:
+            return  # another request is doing it
+    old = jobs.fetch(conn, map_id)
+    if old is not None:
+        old.delete()
 
 
 def read(conn: Redis, map_id: str) -> MapState | None:

@@ -99,6 +99,12 @@ def test_provider_outage_fails_the_map_with_the_reason_not_permanently(
     # attempts 1-3: image 1 fails 5 times; image 1 answers, image 2 fails 5 times; image 1 from
     # the cache, image 2 answers, image 3 fails 5 times
     assert statuses == [500] * 5 + [200] + [500] * 5 + [200] + [500] * 5
+    # the provider is back: asking again builds the map (a passing failure is not kept)
+    again = service.http.post("/v1/maps", json=body).json()
+    assert again["map_id"] == map_id
+    rebuilt = service.wait(f"/v1/maps/{map_id}", timeout_s=180)
+    assert rebuilt["status"] == "finished", rebuilt
+    assert rebuilt["builds"] == 4
 
 
 def test_clients_cannot_choose_the_imagery_host(service: Service) -> None:
