@@ -45,6 +45,8 @@ SEED = 6
 BOUND_S = 300.0
 """Acceptance -> final state, for every mission: queueing behind up to 240 missions on two
 workers that keep dying (~2 min) plus the janitor's abandonment bound (120 s)."""
+MIN_KILLS = 20
+"""SIGKILLs of workers (parents, horses, the mapper) a run makes at the least."""
 TERMINAL = ("finished", "failed")
 PASSWORD = "fault-harness-redis-password"
 
@@ -156,7 +158,12 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
                 restarts.append(time.monotonic())
             sup.check()
             time.sleep(0.05)
-        supervise_until(time.monotonic() + 10.0)  # chaos goes on after the last submission
+        # chaos goes on after the last submission: 10 s, and until it has killed MIN_KILLS
+        # times (a fast run must not pass with less chaos than the harness promises)
+        t_min = time.monotonic() + 10.0
+        while time.monotonic() < t_min or sum(chaos.kills.values()) < MIN_KILLS:
+            assert time.monotonic() < t_min + 120, f"chaos killed only {dict(chaos.kills)}"
+            supervise_until(time.monotonic() + 0.5)
         chaos.stop.set()
         chaos.join()
 
@@ -296,4 +303,4 @@ def _check_and_report(
     assert stored == len(finished), "each finished mission's result stored exactly once"
     assert bad_routes == [], bad_routes[:5]
     assert Settings().abandoned_final_s <= BOUND_S
-    assert sum(chaos.kills.values()) >= 20 and len(restarts) == 2
+    assert sum(chaos.kills.values()) >= MIN_KILLS and len(restarts) == 2
