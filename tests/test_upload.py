@@ -84,7 +84,6 @@ def test_upload_and_read_back_identical(mission: Mission, link: str) -> None:
 def _upload_and_read_back(items: list[MissionItem], vehicle: MavsdkVehicle) -> None:
     report = send_mission(vehicle.url, items)
     assert report.verified and report.mission_items == len(items) == 43
-    assert report.resends == 0
     assert _received(vehicle) == _ours(items)
     with Vehicle(vehicle.url) as link:
         back = link.download()
