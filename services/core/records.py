@@ -128,6 +128,26 @@ def fail(conn: Redis, record: str, reason: str) -> None:
     )
 
 
+def live_state(
+    conn: Redis, record: str, job_id: str, raw: dict[bytes, bytes]
+) -> tuple[Status, str | None, float, str | None]:
+    """``(status, stage, progress, error)`` of a record (``raw``, its hash read as bytes) and,
+    while it is not terminal, of its job; a job RQ failed behind the record's back is
+    written back to the record."""
+    status = as_status(text(raw, "status"))
+    stage, error = text(raw, "stage"), text(raw, "error") or None
+    progress = 1.0 if status in TERMINAL else 0.0
+    if status not in TERMINAL:
+        job = jobs.fetch(conn, job_id)
+        if job is not None:
+            status, job_stage, progress, job_error = from_job(job)
+            stage = job_stage or stage
+            if status == FAILED:
+                error = job_error
+                fail(conn, record, error or "job failed")
+    return status, stage, progress, error
+
+
 _FIELDS = (
     tenants.FIELD,
     "request",
@@ -147,17 +167,7 @@ def view(conn: Redis, record: str, record_id: str, tenant: str) -> RecordView | 
     raw = {f.encode(): v for f, v in zip(_FIELDS, values, strict=True) if v is not None}
     if not raw or not tenants.visible(raw, tenant):
         return None
-    status = as_status(text(raw, "status"))
-    stage, error = text(raw, "stage"), text(raw, "error") or None
-    progress = 1.0 if status in TERMINAL else 0.0
-    if status not in TERMINAL:
-        job = jobs.fetch(conn, record_id)
-        if job is not None:
-            status, job_stage, progress, job_error = from_job(job)
-            stage = job_stage or stage
-            if status == FAILED:
-                error = job_error
-                fail(conn, record, error or "job failed")
+    status, stage, progress, error = live_state(conn, record, record_id, raw)
     result = text(raw, "result")
     return RecordView(
         record_id=record_id,

@@ -16,20 +16,9 @@ from typing import Any
 
 from redis import Redis
 
-from services.core import jobs, keys, tenants
-from services.core.missions import HEAL_AFTER_S
+from services.core import jobs, keys, records, tenants
 from services.core.settings import Settings
-from services.core.status import (
-    FAILED,
-    QUEUED,
-    TERMINAL,
-    Status,
-    as_status,
-    from_job,
-    now,
-    number,
-    text,
-)
+from services.core.status import QUEUED, Status, now, number, text
 
 DATASET_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 """A server-side track dataset is ``<tracks_dir>/<name>.csv`` with such a name, never a path."""
@@ -96,12 +85,8 @@ def submit(
             )
             pipe.expire(record, settings.record_ttl_s)
             pipe.execute()
-    else:
-        row: list[bytes | None] = conn.hmget(record, ["status", "created_at"])  # type: ignore[assignment]
-        status, created_at = row
-        stale = now() - float(created_at or 0) > HEAL_AFTER_S
-        if status not in (None, QUEUED.encode()) or not stale:
-            return replay_id, False
+    elif not records.orphaned(conn, record, replay_id):
+        return replay_id, False
     opts = jobs.job_options(settings, jobs.RUN_REPLAY, settings.replay_timeout_s)
     jobs.enqueue_unique(
         jobs.queue(conn, keys.QUEUE_REPLAYS), jobs.RUN_REPLAY, [replay_id, map_id], replay_id, opts
@@ -127,19 +112,9 @@ def view(conn: Redis, replay_id: str, tenant: str) -> ReplayView | None:
     raw = {f.encode(): v for f, v in zip(_FIELDS, fields, strict=True) if v is not None}
     if not raw or not tenants.visible(raw, tenant):
         return None
-    status = as_status(text(raw, "status"))
-    stage, error = text(raw, "stage"), text(raw, "error") or None
-    progress = 1.0 if status in TERMINAL else 0.0
-    if status not in TERMINAL:
-        job = jobs.fetch(conn, replay_id)
-        if job is not None:
-            status, stage, progress, job_err = from_job(job)
-            if status == FAILED:
-                error = job_err
-                conn.hset(
-                    keys.replay_record(replay_id),
-                    mapping={"status": FAILED, "error": error, "finished_at": now()},
-                )
+    status, stage, progress, error = records.live_state(
+        conn, keys.replay_record(replay_id), replay_id, raw
+    )
     metrics_text = conn.get(keys.replay_metrics(replay_id))
     return ReplayView(
         replay_id=replay_id,
