@@ -642,6 +642,56 @@ def test_advisory_zones_from_osm(tmp_path: Path, city: ClassMap) -> None:
         zones.osm.advisory_zones(path, BOX, heliport_buffer_m=-1)
 
 
+def test_heliports_and_helipads_as_areas_and_nodes_get_the_buffer(
+    tmp_path: Path, city: ClassMap
+) -> None:
+    # an OSM file as mappers draw them: a heliport area with a pad inside it, a helipad
+    # polygon on a hospital roof, a lone helipad node and a heliport node
+    xml = _osm_xml(
+        [
+            ({"aeroway": "heliport", "name": "Port"}, _corners(60.1685, 24.9420, 20)),
+            ({"aeroway": "helipad", "name": "Pad in port"}, _corners(60.1685, 24.9420, 5)),
+            ({"aeroway": "helipad", "name": "Roof"}, _corners(60.1700, 24.9450, 8)),
+        ]
+    )
+    nodes = (
+        '<node id="901" version="1" lat="60.1670000" lon="24.9390000">'
+        '<tag k="aeroway" v="helipad"/><tag k="name" v="Lone pad"/></node>'
+        '<node id="902" version="1" lat="60.1712000" lon="24.9380000">'
+        '<tag k="aeroway" v="heliport"/></node>'
+        '<node id="903" version="1" lat="60.1660000" lon="24.9470000">'
+        '<tag k="aeroway" v="aerodrome"/></node>'  # an aerodrome as a point has no extent
+    )
+    path = tmp_path / "heli.osm"
+    path.write_text(xml.replace("</osm>", nodes + "</osm>"))
+    got = zones.osm.advisory_zones(path, BOX, heliport_buffer_m=60)
+    by_id = {z.identifier: z for z in got.zones}
+    # the pad inside the port is the port's zone; the aerodrome node is not a zone
+    assert set(by_id) == {"osm-way-1", "osm-way-3", "osm-node-901", "osm-node-902"}
+    assert by_id["osm-way-3"].name == "Roof (helipad, from OSM)"
+    assert by_id["osm-node-901"].name == "Lone pad (helipad, from OSM)"
+    assert by_id["osm-node-902"].name == "heliport (heliport, from OSM)"
+    area = {k: zones.constraint.to_crs(z.shape, city.grid.crs).area for k, z in by_id.items()}
+    # a node becomes a disc of the buffer, an area the area grown by it (a 16 m square
+    # grown by 60 m: 16^2 + 4*16*60 + pi*60^2)
+    assert area["osm-node-901"] == pytest.approx(math.pi * 60**2, rel=0.02)
+    assert area["osm-way-3"] == pytest.approx(16**2 + 4 * 16 * 60 + math.pi * 60**2, rel=0.05)
+    assert area["osm-way-1"] == pytest.approx(40**2 + 4 * 40 * 60 + math.pi * 60**2, rel=0.05)
+    assert all(z.advisory and z.restriction == "REQ_AUTHORISATION" for z in got.zones)
+    # the planner keeps off them all, by the zone margin
+    rule = zones.ZoneConstraint(got.zones)
+    route = plan_route(city, START, GOAL, constraints=[rule], departure=MONDAY_9)
+    line = zones.constraint.route_line(city.grid, route.waypoint_pixels)
+    for z in got.zones:
+        assert line.distance(zones.constraint.to_crs(z.shape, city.grid.crs)) >= 10.0 - 1.5
+    # no buffer: a node is still a small disc (1 m), an area stays as mapped
+    bare = {z.identifier: z for z in zones.osm.advisory_zones(path, BOX, 0).zones}
+    pad_m = zones.constraint.to_crs(bare["osm-node-901"].shape, city.grid.crs)
+    assert pad_m.area == pytest.approx(math.pi, rel=0.05)
+    roof_m = zones.constraint.to_crs(bare["osm-way-3"].shape, city.grid.crs)
+    assert roof_m.area == pytest.approx(16**2, rel=0.05)
+
+
 def test_preview_draws_and_labels_zones(city: ClassMap, free_mid: LatLon) -> None:
     from saferoute.export import preview
 

@@ -198,6 +198,26 @@ class MapGeoref(BaseModel):
     max_error_m: float = Field(description="largest miss of the affine transforms [m]")
 
 
+class LegendEntry(BaseModel):
+    label: str
+    rgba: list[int] = Field(description="red, green, blue, alpha 0-255, as in the picture")
+
+
+class MapLayer(BaseModel):
+    name: Literal["obstacles", "population"]
+    url: str = Field(description="the layer's picture; its query parameters are listed")
+    unit: str
+    parameters: dict[str, str] = Field(description="query parameter -> what it sets")
+    hourly: bool = Field(description="population: whether the hour changes the picture")
+    legend: list[LegendEntry]
+    source: dict[str, Any] = Field(description="where the layer comes from (its metadata)")
+
+
+class MapLayers(BaseModel):
+    map_id: str
+    layers: list[MapLayer] = Field(description="the layers this map has (none: built without)")
+
+
 class MissionAccepted(BaseModel):
     mission_id: str
     map_id: str

@@ -24,6 +24,7 @@ from typing import Any
 
 from redis import Redis
 
+from saferoute import obstacles, population
 from saferoute.errors import InputError
 from saferoute.geo import BBox, Grid
 from saferoute.imagery import build as imagery_build
@@ -61,6 +62,11 @@ class ExtractInfo:
         return cls(name, d["sha256"], BBox(*d["extent"]), int(d["bytes"]))
 
 
+OSM_RULES = f"{CLASS_RULES_VERSION}+{obstacles.RULES_VERSION}+{population.METHOD}"
+"""The rules an OSM map's pixels and layers depend on: the classes, the obstacle heights and
+the population estimate (the mapper builds all three)."""
+
+
 @dataclass(frozen=True)
 class MapSpec:
     """Everything a map's pixels depend on; ``map_id`` is its content address."""
@@ -74,7 +80,7 @@ class MapSpec:
     """SOUTH, WEST, NORTH, EAST [deg], rounded to 1e-7 deg."""
     gsd_m: float
     weights: dict[str, float] = field(hash=False)
-    class_rules: str = CLASS_RULES_VERSION
+    class_rules: str = OSM_RULES
     zoom: int | None = None
     """Web Mercator zoom of an ``imagery`` map; ``None`` for the OSM sources."""
 

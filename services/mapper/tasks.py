@@ -30,6 +30,7 @@ from saferoute.classes import Weights
 from saferoute.errors import DataError, ProviderUnavailableError, SafeRouteError
 from saferoute.imagery.build import build_from_imagery
 from saferoute.imagery.fetch import Fetcher
+from saferoute.obstacles import ObstacleSource
 from saferoute.planner import Landmarks
 from services.core import blobs, jobs, keys, maps, metrics, records
 from services.core import missions as _missions  # noqa: F401  (registers its map callbacks)
@@ -100,6 +101,8 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
                     Weights.from_dict(spec.weights),
                     settings.max_map_pixels,
                     progress=progress,
+                    layers=[ObstacleSource()],
+                    population=True,
                 )
         cmap.meta.update(
             {

@@ -418,12 +418,25 @@ class ObstacleConstraint:
 
     def too_tall(self, cmap: ClassMap, flight: Flight) -> npt.NDArray[np.bool_] | None:
         """Pixels whose obstacle is too tall to fly over (``None``: no obstacles layer)."""
-        top = tops(cmap, cmap.grid.pixel_of(flight.start, "start"))
-        return None if top is None else top + self.clearance_m > flight.altitude_m
+        return self.too_tall_at(cmap, flight.altitude_m, cmap.grid.pixel_of(flight.start, "start"))
+
+    def too_tall_at(
+        self, cmap: ClassMap, altitude_m: float, start: tuple[int, int] | None
+    ) -> npt.NDArray[np.bool_] | None:
+        """:meth:`too_tall` for a flight at ``altitude_m`` above the take-off pixel ``start``
+        (``None``: above the ground everywhere, see :func:`tops`)."""
+        top = tops(cmap, start)
+        return None if top is None else top + self.clearance_m > altitude_m
 
     def envelope(self, cmap: ClassMap, flight: Flight) -> npt.NDArray[np.bool_] | None:
         """The impassable pixels: :meth:`too_tall` grown by the lateral margin."""
-        tall = self.too_tall(cmap, flight)
+        return self.envelope_at(cmap, flight.altitude_m, cmap.grid.pixel_of(flight.start, "start"))
+
+    def envelope_at(
+        self, cmap: ClassMap, altitude_m: float, start: tuple[int, int] | None
+    ) -> npt.NDArray[np.bool_] | None:
+        """:meth:`envelope` at ``altitude_m`` above ``start`` (see :meth:`too_tall_at`)."""
+        tall = self.too_tall_at(cmap, altitude_m, start)
         if tall is None or not tall.any():
             return tall
         return _disc_distance(tall) * cmap.grid.gsd_m <= self.lateral_m

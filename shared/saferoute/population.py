@@ -46,6 +46,7 @@ UNIT = "people/km2"
 RASTER_LAYER = "population"
 COMPONENTS = ("residents", "workers", "visitors", "street")
 DayType = Literal["weekday", "saturday", "sunday"]
+DAY_TYPES: tuple[DayType, ...] = ("weekday", "saturday", "sunday")
 RiskModel = Literal["classes", "people", "blend"]
 RISK_MODELS: tuple[RiskModel, ...] = ("classes", "people", "blend")
 
@@ -270,11 +271,28 @@ def local_time(cmap: ClassMap, when: datetime) -> datetime:
 
 def factors(cmap: ClassMap, when: datetime) -> dict[str, float]:
     """The weight of each population layer of ``cmap`` at ``when``."""
+    local = local_time(cmap, when)
+    return factors_at(cmap, day_type(local), local.hour)
+
+
+def factors_at(cmap: ClassMap, day: DayType, hour: int) -> dict[str, float]:
+    """The weight of each population layer of ``cmap`` on a ``day`` type at a local
+    ``hour`` (0-23); a raster's one layer weighs 1 at every hour."""
+    if day not in DAY_TYPES or not (isinstance(hour, int) and 0 <= hour <= 23):
+        raise InputError(
+            f"a day type of {', '.join(DAY_TYPES)} and an hour 0-23 are needed, got "
+            f"{day!r} {hour!r}"
+        )
     layers = _layers(cmap)
     if RASTER_LAYER in layers:
         return {RASTER_LAYER: 1.0}
-    local = local_time(cmap, when)
-    return {c: PROFILES[c][day_type(local)][local.hour] for c in layers}
+    return {c: PROFILES[c][day][hour] for c in layers}
+
+
+def is_hourly(cmap: ClassMap) -> bool:
+    """Whether the map's population changes with the hour (the OSM estimate does, a raster
+    does not)."""
+    return RASTER_LAYER not in _layers(cmap)
 
 
 def combine(
@@ -291,7 +309,12 @@ def combine(
 
 def density(cmap: ClassMap, when: datetime) -> npt.NDArray[np.float64]:
     """People/km^2 per pixel at ``when``."""
-    return combine({k: v.values for k, v in _layers(cmap).items()}, factors(cmap, when))
+    return combine(layer_parts(cmap), factors(cmap, when))
+
+
+def density_at(cmap: ClassMap, day: DayType, hour: int) -> npt.NDArray[np.float64]:
+    """People/km^2 per pixel on a ``day`` type at a local ``hour`` (see :func:`factors_at`)."""
+    return combine(layer_parts(cmap), factors_at(cmap, day, hour))
 
 
 def layer_parts(cmap: ClassMap) -> dict[str, npt.NDArray[np.float32]]:

@@ -4,15 +4,29 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, Response, status
+from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 
-from saferoute import mapfile
+from saferoute import mapfile, population, sora
+from saferoute.errors import InputError
+from saferoute.export import preview
 from saferoute.export.preview import GREY, overlay_png
-from saferoute.geo import affine_approximation
+from saferoute.geo import LatLon, affine_approximation
 from saferoute.mapfile import ClassMap
+from saferoute.mission import MAX_ALTITUDE_M
+from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M, ObstacleConstraint
+from saferoute.population import DayType
 from services.api import convert
 from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_bytes
-from services.api.schemas import MapAccepted, MapGeoref, MapRequest, MapView
+from services.api.errors import invalid
+from services.api.schemas import (
+    LegendEntry,
+    MapAccepted,
+    MapGeoref,
+    MapLayer,
+    MapLayers,
+    MapRequest,
+    MapView,
+)
 from services.core import maps, quotas, usage
 from services.core.blobs import BlobStore
 from services.core.maps import MapState
@@ -31,6 +45,7 @@ def links(map_id: str, source: str | None = None) -> dict[str, str]:
         "preview_png": f"{base}/preview.png",
         "weights_png": f"{base}/weights.png",
         "georef": f"{base}/georef",
+        "layers": f"{base}/layers",
     }
     if source == "imagery":
         out["satellite_tif"] = f"{base}/satellite.tif"
@@ -186,3 +201,127 @@ def get_satellite(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
         )
     media = "image/tiff; application=geotiff; profile=cloud-optimized"
     return _blob(conn, store, map_id, "satellite", media, f"{map_id}-satellite.tif")
+
+
+# ---------------------------------------------------------------------------- layers
+
+LAYERS = ("obstacles", "population")
+_IMMUTABLE = {"Cache-Control": "private, max-age=86400, immutable"}
+"""A layer's picture depends on the map (content-addressed) and the query only."""
+
+
+def _population_legend() -> list[LegendEntry]:
+    return [
+        LegendEntry(label=f"{name} {population.UNIT}", rgba=list(rgba))
+        for name, rgba in zip(sora.BAND_NAMES, preview.POPULATION_RGBA, strict=True)
+    ]
+
+
+@router.get("/{map_id}/layers", response_model=MapLayers)
+def get_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapLayers:
+    """The companion layers of the map that can be drawn over it (``obstacles``,
+    ``population``), each with its picture's URL, query parameters and legend."""
+    cmap = _class_map(conn, store, map_id)
+    base = f"/v1/maps/{map_id}/layers"
+    out = []
+    if "obstacles" in cmap.layers:
+        alpha = round(255 * preview.OBSTACLE_ALPHA)
+        out.append(
+            MapLayer(
+                name="obstacles",
+                url=f"{base}/obstacles.png",
+                unit="m",
+                parameters={
+                    "altitude_m": "flight altitude above take-off [m]",
+                    "clearance_m": f"vertical clearance [m], default {DEFAULT_CLEARANCE_M:g}",
+                    "lateral_m": f"lateral margin [m], default {DEFAULT_LATERAL_M:g}",
+                    "start_lat, start_lon": "take-off point (with a terrain layer: tops are "
+                    "counted from its ground; default: each obstacle's own ground)",
+                },
+                hourly=False,
+                legend=[
+                    LegendEntry(
+                        label="too tall for the flight (with clearance and lateral margin)",
+                        rgba=[*preview.OBSTACLE_PURPLE, alpha],
+                    )
+                ],
+                source=dict(cmap.layers["obstacles"].meta),
+            )
+        )
+    if population.has_population(cmap):
+        out.append(
+            MapLayer(
+                name="population",
+                url=f"{base}/population.png",
+                unit=population.UNIT,
+                parameters={
+                    "hour": "local hour 0-23 (the map's time zone)",
+                    "day": f"day type, one of {', '.join(population.DAY_TYPES)}",
+                },
+                hourly=population.is_hourly(cmap),
+                legend=_population_legend(),
+                source=population.source(cmap),
+            )
+        )
+    return MapLayers(map_id=map_id, layers=out)
+
+
+def _layer_map(conn: RedisDep, store: BlobsDep, map_id: str, name: str) -> ClassMap:
+    if name not in LAYERS:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            f"no layer {name!r}: the layers are {', '.join(LAYERS)}",
+        )
+    cmap = _class_map(conn, store, map_id)
+    have = population.has_population(cmap) if name == "population" else name in cmap.layers
+    if not have:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            f"map {map_id} has no {name} layer (it was built without one; see its /layers)",
+        )
+    return cmap
+
+
+@router.get(
+    "/{map_id}/layers/{name}.png",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}}},
+)
+def get_layer_png(
+    map_id: MapId,
+    name: str,
+    conn: RedisDep,
+    store: BlobsDep,
+    hour: Annotated[int, Query(ge=0, le=23)] = 12,
+    day: DayType = "weekday",
+    altitude_m: Annotated[float, Query(gt=0, le=MAX_ALTITUDE_M)] = 50.0,
+    clearance_m: Annotated[float, Query(ge=0, le=500)] = DEFAULT_CLEARANCE_M,
+    lateral_m: Annotated[float, Query(ge=0, le=500)] = DEFAULT_LATERAL_M,
+    start_lat: Annotated[float | None, Query(ge=-90, le=90)] = None,
+    start_lon: Annotated[float | None, Query(ge=-180, le=180)] = None,
+) -> Response:
+    """A layer as a picture to lay over the map, in map pixels like ``weights.png`` (RGBA,
+    one pixel per map pixel, see ``georef``).
+
+    ``population``: people/km^2 at a local ``hour`` on a ``day`` type, coloured by the rows of
+    SORA's Table 2 (legend in ``/layers``). ``obstacles``: the pixels a flight at
+    ``altitude_m`` may not enter -- obstacle top + ``clearance_m`` above the altitude, grown
+    by ``lateral_m`` -- the planner's own rule.
+    """
+    cmap = _layer_map(conn, store, map_id, name)
+    if name == "population":
+        rgba = preview.population_rgba(population.density_at(cmap, day, hour))
+    else:
+        if (start_lat is None) != (start_lon is None):
+            raise invalid(("query", "start_lat"), "give start_lat and start_lon together")
+        start = None
+        if start_lat is not None and start_lon is not None:
+            try:
+                start = cmap.grid.pixel_of(LatLon(start_lat, start_lon), "start")
+            except InputError as exc:
+                raise invalid(("query", "start_lat"), str(exc)) from None
+        rule = ObstacleConstraint(clearance_m, lateral_m)
+        envelope = rule.envelope_at(cmap, altitude_m, start)
+        assert envelope is not None  # the layer is there
+        rgba = preview.obstacles_rgba(envelope)
+    return Response(preview.rgba_png(rgba), media_type="image/png", headers=_IMMUTABLE)

@@ -17,6 +17,7 @@ import unicodedata
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -31,6 +32,7 @@ from saferoute.fileio import atomic_write
 from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
 from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M, ObstacleConstraint
+from saferoute.sora import DENSITY_BANDS
 from saferoute.zones.model import ZoneShape
 
 RGB = tuple[int, int, int]
@@ -99,8 +101,43 @@ def overlay_rgba(classes: npt.NDArray[np.uint8]) -> Image8:
 
 def overlay_png(classes: npt.NDArray[np.uint8]) -> bytes:
     """:func:`overlay_rgba` as PNG bytes."""
+    return rgba_png(overlay_rgba(classes))
+
+
+def obstacles_rgba(envelope: npt.NDArray[np.bool_]) -> Image8:
+    """The obstacle envelope as a layer (RGBA, one pixel per map pixel): pixels the flight may
+    not enter shaded :data:`OBSTACLE_PURPLE` at :data:`OBSTACLE_ALPHA`, the rest transparent
+    (the same shade the PNG preview lays over the map)."""
+    out = np.zeros((*envelope.shape, 4), dtype=np.uint8)
+    out[envelope] = (*OBSTACLE_PURPLE, round(255 * OBSTACLE_ALPHA))
+    return out
+
+
+POPULATION_RGBA: tuple[tuple[int, int, int, int], ...] = (
+    (255, 255, 255, 0),
+    (255, 255, 178, 150),
+    (254, 204, 92, 175),
+    (253, 141, 60, 200),
+    (227, 26, 28, 220),
+    (128, 0, 38, 235),
+)
+"""People on the ground by the rows of SORA's Table 2 (:data:`saferoute.sora.BAND_NAMES`):
+nobody to speak of transparent, then yellow to dark red as the iGRC row rises."""
+
+
+def population_rgba(density: npt.NDArray[np.floating[Any]]) -> Image8:
+    """People/km^2 as a layer (RGBA, one pixel per map pixel), coloured by the SORA density
+    row each pixel falls in (:data:`POPULATION_RGBA`; a density on a row's edge belongs to the
+    row above, as in the table)."""
+    rows = np.searchsorted(np.asarray(DENSITY_BANDS), np.nan_to_num(density), side="right")
+    out: Image8 = np.asarray(POPULATION_RGBA, dtype=np.uint8)[rows]
+    return out
+
+
+def rgba_png(rgba: Image8) -> bytes:
+    """An RGBA layer as PNG bytes."""
     buf = io.BytesIO()
-    Image.fromarray(overlay_rgba(classes)).save(buf, format="PNG")
+    Image.fromarray(rgba).save(buf, format="PNG")
     return buf.getvalue()
 
 

@@ -6,13 +6,15 @@ drawn, all as REQ_AUTHORISATION from the ground up, always active (the careful r
 places where a drone usually needs a permission):
 
 - aerodromes (``aeroway=aerodrome``) as mapped;
-- heliports (``aeroway=heliport``, areas) grown by a configurable buffer (default
-  :data:`HELIPORT_BUFFER_M`), since the approach paths reach well beyond the pad;
+- heliports and helipads (``aeroway=heliport``, ``aeroway=helipad``) grown by a configurable
+  buffer (default :data:`HELIPORT_BUFFER_M`), since the approach paths reach well beyond the
+  pad: mapped as areas (closed ways, multipolygons) the area is grown, mapped as a single node
+  the point is (a disc of the buffer's radius); a pad inside a mapped heliport is left to the
+  heliport's zone;
 - military land (``landuse=military``, ``military=*`` areas);
 - prisons (``amenity=prison``).
 
-Only areas are read (the extract reader assembles ways and multipolygons; a heliport mapped as
-a single node is not found).
+Aerodromes, military land and prisons are read as areas only (as nodes they have no extent).
 """
 
 from __future__ import annotations
@@ -20,11 +22,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from shapely import MultiPolygon, Polygon
+from shapely import MultiPolygon, Point, Polygon
 
 from saferoute.errors import InputError
 from saferoute.geo import BBox, LatLon, local_crs
-from saferoute.osm import read_features
+from saferoute.osm import Feature, read_extract
 from saferoute.zones.constraint import to_crs
 from saferoute.zones.model import Volume, Zone, ZoneSet
 
@@ -32,11 +34,15 @@ HELIPORT_BUFFER_M = 150.0
 KEYS = ("aeroway", "landuse", "military", "amenity")
 
 
+HELI = ("heliport", "helipad")
+"""``aeroway`` values grown by the heliport buffer, as areas or as nodes."""
+
+
 def _kind(tags: dict[str, str]) -> str | None:
     if tags.get("aeroway") == "aerodrome":
         return "aerodrome"
-    if tags.get("aeroway") == "heliport":
-        return "heliport"
+    if tags.get("aeroway") in HELI:
+        return tags["aeroway"]
     if tags.get("landuse") == "military" or "military" in tags:
         return "military area"
     if tags.get("amenity") == "prison":
@@ -58,18 +64,27 @@ def advisory_zones(
     """
     if not (math.isfinite(heliport_buffer_m) and 0.0 <= heliport_buffer_m <= 5000.0):
         raise InputError(f"the heliport buffer must be 0 to 5000 m, got {heliport_buffer_m!r}")
-    zones = []
+    found: list[tuple[str, Feature, Polygon | MultiPolygon]] = []
     seen: set[str] = set()
-    for f in read_features(path, bbox, keys=KEYS):
+    for f in read_extract(path, bbox, keys=KEYS, node_keys=("aeroway",)).features:
         kind = _kind(dict(f.tags))
-        if kind is None or f.kind != "area" or f.osm_id in seen:
+        if kind is None or f.osm_id in seen or f.geometry.is_empty:
             continue
-        if not isinstance(f.geometry, Polygon | MultiPolygon) or f.geometry.is_empty:
+        if f.kind == "point" and kind in HELI and isinstance(f.geometry, Point):
+            shape: Polygon | MultiPolygon = f.geometry.buffer(1e-9)  # grown below
+        elif f.kind == "area" and isinstance(f.geometry, Polygon | MultiPolygon):
+            shape = f.geometry
+        else:
             continue
         seen.add(f.osm_id)
-        shape = f.geometry
-        if kind == "heliport" and heliport_buffer_m > 0:
-            shape = _grown(shape, heliport_buffer_m)
+        found.append((kind, f, shape))
+    heliports = [s for k, _, s in found if k == "heliport"]
+    zones = []
+    for kind, f, shape in found:
+        if kind == "helipad" and any(h.covers(shape) for h in heliports):
+            continue  # the heliport's zone, grown by the same buffer, holds it
+        if kind in HELI:
+            shape = _grown(shape, max(heliport_buffer_m, 1.0 if f.kind == "point" else 0.0))
         name = f.tags.get("name") or kind
         zones.append(
             Zone(
@@ -86,6 +101,8 @@ def advisory_zones(
 
 
 def _grown(shape: Polygon | MultiPolygon, metres: float) -> Polygon | MultiPolygon:
+    if metres <= 0:
+        return shape
     c = shape.centroid
     crs = local_crs(LatLon(c.y, c.x))
     out = to_crs(to_crs(shape, crs).buffer(metres, quad_segs=8), crs, inverse=True)
