@@ -331,6 +331,18 @@ def to_bytes(cmap: ClassMap) -> bytes:
         return buf.getvalue()
 
 
+def cog_bytes(data: bytes) -> bytes:
+    """The class raster COG alone from bytes written by :func:`to_bytes` (the bundle's
+    ``map.tif``; a map without layers is its COG already)."""
+    if data[:4] != _ZIP_MAGIC:
+        return data
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            return z.read("map.tif")
+    except (zipfile.BadZipFile, KeyError) as exc:
+        raise DataError(f"<bytes>: not a saferoute map bundle ({exc})") from None
+
+
 def from_bytes(data: bytes) -> ClassMap:
     """The class map in ``data``, bytes written by :func:`to_bytes` or read from a file.
 

@@ -11,7 +11,12 @@ import rasterio
 from PIL import Image
 from pyproj import Transformer
 
-from saferoute.export.preview import overlay_rgba
+from saferoute import mapbuild, population, sora
+from saferoute.export.preview import OBSTACLE_PURPLE, POPULATION_RGBA, overlay_rgba
+from saferoute.geo import BBox
+from saferoute.mapfile import ClassMap
+from saferoute.obstacles import ObstacleSource
+from saferoute.samples import sample_extract
 from service_helpers import (
     API_KEY,
     BBOX,
@@ -121,3 +126,124 @@ def test_replay_frames_follow_the_flight(service: Service) -> None:
     # the frames are the tenant's: another tenant, or an unknown id, gets a 404
     assert service.other.get(f"/v1/replays/{replay_id}/frames").status_code == 404
     assert service.http.get("/v1/replays/rpl-" + "0" * 32 + "/frames").status_code == 404
+
+
+def _picture(service: Service, url: str, **query: object) -> np.ndarray:
+    r = service.http.get(url, params=query)
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "image/png"
+    return np.asarray(Image.open(io.BytesIO(r.content)).convert("RGBA"))
+
+
+def _stored_map(service: Service, map_id: str) -> ClassMap:
+    """The map as the library builds it from the same extract, bbox and GSD (with the same
+    layers the mapper builds)."""
+    view = service.http.get(f"/v1/maps/{map_id}").json()
+    south, west, north, east = view["bbox"]
+    cmap = mapbuild.build_from_file(
+        sample_extract("helsinki"),
+        BBox(south, west, north, east),
+        view["gsd_m"],
+        layers=[ObstacleSource()],
+        population=True,
+    )
+    cog = service.http.get(f"/v1/maps/{map_id}/classes.tif").content
+    with rasterio.MemoryFile(cog) as mem, mem.open() as src:
+        np.testing.assert_array_equal(src.read(1), cmap.classes)  # the same map
+    return cmap
+
+
+def test_population_layer_by_hour_in_the_sora_rows(service: Service) -> None:
+    map_id = _finished_map(service, "dashboard-population")
+    listing = service.http.get(f"/v1/maps/{map_id}/layers").json()
+    layers = {layer["name"]: layer for layer in listing["layers"]}
+    assert set(layers) == {"obstacles", "population"}
+    pop = layers["population"]
+    assert pop["url"] == f"/v1/maps/{map_id}/layers/population.png" and pop["hourly"]
+    assert pop["unit"] == "people/km2" and pop["source"]["timezone"] == "Europe/Helsinki"
+    assert [e["label"] for e in pop["legend"]] == [f"{b} people/km2" for b in sora.BAND_NAMES]
+    assert [tuple(e["rgba"]) for e in pop["legend"]] == list(POPULATION_RGBA)
+
+    cmap = _stored_map(service, map_id)
+    g = service.http.get(f"/v1/maps/{map_id}/georef").json()
+    night = _picture(service, pop["url"], hour=3)
+    noon = _picture(service, pop["url"], hour=12, day="weekday")
+    assert night.shape == noon.shape == (g["height"], g["width"], 4)
+    # each pixel in the colour of its row of Table 2, the density summed here from the layers
+    # and the hourly profiles
+    rng = np.random.default_rng(7)
+    rows = rng.integers(0, g["height"], 400)
+    cols = rng.integers(0, g["width"], 400)
+    for hour, picture in ((3, night), (12, noon)):
+        for r, c in zip(rows, cols, strict=True):
+            d = sum(
+                population.PROFILES[k]["weekday"][hour]
+                * float(cmap.layers[population.layer_name(k)].values[r, c])
+                for k in population.COMPONENTS
+            )
+            assert tuple(picture[r, c]) == POPULATION_RGBA[sora.band(d)], (hour, r, c, d)
+    # people move between homes, offices and streets: the hours differ, and so do the days
+    assert not np.array_equal(noon, night)
+    sunday = _picture(service, pop["url"], hour=12, day="sunday")
+    assert not np.array_equal(sunday, noon)
+
+
+def test_obstacle_layer_shades_what_is_too_tall_for_the_altitude(service: Service) -> None:
+    map_id = _finished_map(service, "dashboard-obstacles")
+    url = f"/v1/maps/{map_id}/layers/obstacles.png"
+    heights = _stored_map(service, map_id).layers["obstacles"].values
+    assert heights.max() > 20.0  # central Helsinki: buildings of many heights
+    shaded = {}
+    for altitude in (15.0, 40.0, 120.0):
+        # no lateral margin: exactly the pixels whose top + clearance is above the altitude
+        pic = _picture(service, url, altitude_m=altitude, clearance_m=5, lateral_m=0)
+        mask = pic[..., 3] > 0
+        np.testing.assert_array_equal(mask, heights + 5.0 > altitude)
+        assert {tuple(p) for p in pic[mask][:, :3]} <= {OBSTACLE_PURPLE}
+        shaded[altitude] = int(mask.sum())
+    assert shaded[15.0] > shaded[40.0] and shaded[120.0] == (heights + 5.0 > 120.0).sum()
+    # the lateral margin grows the shade by the disc of its radius (1 m pixels here)
+    wide = _picture(service, url, altitude_m=15, clearance_m=5, lateral_m=6)[..., 3] > 0
+    assert wide.sum() > shaded[15.0]
+    tall = heights + 5.0 > 15.0
+    r, c = np.nonzero(wide & ~tall)
+    tr, tc = np.nonzero(tall)
+    for i in range(0, len(r), max(1, len(r) // 50)):
+        assert np.min(np.hypot(tr - r[i], tc - c[i])) <= 6.0 + 1e-9
+    # a take-off point on the map is accepted (with no terrain layer it changes nothing)
+    g = service.http.get(f"/v1/maps/{map_id}/georef").json()
+    south, west, north, east = g["bbox"]
+    here = {"start_lat": (south + north) / 2, "start_lon": (west + east) / 2}
+    same = _picture(service, url, altitude_m=15, clearance_m=5, lateral_m=6, **here)
+    np.testing.assert_array_equal(same[..., 3] > 0, wide)
+
+
+def test_layer_pictures_refuse_what_they_cannot_draw(service: Service) -> None:
+    map_id = _finished_map(service, "dashboard-layer-errors")
+    base = f"/v1/maps/{map_id}/layers"
+    nobody = "map-" + "0" * 32
+    r = service.http.get(f"{base}/weather.png")
+    assert r.status_code == 404 and "the layers are obstacles, population" in r.text
+    assert service.http.get(f"/v1/maps/{nobody}/layers/population.png").status_code == 404
+    assert service.http.get(f"/v1/maps/{nobody}/layers").status_code == 404
+    assert service.http.get("/v1/maps/not-a-map/layers/population.png").status_code == 422
+    for query, field in [
+        ({"hour": 24}, "hour"),
+        ({"hour": "noon"}, "hour"),
+        ({"day": "monday"}, "day"),
+    ]:
+        r = service.http.get(f"{base}/population.png", params=query)
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", field], r.text
+    for query, want in [
+        ({"altitude_m": 0}, "greater than 0"),
+        ({"altitude_m": 500}, "less than or equal to 120"),
+        ({"clearance_m": -1}, "greater than or equal to 0"),
+        ({"start_lat": 60.17}, "give start_lat and start_lon together"),
+        ({"start_lat": 61.0, "start_lon": 24.9}, "start 61.000000,24.900000 is off the map"),
+    ]:
+        r = service.http.get(f"{base}/obstacles.png", params=query)
+        assert r.status_code == 422 and want in r.text, (query, r.text)
+    # the map endpoints need a key, the layers too
+    with httpx.Client(base_url=service.url, timeout=10) as anonymous:
+        assert anonymous.get(f"{base}/population.png").status_code == 401
+        assert anonymous.get(base).status_code == 401

@@ -137,9 +137,15 @@ def _blob(
     responses={200: {"content": {"image/tiff": {}}}},
 )
 def get_classes(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
-    """The class raster as a Cloud-Optimized GeoTIFF (uint8 codes, see docs/classes.md)."""
+    """The class raster as a Cloud-Optimized GeoTIFF (uint8 codes, see docs/classes.md); the
+    companion layers (obstacles, population) are drawn by ``/layers``."""
     media = "image/tiff; application=geotiff; profile=cloud-optimized"
-    return _blob(conn, store, map_id, "classes", media, f"{map_id}.tif")
+    data = mapfile.cog_bytes(_stored(conn, store, map_id, "classes"))
+    return Response(
+        data,
+        media_type=media,
+        headers={"Content-Disposition": f'inline; filename="{map_id}.tif"'},
+    )
 
 
 @router.get(
