@@ -33,7 +33,7 @@ import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -326,19 +326,23 @@ def to_bytes(cmap: ClassMap) -> bytes:
             return path.read_bytes()
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
-            z.write(path, path.name)
-            z.write(layers_path(path), layers_path(path).name)
+            for part in (path, layers_path(path)):
+                # a fixed date: the same map gives the same bytes (blobs are content-addressed)
+                z.writestr(zipfile.ZipInfo(part.name, (1980, 1, 1, 0, 0, 0)), part.read_bytes())
         return buf.getvalue()
 
 
-def cog_bytes(data: bytes) -> bytes:
-    """The class raster COG alone from bytes written by :func:`to_bytes` (the bundle's
-    ``map.tif``; a map without layers is its COG already)."""
+def bundle_part(data: bytes, part: Literal["map", "layers"]) -> bytes | None:
+    """One file of bytes written by :func:`to_bytes`: the class map COG (``map``, what
+    :func:`save` writes at ``map.tif``) or its companion layers file (``layers``, at
+    :func:`layers_path`; ``None`` for a map without layers). Saved side by side under those
+    names they load with :func:`load`."""
     if data[:4] != _ZIP_MAGIC:
-        return data
+        return data if part == "map" else None
+    name = "map.tif" if part == "map" else layers_path("map.tif").name
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as z:
-            return z.read("map.tif")
+            return z.read(name)
     except (zipfile.BadZipFile, KeyError) as exc:
         raise DataError(f"<bytes>: not a saferoute map bundle ({exc})") from None
 

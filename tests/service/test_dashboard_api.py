@@ -4,6 +4,7 @@ layer and the georeference of a map, and the frames of a replay."""
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -11,12 +12,9 @@ import rasterio
 from PIL import Image
 from pyproj import Transformer
 
-from saferoute import mapbuild, population, sora
+from saferoute import mapfile, population, sora
 from saferoute.export.preview import OBSTACLE_PURPLE, POPULATION_RGBA, overlay_rgba
-from saferoute.geo import BBox
 from saferoute.mapfile import ClassMap
-from saferoute.obstacles import ObstacleSource
-from saferoute.samples import sample_extract
 from service_helpers import (
     API_KEY,
     BBOX,
@@ -135,25 +133,16 @@ def _picture(service: Service, url: str, **query: object) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(r.content)).convert("RGBA"))
 
 
-def _stored_map(service: Service, map_id: str) -> ClassMap:
-    """The map as the library builds it from the same extract, bbox and GSD (with the same
-    layers the mapper builds)."""
-    view = service.http.get(f"/v1/maps/{map_id}").json()
-    south, west, north, east = view["bbox"]
-    cmap = mapbuild.build_from_file(
-        sample_extract("helsinki"),
-        BBox(south, west, north, east),
-        view["gsd_m"],
-        layers=[ObstacleSource()],
-        population=True,
-    )
-    cog = service.http.get(f"/v1/maps/{map_id}/classes.tif").content
-    with rasterio.MemoryFile(cog) as mem, mem.open() as src:
-        np.testing.assert_array_equal(src.read(1), cmap.classes)  # the same map
-    return cmap
+def _stored_map(service: Service, map_id: str, folder: Path) -> ClassMap:
+    """The map as the service serves it: classes.tif and its layers saved side by side."""
+    for part, name in (("classes.tif", "m.tif"), ("classes.layers.tif", "m.layers.tif")):
+        r = service.http.get(f"/v1/maps/{map_id}/{part}")
+        assert r.status_code == 200, r.text
+        (folder / name).write_bytes(r.content)
+    return mapfile.load(folder / "m.tif")
 
 
-def test_population_layer_by_hour_in_the_sora_rows(service: Service) -> None:
+def test_population_layer_by_hour_in_the_sora_rows(service: Service, tmp_path: Path) -> None:
     map_id = _finished_map(service, "dashboard-population")
     listing = service.http.get(f"/v1/maps/{map_id}/layers").json()
     layers = {layer["name"]: layer for layer in listing["layers"]}
@@ -164,7 +153,7 @@ def test_population_layer_by_hour_in_the_sora_rows(service: Service) -> None:
     assert [e["label"] for e in pop["legend"]] == [f"{b} people/km2" for b in sora.BAND_NAMES]
     assert [tuple(e["rgba"]) for e in pop["legend"]] == list(POPULATION_RGBA)
 
-    cmap = _stored_map(service, map_id)
+    cmap = _stored_map(service, map_id, tmp_path)
     g = service.http.get(f"/v1/maps/{map_id}/georef").json()
     night = _picture(service, pop["url"], hour=3)
     noon = _picture(service, pop["url"], hour=12, day="weekday")
@@ -188,10 +177,12 @@ def test_population_layer_by_hour_in_the_sora_rows(service: Service) -> None:
     assert not np.array_equal(sunday, noon)
 
 
-def test_obstacle_layer_shades_what_is_too_tall_for_the_altitude(service: Service) -> None:
+def test_obstacle_layer_shades_what_is_too_tall_for_the_altitude(
+    service: Service, tmp_path: Path
+) -> None:
     map_id = _finished_map(service, "dashboard-obstacles")
     url = f"/v1/maps/{map_id}/layers/obstacles.png"
-    heights = _stored_map(service, map_id).layers["obstacles"].values
+    heights = _stored_map(service, map_id, tmp_path).layers["obstacles"].values
     assert heights.max() > 20.0  # central Helsinki: buildings of many heights
     shaded = {}
     for altitude in (15.0, 40.0, 120.0):

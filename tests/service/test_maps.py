@@ -63,7 +63,12 @@ def test_cache_miss_builds_then_hit_answers_fast_without_rebuild(
     (tmp_path / "classes.tif").write_bytes(tif.content)
     valid, errors, _ = mapfile.validate_cog(tmp_path / "classes.tif")
     assert valid, errors
+    # its companion layers (obstacles, population) come beside it, as the library saves them
+    side = service.http.get(f"/v1/maps/{map_id}/classes.layers.tif")
+    assert side.status_code == 200
+    (tmp_path / "classes.layers.tif").write_bytes(side.content)
     cmap = mapfile.load(tmp_path / "classes.tif")
+    assert {"obstacles", "population_residents"} <= set(cmap.layers)
     assert cmap.meta["map_id"] == map_id and cmap.weights.safe == body["weights"]["safe"]
     png = service.http.get(f"/v1/maps/{map_id}/preview.png")
     assert png.status_code == 200 and png.content.startswith(b"\x89PNG")

@@ -42,6 +42,7 @@ def links(map_id: str, source: str | None = None) -> dict[str, str]:
     out = {
         "self": base,
         "classes_tif": f"{base}/classes.tif",
+        "layers_tif": f"{base}/classes.layers.tif",
         "preview_png": f"{base}/preview.png",
         "weights_png": f"{base}/weights.png",
         "georef": f"{base}/georef",
@@ -137,15 +138,32 @@ def _blob(
     responses={200: {"content": {"image/tiff": {}}}},
 )
 def get_classes(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
-    """The class raster as a Cloud-Optimized GeoTIFF (uint8 codes, see docs/classes.md); the
-    companion layers (obstacles, population) are drawn by ``/layers``."""
+    """The class raster as a Cloud-Optimized GeoTIFF (uint8 codes, see docs/classes.md). A map
+    with companion layers (obstacles, population) names them in its tags; they are in
+    ``classes.layers.tif``: saved beside it as ``<name>.layers.tif`` the two load as one map."""
+    data = mapfile.bundle_part(_stored(conn, store, map_id, "classes"), "map")
+    assert data is not None
+    return _tiff(data, f"{map_id}.tif")
+
+
+def _tiff(data: bytes, filename: str) -> Response:
     media = "image/tiff; application=geotiff; profile=cloud-optimized"
-    data = mapfile.cog_bytes(_stored(conn, store, map_id, "classes"))
-    return Response(
-        data,
-        media_type=media,
-        headers={"Content-Disposition": f'inline; filename="{map_id}.tif"'},
-    )
+    headers = {"Content-Disposition": f'inline; filename="{filename}"'}
+    return Response(data, media_type=media, headers=headers)
+
+
+@router.get(
+    "/{map_id}/classes.layers.tif",
+    response_class=Response,
+    responses={200: {"content": {"image/tiff": {}}}},
+)
+def get_layers_tif(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
+    """The companion layers of ``classes.tif`` (float32 bands named after the layers: obstacle
+    heights [m], population components [people/km^2]); 404 for a map without layers."""
+    data = mapfile.bundle_part(_stored(conn, store, map_id, "classes"), "layers")
+    if data is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"map {map_id} has no companion layers")
+    return _tiff(data, f"{map_id}.layers.tif")
 
 
 @router.get(
