@@ -4,6 +4,7 @@ the planner (impassable with a margin, exact on what remains), reported and draw
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 from datetime import UTC, datetime
@@ -12,10 +13,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+import rasterio
 import shapely
+from affine import Affine
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from implicitdict import ImplicitDict
+from pyproj import Transformer
 from test_planner import reference_cost
 from uas_standards import eurocae_ed318 as ed318
 from uas_standards.eurocae_ed269 import ED269Schema
@@ -690,6 +694,84 @@ def test_heliports_and_helipads_as_areas_and_nodes_get_the_buffer(
     assert pad_m.area == pytest.approx(math.pi, rel=0.05)
     roof_m = zones.constraint.to_crs(bare["osm-way-3"].shape, city.grid.crs)
     assert roof_m.area == pytest.approx(16**2, rel=0.05)
+
+
+def _sloping_dtm(tmp: Path, grid: Grid) -> Path:
+    """A DTM GeoTIFF in EPSG:3067 (10 m cells) over ``grid``: ground rising eastwards from
+    10 m at the map's west edge, 7.5 m per 100 m (a valley west, a hill east)."""
+    to3067 = Transformer.from_crs(4326, 3067, always_xy=True)
+    box = grid.bbox().padded(50)
+    xs, ys = to3067.transform([box.west, box.east], [box.south, box.north])
+    x0, y1 = math.floor(min(xs)), math.ceil(max(ys))
+    w, h = math.ceil((max(xs) - x0) / 10), math.ceil((y1 - min(ys)) / 10)
+    west, _ = to3067.transform(BOX.west, BOX.south)
+    cx = x0 + (np.arange(w) + 0.5) * 10
+    ground = np.tile(10.0 + 0.075 * (cx - west), (h, 1))
+    path = tmp / "dtm.tif"
+    with rasterio.open(
+        path, "w", driver="GTiff", width=w, height=h, count=1, dtype="float32",
+        crs="EPSG:3067", transform=Affine(10, 0, x0, 0, -10, y1),
+    ) as dst:  # fmt: skip
+        dst.write(ground.astype(np.float32), 1)
+    return path
+
+
+def test_amsl_limits_are_read_against_the_terrain_model(
+    tmp_path: Path, city: ClassMap, free_mid: LatLon
+) -> None:
+    from saferoute import obstacles
+    from saferoute.mapfile import Layer
+
+    none = Layer(np.zeros(city.grid.shape, np.float32), "m", {"source": "test"})
+    layers = obstacles.from_rasters(
+        city.grid, city.classes, None, _sloping_dtm(tmp_path, city.grid), none
+    )
+    hilly = dataclasses.replace(city, layers=layers)
+    ground = hilly.layers["terrain"].values
+    at = {p: float(ground[city.grid.pixel_of(p)]) for p in (START, GOAL, free_mid)}
+    assert at[START] < 25 < 45 < at[GOAL]  # take-off in the valley, or on the hill
+    # a zone on the straight-ish route whose floor, 90 m AMSL, is above a flight 50 m over
+    # the valley (~68 m AMSL) but not over the hill (~100 m AMSL)
+    floor = zone269(
+        "F", "PROHIBITED", [volume269(circle(free_mid.lat, free_mid.lon, 60), 90, 300, ref="AMSL")]
+    )
+    rule = zones.ZoneConstraint(read269(ed269(floor)).zones)
+    shape_m = zones.constraint.to_crs(rule.zones[0].shape, city.grid.crs)
+
+    def flown(cmap: ClassMap, a: LatLon, b: LatLon) -> tuple[float, dict[str, Any]]:
+        route = plan_route(cmap, a, b, 50.0, constraints=[rule], departure=MONDAY_9)
+        line = zones.constraint.route_line(cmap.grid, route.waypoint_pixels)
+        return float(line.distance(shape_m)), route.receipt.to_dict()["zones"]
+
+    plain = plan_route(hilly, START, GOAL, 50.0, departure=MONDAY_9)
+    plain_line = zones.constraint.route_line(city.grid, plain.waypoint_pixels)
+    assert plain_line.intersects(shape_m)  # the zone lies on the unconstrained route
+    # from the valley: the floor is above the flight, the route is today's unconstrained one
+    d, section = flown(hilly, START, GOAL)
+    assert d == pytest.approx(float(plain_line.distance(shape_m))) and d == 0.0
+    assert section["amsl_rule"] == "terrain model" and section["applied"] == 0
+    assert any("terrain model (DTM): the flight is at" in n for n in section["notes"])
+    # the same flight with no terrain model: the conservative reading keeps off the zone
+    d, section = flown(city, START, GOAL)
+    assert d >= rule.margin_m - 2.0 and section["amsl_rule"] == "conservative"
+    (entry,) = section["zones"]
+    assert entry["amsl_assumed"] and entry["vertical_rule"].startswith("AMSL, conservative")
+    # from the hill: the flight reaches the floor, and the route keeps off the zone
+    d, section = flown(hilly, GOAL, START)
+    assert d >= rule.margin_m - 2.0 and section["applied"] == 1
+    (entry,) = section["zones"]
+    assert entry["vertical_rule"] == "AMSL with the terrain model" and not entry["amsl_assumed"]
+    assert entry["takeoff_ground_m"] == pytest.approx(at[GOAL], abs=0.1)
+    assert entry["ground_m"]["lowest"] < at[free_mid] < entry["ground_m"]["highest"]
+    # a ceiling at 40 m AMSL: under the ground on the hill, above it in the valley
+    for lon, applies in ((24.9470, False), (24.9370, True)):
+        low = zone269("C", "PROHIBITED", [volume269(circle(60.1690, lon, 30), 0, 40, ref="AMSL")])
+        ceiling = zones.ZoneConstraint(read269(ed269(low)).zones)
+        flight = Flight(START, GOAL, 50.0, 8.0, MONDAY_9)
+        terrain = zones.constraint.Terrain.of(hilly, flight)
+        got = ceiling.applied(city.grid, flight, None, terrain)
+        assert bool(got) is applies, lon
+        assert ceiling.applied(city.grid, flight)  # without the terrain: conservative
 
 
 def test_preview_draws_and_labels_zones(city: ClassMap, free_mid: LatLon) -> None:

@@ -2,7 +2,8 @@
 
 For one flight, a zone *applies* when it is active at some moment of the flight window and one
 of its volumes overlaps the flight's band (the ground to the flight altitude; AMSL limits are
-read conservatively, see :meth:`~saferoute.zones.model.Volume.band_overlaps`). Of the zones
+read against the map's ``terrain`` layer when it has one, else conservatively, see
+:meth:`~saferoute.zones.model.Volume.band_overlaps`). Of the zones
 that apply:
 
 - ``PROHIBITED``, and ``REQ_AUTHORISATION`` without an authorisation for that zone, *block*:
@@ -44,7 +45,7 @@ from saferoute.errors import InputError, NoRouteError
 from saferoute.fence import MAX_VERTICES, FencePolygon
 from saferoute.geo import Grid, LatLon, ground_distance_m
 from saferoute.mapfile import ClassMap
-from saferoute.zones.model import Volume, Zone, ZoneShape
+from saferoute.zones.model import Ground, Volume, Zone, ZoneShape
 
 DEFAULT_MARGIN_M = 10.0
 DEFAULT_CONDITIONAL_FACTOR = 2.0
@@ -75,6 +76,36 @@ def to_crs(geom: BaseGeometry, crs: CRS, inverse: bool = False) -> BaseGeometry:
 
 
 @dataclass(frozen=True)
+class Terrain:
+    """The map's ``terrain`` layer (a DTM), against which AMSL zone limits are read (see
+    :meth:`~saferoute.zones.model.Volume.band_overlaps`): altitudes are above the take-off
+    point, so the flight's altitude AMSL is the take-off ground + the altitude."""
+
+    grid: Grid
+    elevation: npt.NDArray[np.float32]
+    takeoff_m: float
+
+    @classmethod
+    def of(cls, cmap: ClassMap, flight: Flight) -> Terrain | None:
+        """The terrain of ``cmap`` for ``flight`` (``None``: the map has no terrain layer)."""
+        layer = cmap.layers.get("terrain")
+        if layer is None:
+            return None
+        r, c = cmap.grid.pixel_of(flight.start, "start")
+        return cls(cmap.grid, layer.values, float(layer.values[r, c]))
+
+    def under(self, volume: Volume) -> Ground | None:
+        """The ground under ``volume`` on the map (every cell it touches); ``None`` when it
+        touches none (then the conservative rule holds)."""
+        shape_m = to_crs(volume.shape, self.grid.crs)
+        mask = ZoneConstraint._rasterise(self.grid, [shape_m], 0.0, touched=True)
+        if not mask.any():
+            return None
+        under = self.elevation[mask]
+        return Ground(self.takeoff_m, float(under.min()), float(under.max()))
+
+
+@dataclass(frozen=True)
 class Applied:
     """A zone that applies to a flight."""
 
@@ -86,6 +117,16 @@ class Applied:
     authorised: bool
     shape_m: BaseGeometry
     """The union of ``volumes`` in the map's CRS [m]."""
+    ground: Ground | None = None
+    """The ground under its AMSL volumes, when they were read against a terrain model."""
+
+    @property
+    def vertical_rule(self) -> str:
+        """How its limits were read: ``AGL``, ``AMSL with the terrain model`` or ``AMSL,
+        conservative (no terrain model)``."""
+        if self.ground is not None:
+            return "AMSL with the terrain model"
+        return "AMSL, conservative (no terrain model)" if self.amsl_assumed else "AGL"
 
     @property
     def blocking(self) -> bool:
@@ -115,6 +156,18 @@ class Applied:
             "lower_m": round(low, 1),
             "upper_m": None if math.isinf(high) else round(high, 1),
             "amsl_assumed": self.amsl_assumed,
+            "vertical_rule": self.vertical_rule,
+            **(
+                {}
+                if self.ground is None
+                else {
+                    "ground_m": {
+                        "lowest": round(self.ground.lowest_m, 1),
+                        "highest": round(self.ground.highest_m, 1),
+                    },
+                    "takeoff_ground_m": round(self.ground.takeoff_m, 1),
+                }
+            ),
             "conditions": z.conditions,
             "source": z.source,
         }
@@ -168,10 +221,15 @@ class ZoneConstraint:
         return flight.departure, flight.departure + timedelta(seconds=seconds)
 
     def applied(
-        self, grid: Grid, flight: Flight, window: tuple[datetime, datetime] | None = None
+        self,
+        grid: Grid,
+        flight: Flight,
+        window: tuple[datetime, datetime] | None = None,
+        terrain: Terrain | None = None,
     ) -> list[Applied]:
         """The zones that apply to ``flight`` on ``grid``'s area during ``window`` (default
-        :meth:`window`)."""
+        :meth:`window`); AMSL limits are read against ``terrain`` when given, else
+        conservatively."""
         t0, t1 = window or self.window(flight)
         area = shapely.box(*_lonlat_bounds(grid)).buffer(_deg(self.margin_m + 2 * grid.gsd_m))
         out = []
@@ -179,9 +237,17 @@ class ZoneConstraint:
             if not z.shape.intersects(area):
                 continue
             active = z.active(t0, t1)
-            volumes, assumed = z.volumes_for(flight.altitude_m)
-            if not active or not volumes:
+            if not active:
                 continue
+            grounds = {v: terrain.under(v) for v in z.volumes if v.amsl} if terrain else {}
+            volumes, assumed = z.volumes_for(flight.altitude_m, grounds)
+            if not volumes:
+                continue
+            found = [g for v in volumes if (g := grounds.get(v)) is not None]
+            ground = None
+            if found:
+                low, high = min(g.lowest_m for g in found), max(g.highest_m for g in found)
+                ground = Ground(found[0].takeoff_m, low, high)
             shape = shapely.unary_union([v.shape for v in volumes])
             out.append(
                 Applied(
@@ -191,6 +257,7 @@ class ZoneConstraint:
                     assumed,
                     z.identifier in self.authorisations,
                     to_crs(shape, grid.crs),
+                    ground,
                 )
             )
         return out
@@ -200,7 +267,7 @@ class ZoneConstraint:
             if e.cmap is cmap and e.flight == flight:
                 return e
         window = self.window(flight)
-        applied = self.applied(cmap.grid, flight, window)
+        applied = self.applied(cmap.grid, flight, window, Terrain.of(cmap, flight))
         blocking = [a.shape_m for a in applied if a.blocking]
         blocked = self._rasterise(cmap.grid, blocking, self.margin_m, touched=True)
         e = _Evaluation(cmap, flight, window, applied, blocked)
@@ -279,6 +346,17 @@ class ZoneConstraint:
                 "some zone limits are above mean sea level; without the ground elevation they "
                 "are taken to reach from the ground through the flight altitude (conservative)"
             )
+        terrain = Terrain.of(cmap, flight)
+        if terrain is not None and any(
+            z.volumes and any(v.amsl for v in z.volumes) for z in self.zones
+        ):
+            notes.append(
+                "zone limits above mean sea level are read against the map's terrain model "
+                f"(DTM): the flight is at {terrain.takeoff_m + flight.altitude_m:.1f} m AMSL "
+                f"(take-off ground {terrain.takeoff_m:.1f} m + {flight.altitude_m:g} m); a "
+                "zone counts when its floor is not above that and its ceiling is above the "
+                "lowest ground under it"
+            )
         if any(a.zone.advisory for a in near):
             notes.append(
                 "advisory zones are drawn from OpenStreetMap, not from an authority: check the "
@@ -286,6 +364,7 @@ class ZoneConstraint:
             )
         return {
             "window": {"from": t0.isoformat(), "to": t1.isoformat()},
+            "amsl_rule": "terrain model" if terrain is not None else "conservative",
             "margin_m": self.margin_m,
             "conditional_factor": self.conditional_factor,
             "applied": len(e.applied),
@@ -304,7 +383,7 @@ class ZoneConstraint:
         """The route outlasts the window: no zone active only in the extra time may block it."""
         late = [
             a
-            for a in self.applied(cmap.grid, flight, extra)
+            for a in self.applied(cmap.grid, flight, extra, Terrain.of(cmap, flight))
             if a.blocking and line.distance(a.shape_m) <= self.margin_m
         ]
         if late:

@@ -9,6 +9,7 @@ conservative reading); times are UTC.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any, Literal
@@ -39,18 +40,45 @@ class Volume:
     lower_ref: Reference = "AGL"
     upper_ref: Reference = "AGL"
 
-    def band_overlaps(self, altitude_m: float) -> tuple[bool, bool]:
-        """``(overlaps, assumed)``: whether the flight's band, 0 to ``altitude_m`` above the
-        ground, may meet this volume, and whether that rests on an assumption.
+    @property
+    def amsl(self) -> bool:
+        """Whether a limit is above mean sea level (and so needs the ground's elevation)."""
+        return "AMSL" in (self.lower_ref, self.upper_ref)
 
-        AGL limits compare directly. An AMSL limit needs the ground's elevation, which
-        saferoute does not know: an AMSL lower limit is taken as the ground and an AMSL upper
-        limit as above the flight, so an AMSL volume always counts (``assumed`` True).
+    def band_overlaps(self, altitude_m: float, ground: Ground | None = None) -> tuple[bool, bool]:
+        """``(overlaps, assumed)``: whether the flight's band, the ground to ``altitude_m``
+        above the take-off point, may meet this volume, and whether that rests on an
+        assumption.
+
+        AGL limits compare directly. An AMSL limit needs the ground's elevation. Without it
+        (``ground`` None), an AMSL lower limit is taken as the ground and an AMSL upper limit
+        as above the flight, so an AMSL volume always counts (``assumed`` True). With the
+        ``ground`` under this volume from a terrain model: an AMSL floor counts when it is not
+        above the flight's altitude AMSL (take-off ground + ``altitude_m``), an AMSL ceiling
+        when it is above the lowest ground under the volume (a volume wholly under the ground
+        is not flown through); ``assumed`` False.
         """
-        assumed = "AMSL" in (self.lower_ref, self.upper_ref)
-        lower = 0.0 if self.lower_ref == "AMSL" else self.lower_m
-        upper = math.inf if self.upper_ref == "AMSL" else self.upper_m
-        return lower <= altitude_m and upper > 0.0, assumed
+        if ground is None:
+            lower = 0.0 if self.lower_ref == "AMSL" else self.lower_m
+            upper = math.inf if self.upper_ref == "AMSL" else self.upper_m
+            return lower <= altitude_m and upper > 0.0, self.amsl
+        top = ground.takeoff_m + altitude_m
+        floor_ok = self.lower_m <= top if self.lower_ref == "AMSL" else self.lower_m <= altitude_m
+        ceiling_ok = (
+            self.upper_m > ground.lowest_m if self.upper_ref == "AMSL" else self.upper_m > 0
+        )
+        return floor_ok and ceiling_ok, False
+
+
+@dataclass(frozen=True)
+class Ground:
+    """The ground elevation [m, the terrain model's datum, read as mean sea level] a volume's
+    AMSL limits are compared with: at the take-off point and the lowest and highest under the
+    volume (on the map)."""
+
+    takeoff_m: float
+    lowest_m: float
+    highest_m: float
 
 
 @dataclass(frozen=True)
@@ -123,12 +151,15 @@ class Zone:
             out.extend(p.intervals(t0, t1))
         return sorted(out)
 
-    def volumes_for(self, altitude_m: float) -> tuple[list[Volume], bool]:
+    def volumes_for(
+        self, altitude_m: float, grounds: Mapping[Volume, Ground | None] | None = None
+    ) -> tuple[list[Volume], bool]:
         """The volumes the flight's band may meet, and whether any of them rests on the
-        AMSL assumption (see :meth:`Volume.band_overlaps`)."""
+        AMSL assumption (see :meth:`Volume.band_overlaps`); ``grounds`` holds the ground under
+        AMSL volumes when a terrain model is known (a volume it lacks: the conservative rule)."""
         hits, assumed = [], False
         for v in self.volumes:
-            overlaps, amsl = v.band_overlaps(altitude_m)
+            overlaps, amsl = v.band_overlaps(altitude_m, (grounds or {}).get(v))
             if overlaps:
                 hits.append(v)
                 assumed = assumed or amsl
