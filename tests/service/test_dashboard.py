@@ -6,7 +6,9 @@ Screenshots go to ``test-artifacts/dashboard/`` (gitignored) for a human to look
 
 from __future__ import annotations
 
+import io
 import json
+import re
 import shutil
 import zipfile
 from collections.abc import Iterator
@@ -15,7 +17,9 @@ from typing import Any
 
 import geojson_validator
 import httpx
+import numpy as np
 import pytest
+from PIL import Image
 from playwright.sync_api import BrowserContext, Page, expect, sync_playwright
 
 from readers import kml_errors, mavsdk_import, pymavlink_load
@@ -173,6 +177,104 @@ def test_a_mission_planned_by_clicking_on_the_map(
     assert zipfile.ZipFile(files["kmz"]).namelist() == ["wpmz/template.kml", "wpmz/waylines.wpml"]
     assert json.loads(files["oi.json"].read_text())["volumes"]
     assert json.loads(files["fb.json"].read_text())["flight_declaration_geo_json"]["features"]
+
+
+def _layer_pixels(page: Page, selector: str) -> list[Any]:
+    """The picture an SVG <image> of the page shows: its size and its RGBA pixels."""
+    return page.evaluate(
+        """async (sel) => {
+             const img = document.querySelector(sel);
+             const blob = await (await fetch(img.getAttribute('href'))).blob();
+             const bitmap = await createImageBitmap(blob);
+             const c = new OffscreenCanvas(bitmap.width, bitmap.height);
+             const ctx = c.getContext('2d');
+             ctx.drawImage(bitmap, 0, 0);
+             return [bitmap.width, bitmap.height,
+                     Array.from(ctx.getImageData(0, 0, bitmap.width, bitmap.height).data)];
+           }""",
+        selector,
+    )
+
+
+def test_the_map_shows_people_by_hour_and_obstacles_too_tall_for_the_altitude(
+    page: Page, service: Service
+) -> None:
+    open_view(page, "#/missions")
+    expect(page.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
+    map_id = page.locator("#plan-map").get_attribute("data-map-id")
+    with keyed(service.url) as http:
+        georef = http.get(f"/v1/maps/{map_id}/georef").json()
+        listing = http.get(f"/v1/maps/{map_id}/layers").json()
+    view = page.locator("#view-missions")
+    population = view.get_by_label("people on the ground")
+    obstacles = view.get_by_label("obstacles too tall for the flight")
+    expect(population).to_be_enabled()
+    expect(obstacles).to_be_enabled()
+    population.check()
+    image = page.locator("#plan-map image.layer-population")
+    expect(image).to_have_attribute(
+        "data-src", f"/v1/maps/{map_id}/layers/population.png?hour=12&day=weekday"
+    )
+    expect(image).to_have_attribute("href", re.compile("^blob:"))
+    # the legend is the service's: the rows of SORA's Table 2
+    (pop,) = [layer for layer in listing["layers"] if layer["name"] == "population"]
+    legend = page.locator("#plan-legend li")
+    expect(legend).to_have_text([e["label"] for e in pop["legend"]])
+    view.get_by_label("at local hour").select_option("3")
+    view.get_by_label("on a").select_option("sunday")
+    expect(image).to_have_attribute("data-src", re.compile(r"hour=3&day=sunday$"))
+    shot(page, "10-population-at-3")
+    # what the page shows is the service's picture, pixel for pixel, on the map's grid
+    with keyed(service.url) as http:
+        want = np.asarray(
+            Image.open(
+                io.BytesIO(http.get(pop["url"], params={"hour": 3, "day": "sunday"}).content)
+            ).convert("RGBA")
+        )
+    page.wait_for_function(
+        "() => document.querySelector('#plan-map image.layer-population').getAttribute('href')"
+        "?.startsWith('blob:')"
+    )
+    expect(image).to_have_attribute("href", re.compile("^blob:"))
+    w, h, data = _layer_pixels(page, "#plan-map image.layer-population")
+    assert (w, h) == (georef["width"], georef["height"])
+    shown = np.asarray(data, np.uint8).reshape(h, w, 4)
+    np.testing.assert_array_equal(shown[..., 3], want[..., 3])
+    # a canvas keeps colours premultiplied by alpha: they come back within a unit or two
+    seen = want[..., 3] > 0
+    diff = np.abs(shown[..., :3].astype(int) - want[..., :3].astype(int))
+    assert seen.any() and diff[seen].max() <= 2
+    assert image.get_attribute("width") == str(georef["width"])
+
+    # obstacles for the form's altitude, from the clicked start; drawn above the people
+    click_at(page, "#plan-map", START["lat"], START["lon"], georef)
+    obstacles.check()
+    shade = page.locator("#plan-map image.layer-obstacles")
+    expect(shade).to_have_attribute("data-src", re.compile(r"altitude_m=50&start_lat=60\.16"))
+    page.get_by_label("Altitude above home [m]").fill("20")
+    page.get_by_label("Clearance above obstacles [m]").fill("5")
+    page.get_by_label("Clearance above obstacles [m]").press("Tab")
+    expect(shade).to_have_attribute(
+        "data-src", re.compile(r"obstacles\.png\?altitude_m=20&clearance_m=5&start_lat=")
+    )
+    order = page.evaluate(
+        "() => [...document.querySelectorAll('#plan-map > image')]"
+        ".map((i) => i.getAttribute('class'))"
+    )
+    assert order == [None, "layer layer-population", "layer layer-obstacles"], order
+    expect(legend).to_have_count(len(pop["legend"]) + 1)
+    expect(legend.last).to_contain_text("too tall for the flight")
+    page.wait_for_function(
+        "() => document.querySelector('#plan-map image.layer-obstacles').getAttribute('href')"
+        "?.startsWith('blob:')"
+    )
+    w, h, data = _layer_pixels(page, "#plan-map image.layer-obstacles")
+    shaded = int((np.asarray(data, np.uint8).reshape(h, w, 4)[..., 3] > 0).sum())
+    assert 0 < shaded < w * h  # the tall buildings of the centre, not the streets
+    population.uncheck()
+    expect(image).to_have_count(0)
+    expect(legend).to_have_count(1)
+    shot(page, "11-obstacles-at-20m")
 
 
 def test_batch_csv_shows_the_error_of_each_bad_line(page: Page) -> None:
@@ -381,13 +483,13 @@ def test_every_control_is_labelled_and_the_tab_order_follows_the_page(page: Page
     page.reload()  # focus back at the start of the document; the key stays in the tab
     expect(page.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
     checked = page.evaluate("() => document.querySelector('input[name=pick]:checked').id")
-    order = []
-    for _ in range(23):
+    order: list[str] = []
+    for _ in range(45):
         page.keyboard.press("Tab")
-        order.append(
-            page.evaluate("() => document.activeElement.id || document.activeElement.tagName")
-        )
-    assert order[:22] == [
+        here = page.evaluate("() => document.activeElement.id || document.activeElement.tagName")
+        if not (order and here == order[-1] == "departure"):  # one stop per part of the date
+            order.append(here)
+    expected = [
         "A",  # skip link
         "nav-missions",
         "api-key",
@@ -398,6 +500,10 @@ def test_every_control_is_labelled_and_the_tab_order_follows_the_page(page: Page
         "area-east",
         "area-gsd",
         "BUTTON",  # Load map
+        "plan-show-obstacles",  # the layers under the map
+        "plan-show-population",
+        "plan-hour",
+        "plan-day",
         checked,  # the radio group is one stop: its checked radio
         "start-lat",
         "start-lon",
@@ -405,12 +511,25 @@ def test_every_control_is_labelled_and_the_tab_order_follows_the_page(page: Page
         "goal-lon",
         "altitude",
         "speed",
+        "departure",
+        "clearance",
+        "lateral",
+        "zones-file",
+        "zones-upload",
+        "authorisations",
+        "risk",
+        "max-igrc",
+        "uas-dimension",
+        "uas-speed",
+        "max-detour",
+        "alternatives",
         "plan-button",
         "batch-file",
         "BUTTON",  # Submit batch
         "filter-status",
         "filter-batch",
-    ], order
+    ]
+    assert order[: len(expected)] == expected, order
     # the mission form works from the keyboard alone: Enter submits it
     for field, value in [
         ("Start latitude", START["lat"]),

@@ -1,15 +1,20 @@
-// The missions view: the area's map (click start and goal), the mission form, batches from
-// a CSV file with per-line errors, and the live list of missions and batches.
+// The missions view: the area's map (click start and goal) with its layers and the chosen
+// zone sets, the mission form (flight, airspace, ground risk, detour budget, alternatives),
+// batches from a CSV file with per-line errors, and the live list of missions and batches.
 
 import { ApiError, getJson, postJson } from "./api.js";
+import { Layers } from "./layers.js";
 import { drawBase, eventPixel, loadMap, svgEl, toLatLon, toPixel, unit } from "./mapview.js";
 import { $, el, poll, progressBar, when } from "./util.js";
+import { drawZones, uploadZones, zoneFeatures } from "./zones.js";
 
 const STATUSES = ["queued", "running", "finished", "failed"];
 const BATCHES = "saferoute.batches";
 const MAX_ROWS = 200; // a batch may hold thousands: the list shows the first ones
-const area = { bbox: null, gsd: null, map: null, overlay: null };
+const ZONE_SETS = "saferoute.zoneSets";
+const area = { bbox: null, gsd: null, map: null, overlay: null, zones: [] };
 let stopList = null;
+let layers = null;
 
 function areaRequest() {
   const f = $("area-form");
@@ -44,6 +49,7 @@ async function loadArea(event) {
     area.overlay = drawBase($("plan-map"), map);
     $("plan-map").dataset.mapId = accepted.map_id;
     drawMarkers();
+    await layers.attach(accepted.map_id, planFlight());
     const g = map.georef;
     status("area-status",
       `Map ready: ${g.width} x ${g.height} px at ${g.gsd_m} m/px. Click the start, then the goal.`);
@@ -61,6 +67,7 @@ function drawMarkers() {
   if (!area.map) return;
   const g = area.map.georef, u = unit(g);
   area.overlay.replaceChildren();
+  drawZones(area.overlay, g, area.zones);
   const s = point("start"), t = point("goal");
   if (s && t) {
     const [c0, r0] = toPixel(g, ...s), [c1, r1] = toPixel(g, ...t);
@@ -89,6 +96,7 @@ function onMapClick(event) {
   $(which === "start" ? "pick-goal" : "pick-start").checked = true;
   status("mission-status", `${which} set to ${lat.toFixed(6)}, ${lon.toFixed(6)}`);
   drawMarkers();
+  if (which === "start") layers.setFlight(planFlight());
 }
 
 function missionBody(start, goal, altitude, speed) {
@@ -99,13 +107,108 @@ function missionBody(start, goal, altitude, speed) {
   return body;
 }
 
+const number = (id) => ($(id).value === "" ? null : Number($(id).value));
+
+// The planning options of the form; a field left empty is not sent (the server's default).
+export function planOptions() {
+  const out = {};
+  const set = (key, value) => { if (value !== null && value !== "") out[key] = value; };
+  set("clearance_m", number("clearance"));
+  set("lateral_m", number("lateral"));
+  set("max_igrc", number("max-igrc"));
+  set("max_detour_pct", number("max-detour"));
+  set("alternatives", number("alternatives"));
+  set("risk", $("risk").value);
+  if ($("departure").value) set("departure", new Date($("departure").value).toISOString());
+  const zones = chosenZoneSets();
+  if (zones.length) out.zones = zones;
+  const auth = $("authorisations").value.split(",").map((a) => a.trim()).filter(Boolean);
+  if (auth.length) out.authorisations = auth;
+  const uas = {};
+  if (number("uas-dimension") !== null) uas.dimension_m = number("uas-dimension");
+  if (number("uas-speed") !== null) uas.max_speed_mps = number("uas-speed");
+  if (Object.keys(uas).length) out.uas = uas;
+  return out;
+}
+
+// The flight the obstacle layer of the plan map shows.
+function planFlight() {
+  const s = point("start");
+  return {
+    altitude_m: number("altitude") ?? 50, clearance_m: number("clearance"),
+    lateral_m: number("lateral"), start: s,
+  };
+}
+
+// ------------------------------------------------------------------ zone sets
+
+function zoneSets() {
+  return JSON.parse(sessionStorage.getItem(ZONE_SETS) || "[]");
+}
+
+function chosenZoneSets() {
+  return zoneSets().map((z) => z.id).filter((id) => $(`zone-set-${id}`)?.checked);
+}
+
+function describeSet(summary) {
+  const by = summary.by_restriction || {};
+  const parts = Object.entries(by).filter(([, n]) => n).map(([r, n]) => `${n} ${r}`);
+  const inside = summary.in_bbox ? `, ${summary.in_bbox.zones} in the area` : "";
+  return `${summary.format || ""} ${summary.source || ""}: ${summary.zones} zones` +
+    `${parts.length ? ` (${parts.join(", ")})` : ""}${inside}`;
+}
+
+function listZoneSets(checked = null) {
+  const keep = new Set(checked ?? chosenZoneSets());
+  $("zone-sets").replaceChildren(...zoneSets().map((z) => {
+    const box = el("input", { type: "checkbox", id: `zone-set-${z.id}`, value: z.id });
+    box.checked = keep.has(z.id);
+    box.addEventListener("change", refreshZones);
+    return el("li", {}, box, el("label", { for: `zone-set-${z.id}`, text: `${z.id}: ${z.text}` }));
+  }));
+}
+
+async function refreshZones() {
+  try {
+    area.zones = await zoneFeatures(chosenZoneSets());
+  } catch (err) {
+    area.zones = [];
+    status("zones-status", `Could not load the zones: ${err.message}`, true);
+  }
+  drawMarkers();
+}
+
+async function submitZones() {
+  const file = $("zones-file").files[0];
+  if (!file) {
+    status("zones-status", "Choose an ED-269 (JSON) or ED-318 (GeoJSON) zone file first.", true);
+    return;
+  }
+  status("zones-status", `Uploading ${file.name} ...`);
+  try {
+    const accepted = await uploadZones(file);
+    const id = accepted.zone_set_id;
+    const sets = zoneSets().filter((z) => z.id !== id);
+    sets.unshift({ id, text: describeSet(accepted.summary || {}) });
+    sessionStorage.setItem(ZONE_SETS, JSON.stringify(sets.slice(0, 20)));
+    listZoneSets([...chosenZoneSets(), id]);
+    const warnings = (accepted.summary && accepted.summary.warnings) || [];
+    status("zones-status", `Zone set ${id} stored: ${describeSet(accepted.summary || {})}` +
+      (warnings.length ? `; ${warnings.length} warning(s): ${warnings.join("; ")}` : "."));
+    await refreshZones();
+  } catch (err) {
+    status("zones-status", `Zone file refused: ${err.message}`, true);
+  }
+}
+
 async function submitMission(event) {
   event.preventDefault();
   const s = point("start"), t = point("goal");
   const alt = $("altitude").value === "" ? null : Number($("altitude").value);
   const speed = $("speed").value === "" ? null : Number($("speed").value);
   try {
-    const accepted = await postJson("/v1/missions", missionBody(s, t, alt, speed));
+    const body = { ...missionBody(s, t, alt, speed), ...planOptions() };
+    const accepted = await postJson("/v1/missions", body);
     status("mission-status", `Mission ${accepted.mission_id} ${accepted.status}`);
     location.hash = `#/missions/${accepted.mission_id}`;
   } catch (err) {
@@ -329,6 +432,13 @@ export function initMissions() {
   for (const id of ["start-lat", "start-lon", "goal-lat", "goal-lon"]) {
     $(id).addEventListener("change", drawMarkers);
   }
+  layers = new Layers("plan", "plan-map");
+  for (const id of ["altitude", "clearance", "lateral", "start-lat", "start-lon"]) {
+    $(id).addEventListener("change", () => layers.setFlight(planFlight()));
+  }
+  $("zones-upload").addEventListener("click", submitZones);
+  listZoneSets(zoneSets().map((z) => z.id));
+  refreshZones();
   $("mission-form").addEventListener("submit", submitMission);
   $("batch-form").addEventListener("submit", submitBatch);
   $("filter-status").addEventListener("change", refreshList);
