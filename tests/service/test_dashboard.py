@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from PIL import Image
 from playwright.sync_api import BrowserContext, Page, expect, sync_playwright
+from test_zones import circle, ed269, volume269, zone269
 
 from readers import kml_errors, mavsdk_import, pymavlink_load
 from service_helpers import API_KEY, GOAL, REPO, START, Service, tracks_csv
@@ -275,6 +276,109 @@ def test_the_map_shows_people_by_hour_and_obstacles_too_tall_for_the_altitude(
     expect(image).to_have_count(0)
     expect(legend).to_have_count(1)
     shot(page, "11-obstacles-at-20m")
+
+
+def test_zones_receipt_sections_and_alternatives_beside_the_route(
+    page: Page, service: Service, tmp_path: Path
+) -> None:
+    """End to end with the mission/zone API: a zone file uploaded from the form, a mission
+    with alternatives, the zones drawn and labelled, the receipt's sections, and the choice
+    of the route to fly."""
+    from saferoute.export.preview import ZONE_RGB
+
+    mid = {"lat": (START["lat"] + GOAL["lat"]) / 2, "lon": (START["lon"] + GOAL["lon"]) / 2}
+    doc = ed269(
+        zone269("P-MID", "PROHIBITED", [volume269(circle(mid["lat"], mid["lon"], 40))]),
+        zone269("A-NORTH", "REQ_AUTHORISATION", [volume269(circle(60.1712, 24.9390, 30))]),
+    )
+    open_view(page, "#/missions")
+    expect(page.locator("#area-status")).to_contain_text("Map ready", timeout=SLOW_MS)
+    page.get_by_label("Zone file (ED-269 or ED-318)").set_input_files(
+        files=[{"name": "zones.json", "mimeType": "application/json",
+                "buffer": json.dumps(doc).encode()}]
+    )  # fmt: skip
+    page.get_by_role("button", name="Upload zone file").click()
+    expect(page.locator("#zones-status")).to_contain_text("stored: ED-269", timeout=SLOW_MS)
+    box = page.locator("#zone-sets input[type=checkbox]").first
+    expect(box).to_be_checked()
+    zone_set = box.get_attribute("value")
+    # the zones over the plan map, coloured by restriction and labelled
+    prohibited = page.locator("#plan-map path.zone-PROHIBITED")
+    expect(prohibited).to_have_attribute("data-zone-id", "P-MID")
+    expect(prohibited).to_have_attribute(
+        "stroke", f"rgb({' '.join(map(str, ZONE_RGB['PROHIBITED']))})"
+    )
+    expect(page.locator("#plan-map text.zone-label[data-zone-id=P-MID]")).to_have_text(
+        "P-MID zone P-MID · PROHIBITED"
+    )
+    expect(page.locator("#plan-map path.zone-REQ_AUTHORISATION")).to_have_count(1)
+    for field, value in [
+        ("Start latitude", START["lat"]),
+        ("Start longitude", START["lon"]),
+        ("Goal latitude", GOAL["lat"]),
+        ("Goal longitude", GOAL["lon"]),
+        ("Alternative routes (1-5)", 3),
+        ("Clearance above obstacles [m]", 8),
+    ]:
+        page.get_by_label(field).fill(str(value))
+    page.get_by_label("Departure (your local time)").fill("2026-06-01T09:30")
+    shot(page, "12-zones-on-the-plan-map")
+    page.get_by_role("button", name="Plan mission").click()
+    page.wait_for_url("**/#/missions/msn-*")
+    mission_id = page.url.rsplit("/", 1)[1]
+    expect(page.locator("#route-status")).to_contain_text("Mission finished", timeout=SLOW_MS)
+    with keyed(service.url) as http:
+        view = http.get(f"/v1/missions/{mission_id}").json()
+    req = view["request"]
+    assert req["zones"] == [zone_set] and req["alternatives"] == 3 and req["clearance_m"] == 8
+    receipt = view["receipt"]
+    # the route keeps off the prohibited zone, which is drawn on the route map too
+    assert [z["id"] for z in receipt["zones"]["zones"] if z["blocking"]] == ["P-MID"]
+    assert all(z["metres_inside"] == 0 for z in receipt["zones"]["zones"])
+    expect(page.locator("#route-map path.zone-PROHIBITED")).to_have_count(1)
+    row = page.locator("#zones-table tbody tr[data-zone-id=P-MID]")
+    expect(row.locator("td").nth(0)).to_have_text("PROHIBITED")
+    expect(row.locator("td").nth(2)).to_have_text("0.0 m")
+    # the receipt's ground risk and obstacles beside the route
+    gr, ob = receipt["ground_risk"], receipt["obstacles"]
+    risk = page.locator("#receipt-ground-risk")
+    expect(risk).to_be_visible()
+    expect(risk.get_by_role("row", name="iGRC")).to_contain_text(str(gr["igrc"]))
+    expect(risk.get_by_role("row", name="densest place")).to_contain_text(
+        f"{gr['max_density_per_km2']:,.0f} people/km²"
+    )
+    expect(page.locator("#route-map circle.densest")).to_have_count(1)
+    obstacles = page.locator("#receipt-obstacles")
+    expect(obstacles.get_by_role("row", name="least clearance")).to_contain_text(
+        f"{ob['min_clearance_m']:.1f} m"
+    )
+    # the hour of the people's layer follows the departure (local time of the map)
+    expect(page.locator("#route-hour")).to_have_value(str(int(gr["local_time"][11:13])))
+    # the alternatives side by side, each with its receipt
+    alts = view["alternatives"]
+    assert len(alts) >= 2 and view["chosen"] == 0
+    rows = page.locator("#alternatives-table tbody tr")
+    expect(rows).to_have_count(len(alts))
+    for k, a in enumerate(alts):
+        cells = rows.nth(k).locator("td")
+        expect(cells.nth(2)).to_have_text(f"{a['receipt']['route']['length_m']:,.0f} m")
+        expect(cells.nth(3)).to_have_text(f"{a['receipt']['detour_pct']:.1f} %")
+    expect(page.locator("#route-map polyline.alternative")).to_have_count(len(alts) - 1)
+    shot(page, "13-route-with-zones-and-alternatives")
+    # pick the second to fly: the service serves it as the mission's route
+    page.get_by_label("alternative 1", exact=False).first.check()
+    page.get_by_role("button", name="Fly the selected alternative").click()
+    expect(page.locator("#choice-status")).to_contain_text("Alternative 1 is the route to fly")
+    with keyed(service.url) as http:
+        assert http.get(f"/v1/missions/{mission_id}").json()["chosen"] == 1
+        chosen = http.get(f"/v1/missions/{mission_id}/alternatives/1/route.kml").content
+    expect(page.locator("#alt-1")).to_be_checked()
+    with page.expect_download() as info:
+        page.get_by_role("button", name="KML").click()
+    got = tmp_path / "chosen.kml"
+    info.value.save_as(got)
+    assert got.read_bytes() == chosen
+    shot(page, "14-alternative-chosen")
 
 
 def test_batch_csv_shows_the_error_of_each_bad_line(page: Page) -> None:

@@ -242,7 +242,7 @@ def _population_legend() -> list[LegendEntry]:
 
 
 @router.get("/{map_id}/layers", response_model=MapLayers)
-def get_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapLayers:
+def list_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapLayers:
     """The companion layers of the map that can be drawn over it (``obstacles``,
     ``population``), each with its picture's URL, query parameters and legend."""
     cmap = _class_map(conn, store, map_id)
