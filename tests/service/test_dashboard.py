@@ -366,7 +366,7 @@ def test_zones_receipt_sections_and_alternatives_beside_the_route(
     expect(page.locator("#route-map polyline.alternative")).to_have_count(len(alts) - 1)
     shot(page, "13-route-with-zones-and-alternatives")
     # pick the second to fly: the service serves it as the mission's route
-    page.get_by_label("alternative 1", exact=False).first.check()
+    page.locator("#alt-1").check()
     page.get_by_role("button", name="Fly the selected alternative").click()
     expect(page.locator("#choice-status")).to_contain_text("Alternative 1 is the route to fly")
     with keyed(service.url) as http:
