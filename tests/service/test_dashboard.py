@@ -329,8 +329,9 @@ def test_zones_receipt_sections_and_alternatives_beside_the_route(
     expect(page.locator("#route-status")).to_contain_text("Mission finished", timeout=SLOW_MS)
     with keyed(service.url) as http:
         view = http.get(f"/v1/missions/{mission_id}").json()
-    req = view["request"]
-    assert req["zones"] == [zone_set] and req["alternatives"] == 3 and req["clearance_m"] == 8
+    rules = view["request"]["rules"]
+    assert rules["alternatives"] == 3 and rules["clearance_m"] == 8 and len(rules["zones"]) == 1
+    assert zone_set and zone_set.startswith("zns-")
     receipt = view["receipt"]
     # the route keeps off the prohibited zone, which is drawn on the route map too
     assert [z["id"] for z in receipt["zones"]["zones"] if z["blocking"]] == ["P-MID"]
@@ -343,7 +344,8 @@ def test_zones_receipt_sections_and_alternatives_beside_the_route(
     gr, ob = receipt["ground_risk"], receipt["obstacles"]
     risk = page.locator("#receipt-ground-risk")
     expect(risk).to_be_visible()
-    expect(risk.get_by_role("row", name="iGRC")).to_contain_text(str(gr["igrc"]))
+    igrc = risk.locator("tr", has=page.get_by_role("rowheader", name="iGRC", exact=True))
+    expect(igrc.locator("td")).to_have_text(str(gr["igrc"]))
     expect(risk.get_by_role("row", name="densest place")).to_contain_text(
         f"{gr['max_density_per_km2']:,.0f} people/km²"
     )
@@ -361,8 +363,11 @@ def test_zones_receipt_sections_and_alternatives_beside_the_route(
     expect(rows).to_have_count(len(alts))
     for k, a in enumerate(alts):
         cells = rows.nth(k).locator("td")
-        expect(cells.nth(2)).to_have_text(f"{a['receipt']['route']['length_m']:,.0f} m")
-        expect(cells.nth(3)).to_have_text(f"{a['receipt']['detour_pct']:.1f} %")
+        # shown rounded (JS rounds the decimal text, Python the binary float: a half may differ)
+        length = float(cells.nth(2).inner_text().removesuffix(" m").replace(",", ""))
+        assert abs(length - a["receipt"]["route"]["length_m"]) <= 0.5 + 1e-9
+        detour = float(cells.nth(3).inner_text().removesuffix(" %"))
+        assert abs(detour - a["receipt"]["detour_pct"]) <= 0.05 + 1e-9
     expect(page.locator("#route-map polyline.alternative")).to_have_count(len(alts) - 1)
     shot(page, "13-route-with-zones-and-alternatives")
     # pick the second to fly: the service serves it as the mission's route
@@ -581,6 +586,12 @@ def test_every_control_is_labelled_and_the_tab_order_follows_the_page(page: Page
              .map((el) => el.outerHTML)"""
     )
     assert unnamed == []
+    # ids are unique (the scripts find their elements by id)
+    twice = page.evaluate(
+        """() => { const ids = [...document.querySelectorAll('[id]')].map((e) => e.id);
+                   return ids.filter((id, i) => ids.indexOf(id) !== i); }"""
+    )
+    assert twice == []
     # each view has one h1 and its sections are headed
     assert page.locator("h1").count() == 1
     expect(page.get_by_role("heading", name="Plan a mission")).to_be_visible()

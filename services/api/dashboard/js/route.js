@@ -8,7 +8,7 @@ import { getJson, postJson, request } from "./api.js";
 import { Layers } from "./layers.js";
 import { drawBase, loadMap, polyline, svgEl, toPixel, unit } from "./mapview.js";
 import { $, el, fmt, poll, pct } from "./util.js";
-import { drawZones, zoneFeatures } from "./zones.js";
+import { drawZones } from "./zones.js";
 
 const FORMATS = [
   ["plan", "QGroundControl .plan"],
@@ -113,7 +113,10 @@ async function drawRoute(view) {
   const req = view.request;
   const receipt = doc.receipt || view.receipt;
   try {
-    drawZones(layer, g, await zoneFeatures(req.zones || []));
+    // the zones that apply to the flight, as the mission's GeoJSON carries them (the
+    // tenant's zone sets and the server's)
+    const gj = await getJson(`/v1/missions/${missionId}/route.geojson`);
+    drawZones(layer, g, gj.features.filter((f) => f.properties && f.properties.kind === "zone"));
   } catch (err) {
     status(`Could not draw the zones: ${err.message}`, true);
   }
@@ -228,7 +231,7 @@ function receiptSections(receipt) {
 }
 
 function alternativesTable(alts, chosen) {
-  const box = $("alternatives");
+  const box = $("route-alternatives");
   box.hidden = alts.length < 2;
   $("choice-status").textContent = "";
   const tbody = $("alternatives-table").tBodies[0];
@@ -275,7 +278,7 @@ export function showRoute(id) {
   $("route-map").replaceChildren();
   $("receipt").tBodies[0].replaceChildren();
   $("downloads").replaceChildren();
-  for (const sec of ["alternatives", "receipt-ground-risk", "receipt-obstacles", "receipt-zones"]) {
+  for (const sec of ["route-alternatives", "receipt-ground-risk", "receipt-obstacles", "receipt-zones"]) {
     $(sec).hidden = true;
   }
   $("replay-form-status").textContent = "";

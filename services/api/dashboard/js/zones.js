@@ -98,8 +98,8 @@ export function drawZones(parent, georef, features) {
   }
   for (const [c, r, colour, p] of labels) { // labels above every fill
     const t = svgEl("text", {
-      x: c, y: r, fill: colour, "font-size": 11 * u, "text-anchor": "middle",
-      "dominant-baseline": "middle", stroke: "#fff", "stroke-width": 3 * u,
+      x: c, y: r, fill: colour, "font-size": 7 * u, "text-anchor": "middle",
+      "dominant-baseline": "middle", stroke: "#fff", "stroke-width": 2 * u,
       "paint-order": "stroke", class: "zone-label", "data-zone-id": p.id,
     }, group);
     t.textContent = zoneLabel(p);
