@@ -15,7 +15,16 @@ from saferoute import __version__
 from services.api import errors
 from services.api.deps import authenticate
 from services.api.edge import Edge
-from services.api.routes import batches, checks, health, maps, missions, replays, uploads
+from services.api.routes import (
+    batches,
+    checks,
+    health,
+    maps,
+    missions,
+    replays,
+    uploads,
+    zones,
+)
 from services.core.connection import connect
 from services.core.metrics import RedisCollector
 from services.core.settings import Settings, get_settings
@@ -72,7 +81,7 @@ def create_app(settings: Settings | None = None, host: str | None = None) -> Fas
         )
     # /v1 needs a key; /, static assets, /healthz, /readyz and /metrics do not (see SECURITY.md)
     v1 = APIRouter(prefix="/v1", dependencies=[Depends(authenticate)])
-    for module in (maps, missions, batches, replays, uploads, checks):
+    for module in (maps, missions, batches, replays, uploads, checks, zones):
         v1.include_router(module.router)
     app.include_router(v1)
     app.include_router(health.router)

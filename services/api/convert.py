@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 from redis import Redis
 
@@ -11,8 +12,8 @@ from saferoute.classes import Weights
 from saferoute.errors import InputError
 from saferoute.geo import BBox, LatLon
 from services.api.errors import invalid
-from services.api.schemas import MapRequest, MissionRequest, WeightsIn
-from services.core import quotas, sources
+from services.api.schemas import MapRequest, MissionRequest, UasIn, WeightsIn
+from services.core import quotas, sources, zonesets
 from services.core.missions import MissionSpec
 from services.core.settings import Settings
 from services.core.sources import ExtractInfo, MapSpec
@@ -83,8 +84,53 @@ def mission_spec(
     except InputError as exc:
         raise invalid([*loc, "bbox"], str(exc)) from None
     return MissionSpec(
-        (start.lat, start.lon), (goal.lat, goal.lon), req.altitude_m, req.speed_mps, spec, tenant
+        (start.lat, start.lon),
+        (goal.lat, goal.lon),
+        req.altitude_m,
+        req.speed_mps,
+        spec,
+        tenant,
+        flight_rules(conn, settings, req, tenant, spec, loc),
     )
+
+
+def flight_rules(
+    conn: Redis,
+    settings: Settings,
+    req: MissionRequest,
+    tenant: str,
+    spec: MapSpec,
+    loc: Sequence[str | int] = ("body",),
+) -> dict[str, Any]:
+    """The mission's rules as the worker reads them (:mod:`services.worker.planning`): the
+    zone sets by digest (the tenant's, then the server's), and every option with its
+    default filled in, so that the mission's id covers them."""
+    try:
+        refs = zonesets.references(conn, settings, tenant, req.zones)
+    except zonesets.UnknownZoneSetError as exc:
+        raise invalid([*loc, "zones", exc.index], str(exc)) from None
+    if not spec.has_population:
+        for field, needed in (("risk", req.risk != "classes"), ("max_igrc", req.max_igrc)):
+            if needed:
+                raise invalid(
+                    [*loc, field],
+                    f"source {spec.source!r} maps have no population layers; risk "
+                    "people/blend and max_igrc need a map from OSM (osm-extracts, overpass)",
+                )
+    departure = req.departure_time()
+    uas = (req.uas or UasIn()).to_uas()
+    return {
+        "zones": refs,
+        "authorisations": sorted(set(req.authorisations)),
+        "departure": departure.isoformat() if departure else None,
+        "clearance_m": req.clearance_m,
+        "lateral_m": req.lateral_m,
+        "risk": req.risk,
+        "uas": {"dimension_m": uas.dimension_m, "max_speed_mps": uas.max_speed_mps},
+        "max_igrc": req.max_igrc,
+        "max_detour_pct": req.max_detour_pct,
+        "alternatives": req.alternatives,
+    }
 
 
 def catalogue(

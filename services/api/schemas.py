@@ -3,15 +3,18 @@
 
 from __future__ import annotations
 
+from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from saferoute import sora, timing
 from saferoute.classes import Weights
 from saferoute.errors import InputError
 from saferoute.fence import MAX_BUFFER_M, MIN_BUFFER_M
 from saferoute.geo import MAX_GSD_M, MIN_GSD_M, BBox
 from saferoute.mission import MAX_ALTITUDE_M, MAX_SPEED_MPS
+from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M
 from services.core.settings import Source
 from services.core.status import Status
 
@@ -98,6 +101,25 @@ class MapRequest(Strict):
     weights: WeightsIn | None = None
 
 
+class UasIn(Strict):
+    """The airframe, for the SORA 2.5 iGRC (defaults: a small multirotor)."""
+
+    dimension_m: Annotated[float, Field(strict=True, gt=0.0, le=100.0)] = Field(
+        default=sora.DEFAULT_DIMENSION_M, description="max characteristic dimension [m]"
+    )
+    max_speed_mps: Annotated[float, Field(strict=True, gt=0.0, le=500.0)] = Field(
+        default=sora.DEFAULT_MAX_SPEED_MPS, description="the UA's maximum speed [m/s]"
+    )
+
+    def to_uas(self) -> sora.Uas:
+        return sora.Uas(self.dimension_m, self.max_speed_mps)
+
+
+ZoneSetRef = Annotated[str, Field(pattern=r"^zns-[0-9a-f]{32}$", description="a zone_set_id")]
+ZoneIdent = Annotated[str, Field(min_length=1, max_length=200, description="a zone's id")]
+Margin = Annotated[float, Field(strict=True, ge=0.0, le=500.0)]
+
+
 class MissionRequest(Strict):
     model_config = ConfigDict(
         extra="forbid",
@@ -127,6 +149,58 @@ class MissionRequest(Strict):
     weights: WeightsIn | None = None
     gsd_m: Annotated[float, Field(strict=True, ge=MIN_GSD_M, le=MAX_GSD_M)] | None = None
     source: Source | None = None
+    zones: list[ZoneSetRef] = Field(
+        default_factory=list,
+        max_length=20,
+        description="your zone sets (POST /v1/zones) the route keeps, besides the server's",
+    )
+    authorisations: list[ZoneIdent] = Field(
+        default_factory=list,
+        max_length=200,
+        description="REQ_AUTHORISATION zones (ids) you hold an authorisation for",
+    )
+    departure: str | None = Field(
+        default=None,
+        max_length=64,
+        description="take-off time, ISO 8601 with a zone (default: when it is planned); "
+        "zone schedules and the population's hour depend on it",
+    )
+    clearance_m: Margin = Field(
+        default=DEFAULT_CLEARANCE_M, description="metres kept above obstacles"
+    )
+    lateral_m: Margin = Field(
+        default=DEFAULT_LATERAL_M, description="metres kept beside obstacles too tall to fly over"
+    )
+    risk: Literal["classes", "people", "blend"] = Field(
+        default="classes",
+        description="weights: the class map's, people exposed per metre flown, or the "
+        "classes scaled by the density",
+    )
+    uas: UasIn | None = None
+    max_igrc: Annotated[int, Field(strict=True, ge=1, le=10)] | None = Field(
+        default=None, description="plan only where the SORA 2.5 iGRC stays at most this"
+    )
+    max_detour_pct: Annotated[float, Field(strict=True, ge=0.0, le=500.0)] | None = Field(
+        default=None, description="the least-risk route at most this % longer than the line"
+    )
+    alternatives: Annotated[int, Field(strict=True, ge=1, le=5)] = Field(
+        default=1, description="up to this many routes on the risk-vs-length front"
+    )
+
+    @model_validator(mode="after")
+    def _valid_rules(self) -> MissionRequest:
+        try:
+            self.departure_time()
+            uas = (self.uas or UasIn()).to_uas()
+            uas.column  # noqa: B018 -- refuses a UA beyond SORA's table
+            if self.max_igrc is not None:
+                sora.max_density_for(self.max_igrc, uas)
+        except InputError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    def departure_time(self) -> datetime | None:
+        return None if self.departure is None else timing.parse_departure(self.departure)
 
 
 class BatchRequest(Strict):
@@ -217,11 +291,29 @@ class MissionSummary(BaseModel):
     finished_at: float | None
 
 
+class Alternative(BaseModel):
+    index: int = Field(description="0: the recommended (primary) route")
+    receipt: dict[str, Any]
+    links: dict[str, str] = Field(description="format (geojson, kml, plan, ...) -> its file")
+
+
 class MissionView(MissionSummary):
     request: dict[str, Any] | None
     receipt: dict[str, Any] | None
     started_at: float | None
     links: dict[str, str]
+    alternatives: list[Alternative] = Field(
+        default_factory=list,
+        description="every route planned (index 0 the primary), once finished; one entry "
+        "when the request asked for one",
+    )
+    chosen: int = Field(
+        default=0, description="the route served as route.<format> and uploaded (POST choice)"
+    )
+
+
+class ChoiceRequest(Strict):
+    alternative: Annotated[int, Field(strict=True, ge=0)]
 
 
 class MissionList(BaseModel):
@@ -261,6 +353,18 @@ class ReplayView(BaseModel):
     metrics: dict[str, Any] | None
     created_at: float | None
     finished_at: float | None
+
+
+class ZoneSetAccepted(BaseModel):
+    zone_set_id: str
+    summary: dict[str, Any] = Field(
+        description="counts by restriction, active now, bbox [S, W, N, E], warnings"
+    )
+    links: dict[str, str]
+
+
+class ZoneSetView(ZoneSetAccepted):
+    features: dict[str, Any] = Field(description="the zones as a GeoJSON FeatureCollection")
 
 
 class Health(BaseModel):

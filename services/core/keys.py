@@ -109,6 +109,11 @@ def check_record(check_id: str) -> str:
     return f"{PREFIX}:check:{check_id}"
 
 
+def zone_set_record(zone_set_id: str) -> str:
+    """Hash: tenant, sha256 (the file's blob), name, format, zones, created_at."""
+    return f"{PREFIX}:zones:{zone_set_id}"
+
+
 # ---------------------------------------------------------------------------- records
 
 LIVE = f"{PREFIX}:live"

@@ -31,6 +31,10 @@ BLOBS = ("classes", "landmarks", "preview", "satellite")
 """The blobs a finished map names: ``blob_<name>`` holds the digest, ``bytes_<name>`` the
 size (landmarks and satellite are optional)."""
 
+LAYER_BYTES_PER_PX = 20
+"""The companion layers of an OSM map (obstacles, four population components), float32 each,
+before compression."""
+
 ON_FINISHED: list[Callable[[Redis, Settings, str], None]] = []
 """Called with ``(conn, settings, map_id)`` once a map is stored (missions: plan the waiting)."""
 ON_FAILED: list[Callable[[Redis, str, str], None]] = []
@@ -79,7 +83,8 @@ def estimated_bytes(settings: Settings, spec: MapSpec) -> int:
     lm = landmarks_nbytes(height, width)
     lm = lm if lm <= settings.landmarks_max_bytes else 0
     rgb = 3 * width * height if spec.source == "imagery" else 0
-    return 2 * width * height + lm + rgb
+    layers = LAYER_BYTES_PER_PX * width * height if spec.layers else 0
+    return 2 * width * height + lm + rgb + layers
 
 
 def is_ready(conn: Redis, map_id: str) -> bool:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from redis import Redis
@@ -54,15 +54,19 @@ class MissionSpec:
     speed_mps: float
     map: MapSpec
     tenant: str
+    rules: dict[str, Any] = field(default_factory=dict, hash=False)
+    """The flight's rules (zone sets by digest, margins, risk, ...; the worker's
+    :mod:`services.worker.planning` reads them); empty: the defaults."""
 
     def request(self) -> dict[str, Any]:
-        return {
+        req = {
             "start": {"lat": self.start[0], "lon": self.start[1]},
             "goal": {"lat": self.goal[0], "lon": self.goal[1]},
             "altitude_m": self.altitude_m,
             "speed_mps": self.speed_mps,
             "map": self.map.key(),
         }
+        return {**req, "rules": self.rules} if self.rules else req
 
     @property
     def mission_id(self) -> str:
@@ -258,6 +262,7 @@ def heal_stranded(conn: Redis, settings: Settings, limit: int = 10_000) -> list[
             req["speed_mps"],
             MapSpec.from_json(map_spec),
             tenant.decode(),
+            req.get("rules", {}),
         )
     _route(conn, settings, [], list(by_id), by_id)
     return list(by_id)

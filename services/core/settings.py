@@ -176,6 +176,14 @@ class Settings(BaseSettings):
     """Stored-bytes quota per tenant: the blobs its live records hold (maps counted at their
     size before they are built); 0 = no quota. Over it, new work gets 429 with Retry-After."""
 
+    zone_files: Annotated[list[Path], NoDecode] = []
+    """Server-wide UAS zone sets (the country's official ED-269 / ED-318 files), comma-separated
+    paths, read at start-up: every mission keeps them (:mod:`services.core.zonesets`)."""
+    max_zone_bytes: int = Field(default=8 * 1024 * 1024, ge=1024)
+    """An uploaded zone file larger than this is a 413."""
+    max_zones: int = Field(default=5000, ge=1)
+    """Zones an uploaded zone file may hold (then 422)."""
+
     @field_validator(
         "extracts_dir",
         "overpass_url",
@@ -211,6 +219,32 @@ class Settings(BaseSettings):
                     f"SAFEROUTE_{str(info.field_name).upper()} must be a JSON object {example} "
                     f"(not JSON: {exc.msg} at character {exc.pos})"
                 ) from None
+        return value
+
+    @field_validator("zone_files", mode="before")
+    @classmethod
+    def _paths(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [p.strip() for p in value.split(",") if p.strip()]
+        return value
+
+    @field_validator("zone_files")
+    @classmethod
+    def _zone_files(cls, value: list[Path]) -> list[Path]:
+        # every process reads them at start: a broken file stops it here, not a mission later
+        from saferoute import zones
+        from saferoute.errors import SafeRouteError
+
+        for i, path in enumerate(value, 1):
+            if not path.is_file():
+                raise ValueError(
+                    f"SAFEROUTE_ZONE_FILES entry {i} is not a readable file (give the paths of "
+                    "ED-269 JSON or ED-318 GeoJSON files, comma-separated)"
+                )
+            try:
+                zones.read_file(path)
+            except SafeRouteError as exc:
+                raise ValueError(f"SAFEROUTE_ZONE_FILES entry {i}: {exc}") from None
         return value
 
     @field_validator("vehicles")

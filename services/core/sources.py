@@ -24,6 +24,7 @@ from typing import Any
 
 from redis import Redis
 
+from saferoute import obstacles, population
 from saferoute.errors import InputError
 from saferoute.geo import BBox, Grid
 from saferoute.imagery import build as imagery_build
@@ -32,6 +33,14 @@ from saferoute.imagery.providers import Provider, get_provider
 from saferoute.mapbuild import CLASS_RULES_VERSION, check_grid
 from services.core import keys
 from services.core.settings import Settings, Source
+
+OSM_LAYERS = (
+    f"{obstacles.RULES_VERSION}@{obstacles.DEFAULT_BUILDING_HEIGHT_M:g}m+{population.METHOD}"
+)
+"""The companion layers of a map built from OSM, as the CLI's ``saferoute map`` builds them:
+obstacle heights (untagged buildings at the default height) and the population estimate.
+Part of the map's content address: a map built without them (or by other rules) has another
+id, so it is never served to a mission that needs them."""
 
 
 class SourceUnavailableError(RuntimeError):
@@ -77,6 +86,9 @@ class MapSpec:
     class_rules: str = CLASS_RULES_VERSION
     zoom: int | None = None
     """Web Mercator zoom of an ``imagery`` map; ``None`` for the OSM sources."""
+    layers: str = ""
+    """:data:`OSM_LAYERS`, or empty: no companion layers (imagery, and maps filed before
+    layers)."""
 
     def key(self) -> dict[str, Any]:
         key = {
@@ -87,7 +99,13 @@ class MapSpec:
             "weights": self.weights,
             "class_rules": self.class_rules,
         }
+        if self.layers:
+            key["layers"] = self.layers
         return key if self.zoom is None else {**key, "zoom": self.zoom}
+
+    @property
+    def has_population(self) -> bool:
+        return population.METHOD in self.layers
 
     @property
     def map_id(self) -> str:
@@ -111,6 +129,7 @@ class MapSpec:
             weights={k: float(v) for k, v in d["weights"].items()},
             class_rules=d["class_rules"],
             zoom=d.get("zoom"),
+            layers=d.get("layers", ""),
         )
 
 
@@ -250,7 +269,9 @@ def resolve(
                 "no osm-extracts catalogue in Redis yet: a mapper publishes it when it starts"
             )
         pick = pick_extract(catalogue, bbox)
-        return MapSpec(source, pick.name, f"sha256:{pick.sha256}", box, gsd_m, weights)
+        return MapSpec(
+            source, pick.name, f"sha256:{pick.sha256}", box, gsd_m, weights, layers=OSM_LAYERS
+        )
     day = today or datetime.now(UTC).strftime("%Y-%m-%d")
     if source == "imagery":
         provider = imagery_provider(settings)
@@ -272,7 +293,7 @@ def resolve(
             f"accepted here: {_configured(settings)}"
         )
     url = settings.overpass_url
-    return MapSpec(source, url, f"{url}@{day}", box, gsd_m, weights)
+    return MapSpec(source, url, f"{url}@{day}", box, gsd_m, weights, layers=OSM_LAYERS)
 
 
 def imagery_provider(settings: Settings) -> Provider:

@@ -1,10 +1,11 @@
 """Uploads of a planned mission to a vehicle named in the server's settings.
 
-The upload id is the content address of (tenant, mission, vehicle, fence, buffer): sending the same
-request while it is queued or running starts nothing new; once it has ended, sending it again
-uploads again (the vehicle may have been reset since). One transfer at a time talks to a
-vehicle (a renewed Redis lock in :mod:`services.worker.uploads`), and the ``uploads`` queue
-runs on its own worker. The vehicle must be the tenant's (:mod:`services.core.vehicles`).
+The upload id is the content address of (tenant, mission, route, vehicle, fence, buffer):
+sending the same request while it is queued or running starts nothing new; once it has ended,
+sending it again uploads again (the vehicle may have been reset since). One transfer at a
+time talks to a vehicle (a renewed Redis lock in :mod:`services.worker.uploads`), and the
+``uploads`` queue runs on its own worker. The vehicle must be the tenant's
+(:mod:`services.core.vehicles`).
 """
 
 from __future__ import annotations
@@ -25,14 +26,19 @@ def submit(
     vehicle: str,
     fence: bool,
     fence_buffer_m: float,
+    route: int = 0,
 ) -> tuple[str, bool]:
-    """File an upload; returns ``(upload_id, created)``. ``vehicle`` must be configured."""
+    """File an upload of the mission's route ``route`` (the chosen one,
+    :mod:`services.core.alternatives`); returns ``(upload_id, created)``. ``vehicle`` must be
+    configured."""
     request = {
         "mission_id": mission_id,
         "vehicle": vehicle,
         "fence": fence,
         "fence_buffer_m": fence_buffer_m,
     }
+    if route:  # the primary keeps the ids uploads had before alternatives
+        request["route"] = route
     upload_id = tenants.scoped_id("upl", tenant, request)
     quotas.admit(conn, settings, tenant, "uploads", [upload_id])  # 429 over the quota
     record = keys.upload_record(upload_id)

@@ -25,7 +25,7 @@ from redis import Redis
 from rq import get_current_job
 from rq.job import Job
 
-from saferoute import mapbuild, mapfile, overpass
+from saferoute import mapbuild, mapfile, obstacles, overpass
 from saferoute.classes import Weights
 from saferoute.errors import DataError, ProviderUnavailableError, SafeRouteError
 from saferoute.imagery.build import build_from_imagery
@@ -34,7 +34,7 @@ from saferoute.planner import Landmarks
 from services.core import blobs, jobs, keys, maps, metrics, records
 from services.core import missions as _missions  # noqa: F401  (registers its map callbacks)
 from services.core.settings import Settings, get_settings
-from services.core.sources import MapSpec, file_sha256, imagery_provider
+from services.core.sources import OSM_LAYERS, MapSpec, file_sha256, imagery_provider
 from services.core.status import FINISHED, Reporter
 from services.mapper.render import preview_png
 
@@ -92,7 +92,12 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
             if spec.source == "imagery":
                 cmap, satellite = _from_imagery(settings, spec, Path(tmp), progress)
             else:
+                if spec.layers not in ("", OSM_LAYERS):
+                    raise DataError(
+                        f"this mapper builds the layers {OSM_LAYERS}, not {spec.layers}"
+                    )
                 path = _source_file(settings, spec, Path(tmp), report)
+                # the layers as `saferoute map` builds them: obstacles and the population
                 cmap = mapbuild.build_from_file(
                     path,
                     spec.bbox_obj(),
@@ -100,6 +105,8 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
                     Weights.from_dict(spec.weights),
                     settings.max_map_pixels,
                     progress=progress,
+                    layers=[obstacles.ObstacleSource()] if spec.layers else (),
+                    population=bool(spec.layers),
                 )
         cmap.meta.update(
             {

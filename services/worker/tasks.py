@@ -14,6 +14,7 @@ import json
 import logging
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -26,16 +27,30 @@ from rq.job import Job
 from saferoute import export, missionfile
 from saferoute.check import check_mission
 from saferoute.errors import SafeRouteError
-from saferoute.fence import DEFAULT_BUFFER_M, corridor
+from saferoute.fence import DEFAULT_BUFFER_M, FencePolygon, corridor
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
-from saferoute.route import Route, plan_route
-from services.core import blobs, jobs, keys, maps, metrics, records, replays, tenants, usage
+from saferoute.mission import Mission
+from saferoute.route import Route
+from saferoute.zones import ZoneShape
+from services.core import (
+    alternatives,
+    blobs,
+    jobs,
+    keys,
+    maps,
+    metrics,
+    records,
+    replays,
+    tenants,
+    usage,
+)
 from services.core.missions import index, mark_failed
 from services.core.records import Index, Run
 from services.core.settings import Settings, get_settings
 from services.core.sources import MapSpec
 from services.core.status import FAILED, FINISHED, Reporter, now
+from services.worker import planning
 from services.worker.mapcache import CACHE, LoadedMap
 
 log = logging.getLogger(__name__)
@@ -89,30 +104,30 @@ def plan_mission(mission_id: str, map_id: str) -> None:
         _failed(conn, record, run, str(exc), idx, "missions_failed")
         return
     req = json.loads(run.field("request") or "{}")
-    start = LatLon(req["start"]["lat"], req["start"]["lon"])
-    goal = LatLon(req["goal"]["lat"], req["goal"]["lon"])
     report(0.2, "plan", force=True)
     try:
-        route = plan_route(
-            loaded.cmap,
-            start,
-            goal,
-            req["altitude_m"],
-            req["speed_mps"],
-            landmarks=loaded.landmarks,
-        )
+        planned = planning.plan(settings, loaded.cmap, loaded.landmarks, req)
     except SafeRouteError as exc:
-        # the request cannot be planned (start off the map, no passable path...): a
-        # retry would fail the same way, so this is the mission's answer
+        # the request cannot be planned (start off the map, in a prohibited zone, no
+        # passable path...): a retry would fail the same way, so this is the mission's answer
         _failed(conn, record, run, str(exc), idx, "missions_failed")
         _observe(conn, "job_duration_plans", time.perf_counter() - t0)
         return
     report(0.8, "render files", force=True)
-    files = render_files(route, loaded.cmap)
+    stored, nbytes = [], 0
+    for i, route in enumerate(planned.routes):
+        shapes, exclusions = planned.for_files(loaded.cmap, i)
+        # the primary's GeoJSON/KML carry the alternatives as features of their own
+        others = [r.mission for r in planned.routes[1:]] if i == 0 else []
+        files = render_files(route, loaded.cmap, exclusions, others, shapes)
+        doc = route_document(route, map_id, exclusions)
+        digests, n = _store(settings, {"route": keys.canonical_json(doc).encode(), **files})
+        stored.append(digests)
+        nbytes += n
     report(0.95, "store", force=True)
-    route_json = keys.canonical_json(route_document(route, map_id)).encode()
-    digests, nbytes = _store(settings, {"route": route_json, **files})
-    route_digest = digests.pop("route")
+    route = planned.routes[0]
+    route_digest = stored[0].pop("route")
+    digests = stored[0]
     finished_at = now()
     ttl = settings.record_ttl_s
     fields = {
@@ -120,6 +135,7 @@ def plan_mission(mission_id: str, map_id: str) -> None:
         "blob_route": route_digest,
         "files": keys.canonical_json(digests),
         "bytes": nbytes,
+        alternatives.FIELD: alternatives.encode(planned.routes[1:], stored[1:]),
     }
     if not records.end(conn, record, run.token, FINISHED, fields, ttl, idx, "missions_finished"):
         log.info("mission %s: this run was fenced off; its result is not recorded", mission_id)
@@ -157,8 +173,11 @@ def _wait_for_map(conn: Redis, settings: Settings, spec: MapSpec, report: Report
     raise TimeoutError(f"map {spec.map_id} was not rebuilt within the mission's timeout")
 
 
-def route_document(route: Route, map_id: str) -> dict[str, Any]:
-    """The route as JSON: the mission, its risk receipt and the optimal pixel path."""
+def route_document(
+    route: Route, map_id: str, exclusions: Sequence[FencePolygon] = ()
+) -> dict[str, Any]:
+    """The route as JSON: the mission, its risk receipt, the optimal pixel path and the
+    exclusion fences of the blocking zones near it (uploads with a fence carry them)."""
     m = route.mission
     return {
         "map_id": map_id,
@@ -171,15 +190,26 @@ def route_document(route: Route, map_id: str) -> dict[str, Any]:
         },
         "receipt": route.receipt.to_dict(),
         "pixel_path": np.asarray(route.pixel_path).tolist(),
+        "exclusions": [[[p.lat, p.lon] for p in f.vertices] for f in exclusions],
     }
 
 
-def render_files(route: Route, cmap: ClassMap) -> dict[str, bytes]:
-    """Every format of :data:`saferoute.export.FORMATS` (the ``.plan`` with the corridor)."""
+def render_files(
+    route: Route,
+    cmap: ClassMap,
+    exclusions: Sequence[FencePolygon] = (),
+    others: Sequence[Mission] = (),
+    shapes: Sequence[ZoneShape] = (),
+) -> dict[str, bytes]:
+    """Every format of :data:`saferoute.export.FORMATS`: the ``.plan`` with the corridor and
+    the ``exclusions``, GeoJSON/KML with the ``others`` (alternatives) and the zones."""
     m = route.mission
-    fence = corridor(m.waypoints, DEFAULT_BUFFER_M)
+    fence = [*corridor(m.waypoints, DEFAULT_BUFFER_M), *exclusions]
     return {
-        ext: export.to_bytes(m, ext, cmap, route.pixel_path, fence=fence) for ext in export.FORMATS
+        ext: export.to_bytes(
+            m, ext, cmap, route.pixel_path, fence=fence, alternatives=others, zones=shapes
+        )
+        for ext in export.FORMATS
     }
 
 

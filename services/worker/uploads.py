@@ -30,11 +30,11 @@ from rq import get_current_job
 from rq.job import Job
 
 from saferoute.export.items import fence_items, mission_items
-from saferoute.fence import corridor
+from saferoute.fence import FencePolygon, corridor
 from saferoute.geo import LatLon
 from saferoute.mission import Mission
 from saferoute.transfer import ReadbackMismatch, TransferError, TransferTimeout, send_mission
-from services.core import blobs, jobs, keys, records, tenants, vehicles
+from services.core import alternatives, blobs, jobs, keys, records, tenants, vehicles
 from services.core.settings import get_settings
 from services.core.status import FAILED, FINISHED, Reporter
 
@@ -122,16 +122,23 @@ def upload_mission(upload_id: str) -> None:
     except vehicles.VehicleError as exc:
         failed(str(exc))
         return
-    digest: bytes | None = conn.hget(  # type: ignore[assignment]
-        keys.mission_record(req["mission_id"]), "blob_route"
-    )
+    owner = (tenant or b"").decode()
+    digest = alternatives.route_digest(conn, req["mission_id"], owner, req.get("route", 0))
     if digest is None:
         failed(f"the route of {req['mission_id']} expired; plan it again")
         return
-    m = json.loads(blobs.store(settings).get(digest.decode()))["mission"]
+    doc = json.loads(blobs.store(settings).get(digest))
+    m = doc["mission"]
     waypoints = tuple(LatLon(p["lat"], p["lon"]) for p in m["waypoints"])
     items = mission_items(Mission(waypoints, m["altitude_m"], m["speed_mps"]))
-    fence = fence_items(corridor(waypoints, req["fence_buffer_m"])) if req["fence"] else []
+    # the corridor, and the exclusion fences of the blocking zones near the route
+    exclusions = [
+        FencePolygon(tuple(LatLon(lat, lon) for lat, lon in ring), inclusion=False)
+        for ring in doc.get("exclusions", [])
+    ]
+    fence = []
+    if req["fence"]:
+        fence = fence_items([*corridor(waypoints, req["fence_buffer_m"]), *exclusions])
     report = Reporter(job)
     report(0.02, f"waiting for vehicle {name}", force=True)
     try:

@@ -48,6 +48,7 @@ from saferoute import (
     missionfile,
     obstacles,
     population,
+    rules,
     sora,
     timing,
     tracks,
@@ -71,7 +72,7 @@ from saferoute.fence import DEFAULT_BUFFER_M, check_buffer, corridor
 from saferoute.fileio import write_json
 from saferoute.frames import FrameWriter
 from saferoute.geo import BBox, LatLon
-from saferoute.groundrisk import DEFAULT_CELL_M, GroundRisk
+from saferoute.groundrisk import DEFAULT_CELL_M
 from saferoute.imagery.build import DEFAULT_MAX_CONTAMINATION, DEFAULT_ZOOM, build_from_imagery
 from saferoute.imagery.fetch import Fetcher
 from saferoute.imagery.grid import Box
@@ -412,20 +413,24 @@ def _zone_list(args: argparse.Namespace, bbox: BBox) -> list[zones.Zone]:
     return found
 
 
-def _zone_rules(args: argparse.Namespace, cmap: mapfile.ClassMap) -> list[Constraint]:
-    """The zone rule of ``plan``'s options (none without zones)."""
-    found = _zone_list(args, cmap.grid.bbox())
-    if not found and not args.authorisation:
-        return []
-    return [
-        zones.ZoneConstraint(
-            tuple(found),
-            frozenset(args.authorisation),
-            margin_m=args.zone_margin,
-            conditional_factor=args.conditional_factor,
-            window_factor=args.window_factor,
-        )
-    ]
+def _rule_options(args: argparse.Namespace, found: Sequence[zones.Zone]) -> rules.RuleOptions:
+    """The flight rules of ``plan``'s or ``check``'s options, with the zones ``found``."""
+    return rules.RuleOptions(
+        clearance_m=args.clearance_m,
+        lateral_m=args.lateral_m,
+        zones=tuple(found),
+        authorisations=frozenset(args.authorisation),
+        zone_margin_m=getattr(args, "zone_margin", zones.DEFAULT_MARGIN_M),
+        conditional_factor=getattr(
+            args, "conditional_factor", zones.constraint.DEFAULT_CONDITIONAL_FACTOR
+        ),
+        window_factor=getattr(args, "window_factor", zones.constraint.DEFAULT_WINDOW_FACTOR),
+        risk=getattr(args, "risk", "classes"),
+        max_igrc=getattr(args, "max_igrc", None),
+        uas=sora.Uas(args.uas_dimension_m, args.uas_max_speed_mps, args.uas_mass_kg),
+        ground_risk_buffer_m=args.ground_risk_buffer,
+        assessment_cell_m=args.assessment_cell,
+    )
 
 
 def cmd_upload(args: argparse.Namespace) -> transfer.UploadReport:
@@ -452,17 +457,18 @@ def cmd_check(args: argparse.Namespace) -> dict[str, Any]:
     found = _zone_list(args, cmap.grid.bbox())
     departure = args.departure or timing.now()
     authorised = frozenset(args.authorisation)
+    opts = _rule_options(args, found)
     # the least-risk route it is compared with keeps the zones too
-    rules = [zones.ZoneConstraint(tuple(found), authorised)] if found else []
+    zone = rules.zone_rule(opts) if found else None
     with _bar("check") as progress:
         progress(0.1, "legs")
-        ground = _ground_risk(args, cmap, DEFAULT_BUFFER_M)
+        ground = rules.ground_risk(opts, cmap, DEFAULT_BUFFER_M, args.map.name, planning=False)
         checked = check_mission(
             cmap,
             mission,
-            obstacles=_obstacle_rule(args),
+            obstacles=rules.obstacle_rule(opts),
             ground_risk=ground,
-            constraints=rules,
+            constraints=[zone] if zone is not None else [],
             departure=departure,
         )
         report = checked.to_dict()
@@ -641,10 +647,6 @@ def _obstacle_source(args: argparse.Namespace) -> obstacles.ObstacleSource:
     return obstacles.ObstacleSource(args.building_height_default, args.dsm, args.dtm)
 
 
-def _obstacle_rule(args: argparse.Namespace) -> obstacles.ObstacleConstraint:
-    return obstacles.ObstacleConstraint(args.clearance_m, args.lateral_m)
-
-
 def _population_options(m: argparse.ArgumentParser) -> None:
     m.add_argument(
         "--population",
@@ -711,48 +713,6 @@ def _ground_risk_options(p: argparse.ArgumentParser, *, planning: bool) -> None:
         default=DEFAULT_CELL_M,
         help=f"side of the population assessment cells [m] (default {DEFAULT_CELL_M:g})",
     )
-
-
-def _ground_risk(
-    args: argparse.Namespace, cmap: mapfile.ClassMap, corridor_m: float
-) -> GroundRisk | None:
-    """The ground-risk constraint the options ask for (None: the map has no population)."""
-    max_igrc = getattr(args, "max_igrc", None)
-    if not population.has_population(cmap):
-        if max_igrc is not None or getattr(args, "risk", "classes") != "classes":
-            raise InputError(
-                f"{args.map.name} has no population layers (--risk people|blend and "
-                "--max-igrc need them); build it again with saferoute map"
-            )
-        return None
-    uas = sora.Uas(args.uas_dimension_m, args.uas_max_speed_mps, args.uas_mass_kg)
-    return GroundRisk(
-        uas,
-        corridor_m,
-        args.ground_risk_buffer,
-        args.assessment_cell,
-        max_igrc,
-        getattr(args, "risk", "classes"),
-    )
-
-
-def _plan_risk(
-    args: argparse.Namespace, cmap: mapfile.ClassMap, rules: Sequence[Constraint] = ()
-) -> dict[str, Any]:
-    """``cmd_plan``'s weights and constraints under the ground-risk options, after ``rules``
-    (the zones)."""
-    ground = _ground_risk(args, cmap, args.fence_buffer)
-    if ground is None:
-        return {"constraints": list(rules)}
-    when = args.departure or timing.now()
-    weights = population.risk_weights(
-        cmap,
-        args.risk,
-        when,
-        dimension_m=ground.uas.dimension_m,
-        smooth_m=args.altitude if args.ground_risk_buffer is None else args.ground_risk_buffer,
-    )
-    return {"weights": weights, "constraints": [*rules, ground]}
 
 
 def _parser() -> tuple[argparse.ArgumentParser, dict[str, Run]]:
@@ -986,6 +946,16 @@ def _run_map(args: argparse.Namespace) -> int:
 
 def _run_plan(args: argparse.Namespace) -> int:
     cmap = mapfile.load(args.map)
+    departure = args.departure or timing.now()  # "now", once, for the rules and the files
+    found = _zone_list(args, cmap.grid.bbox())
+    flight = rules.for_flight(
+        _rule_options(args, found),
+        cmap,
+        args.altitude,
+        departure,
+        args.fence_buffer,
+        args.map.name,
+    )
     routes = cmd_plan(
         cmap,
         args.start,
@@ -994,7 +964,7 @@ def _run_plan(args: argparse.Namespace) -> int:
         args.speed,
         args.out,
         args.fence_buffer,
-        args.departure,
+        departure,
         args.max_detour,
         args.alternatives,
         export.IntentOptions(
@@ -1002,7 +972,8 @@ def _run_plan(args: argparse.Namespace) -> int:
             takeoff_elevation_m=args.takeoff_elevation,
             off_nominal_buffer_m=args.off_nominal_buffer,
         ),
-        **_plan_risk(args, cmap, [_obstacle_rule(args), *_zone_rules(args, cmap)]),
+        weights=flight.weights,
+        constraints=flight.constraints,
     )
     receipts = [r.receipt.to_dict() for r in routes]
     print(json.dumps(receipts[0] if args.alternatives <= 1 else receipts, indent=2))
@@ -1032,7 +1003,8 @@ def _run_demo(args: argparse.Namespace) -> int:
     layers = [obstacles.ObstacleSource()]
     cmap = cmd_map(sample, None, 0.5, out / "helsinki.tif", Weights(), layers=layers)
     files = [out / f"route{ext}" for ext in export.FORMATS]
-    rules: list[Constraint] = [obstacles.ObstacleConstraint(), GroundRisk()]
+    departure = timing.now()
+    flight = rules.for_flight(rules.RuleOptions(), cmap, DEFAULT_ALTITUDE_M, departure)
     (route,) = cmd_plan(
         cmap,
         DEMO_START,
@@ -1040,7 +1012,9 @@ def _run_demo(args: argparse.Namespace) -> int:
         DEFAULT_ALTITUDE_M,
         DEFAULT_SPEED_MPS,
         files,
-        constraints=rules,
+        departure=departure,
+        weights=flight.weights,
+        constraints=flight.constraints,
     )
     receipt = route.receipt.to_dict()
     write_json(out / "receipt.json", receipt)

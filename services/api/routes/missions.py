@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import re
 from typing import Annotated
 
@@ -12,14 +11,18 @@ from redis import Redis
 from saferoute import export
 from services.api import convert
 from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_bytes
+from services.api.errors import invalid
 from services.api.schemas import (
+    Alternative,
+    ChoiceRequest,
     MissionAccepted,
     MissionList,
     MissionRequest,
     MissionSummary,
     MissionView,
 )
-from services.core import keys, missions
+from services.core import alternatives, missions
+from services.core.blobs import BlobStore
 from services.core.missions import MissionView as CoreView
 from services.core.status import FINISHED, Status
 
@@ -51,6 +54,11 @@ def links(mission_id: str) -> dict[str, str]:
     out = {"self": base, "replays": f"{base}/replays"}
     out.update({f"route_{f.replace('.', '_')}": f"{base}/route.{f}" for f in ROUTE_FORMATS})
     return out
+
+
+def alternative_links(mission_id: str, index: int) -> dict[str, str]:
+    base = f"/v1/missions/{mission_id}/alternatives/{index}"
+    return {f: f"{base}/route.{f}" for f in ROUTE_FORMATS}
 
 
 def summary(v: CoreView) -> MissionSummary:
@@ -116,13 +124,47 @@ def get_mission(mission_id: MissionId, conn: RedisDep, tenant: TenantDep) -> Mis
     """Status (``queued``, ``running``, ``finished``, ``failed``), stage, progress 0-1, the
     risk receipt once finished, or the reason it failed."""
     v = _view(conn, mission_id, tenant)
+    routes = alternatives.read(conn, mission_id, tenant) if v.status == FINISHED else None
+    alts = []
+    if routes is not None:
+        alts = [
+            Alternative(index=i, receipt=r, links=alternative_links(mission_id, i))
+            for i, r in enumerate(routes.receipts)
+        ]
     return MissionView(
         **summary(v).model_dump(),
         request=v.request,
         receipt=v.receipt,
         started_at=v.started_at,
         links=links(mission_id),
+        alternatives=alts,
+        chosen=routes.chosen if routes is not None else 0,
     )
+
+
+@router.post("/{mission_id}/choice", response_model=MissionView)
+def choose_route(
+    mission_id: MissionId, req: ChoiceRequest, conn: RedisDep, tenant: TenantDep
+) -> MissionView:
+    """Choose the route to fly: ``{"alternative": i}`` (an index of ``alternatives``; 0 the
+    primary). ``route.<format>`` and uploads then serve it. 409 before the mission finished,
+    422 for an index it does not have."""
+    done = alternatives.choose(conn, mission_id, tenant, req.alternative)
+    if done == alternatives.NOT_FOUND:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id}")
+    if done == alternatives.NOT_FINISHED:
+        v = _view(conn, mission_id, tenant)
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, f"mission {mission_id} is {v.status}; choose once finished"
+        )
+    if done == alternatives.NO_SUCH_ROUTE:
+        routes = alternatives.read(conn, mission_id, tenant)
+        n = len(routes) if routes is not None else 1
+        raise invalid(
+            ["body", "alternative"],
+            f"mission {mission_id} has routes 0..{n - 1}, not {req.alternative}",
+        )
+    return get_mission(mission_id, conn, tenant)
 
 
 @router.get(
@@ -138,19 +180,48 @@ def get_route(
     Flight Blender flight declaration (``fb.json``), a DJI WPML mission (``kmz``), or JSON
     (mission, receipt and optimal pixel path). Altitudes are metres above home (MAVLink frame
     3), except in the UTM files: metres above the WGS84 ellipsoid, take-off assumed at 0."""
+    return _route_file(conn, store, mission_id, tenant, fmt, None)
+
+
+@router.get(
+    "/{mission_id}/alternatives/{index}/route.{fmt}",
+    response_class=Response,
+    responses={200: {"content": {media_type(f).split(";")[0]: {} for f in ROUTE_FORMATS}}},
+)
+def get_alternative_route(
+    mission_id: MissionId,
+    index: Annotated[int, Path(ge=0, le=99)],
+    fmt: RouteFormat,
+    conn: RedisDep,
+    tenant: TenantDep,
+    store: BlobsDep,
+) -> Response:
+    """Route ``index`` of ``alternatives`` (0: the primary) in any format of ``route.<fmt>``."""
+    return _route_file(conn, store, mission_id, tenant, fmt, index)
+
+
+def _route_file(
+    conn: Redis, store: BlobStore, mission_id: str, tenant: str, fmt: str, index: int | None
+) -> Response:
+    """Route ``index`` (None: the chosen one) of a finished mission, as a file."""
     v = _view(conn, mission_id, tenant)
     if v.status != FINISHED:
         detail = f"mission {mission_id} is {v.status}" + (f": {v.error}" if v.error else "")
         raise HTTPException(status.HTTP_409_CONFLICT, detail)
-    field = "blob_route" if fmt == "json" else "files"
-    stored: bytes | None = conn.hget(keys.mission_record(mission_id), field)  # type: ignore[assignment]
-    digest = stored.decode() if stored else None
-    if digest is not None and fmt != "json":
-        digest = json.loads(digest).get(f".{fmt}")
+    routes = alternatives.read(conn, mission_id, tenant)
+    if routes is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"the files of {mission_id} are gone")
+    i = routes.chosen if index is None else index
+    if i >= len(routes):
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, f"mission {mission_id} has routes 0..{len(routes) - 1}"
+        )
+    digest = routes.files[i].get(alternatives.ROUTE if fmt == "json" else f".{fmt}")
     if digest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"the files of {mission_id} are gone")
+    name = mission_id if index is None else f"{mission_id}-{i}"
     return Response(
         blob_bytes(store, digest),
         media_type=media_type(fmt),
-        headers={"Content-Disposition": f'attachment; filename="{mission_id}.{fmt}"'},
+        headers={"Content-Disposition": f'attachment; filename="{name}.{fmt}"'},
     )

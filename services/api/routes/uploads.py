@@ -10,7 +10,7 @@ from services.api.deps import RedisDep, SettingsDep, TenantDep
 from services.api.errors import invalid
 from services.api.routes.missions import MissionId
 from services.api.schemas import UploadAccepted, UploadRequest, UploadView, VehicleList
-from services.core import missions, uploads, vehicles
+from services.core import alternatives, missions, uploads, vehicles
 from services.core.status import FINISHED
 
 router = APIRouter(tags=["uploads"])
@@ -37,7 +37,9 @@ def create_upload(
     settings: SettingsDep,
     tenant: TenantDep,
 ) -> UploadAccepted:
-    """Upload a finished mission over MAVLink (and, with ``fence``, its geofence corridor),
+    """Upload a finished mission's chosen route (``POST .../choice``; the primary unless
+    chosen) over MAVLink (and, with ``fence``, its geofence corridor and the exclusion fences
+    of the blocking zones near it),
     then read it back and compare item by item. Runs as a job: follow ``links.self``. The
     upload finishes only once the vehicle has accepted it and the read-back matches; a
     rejection (named by its ``MAV_MISSION_RESULT``) or a silent vehicle fails it."""
@@ -52,8 +54,10 @@ def create_upload(
         raise HTTPException(
             status.HTTP_409_CONFLICT, f"mission {mission_id} is {v.status}; upload it once finished"
         )
+    routes = alternatives.read(conn, mission_id, tenant)
+    chosen = routes.chosen if routes is not None else 0
     upload_id, created = uploads.submit(
-        conn, settings, tenant, mission_id, req.vehicle, req.fence, req.fence_buffer_m
+        conn, settings, tenant, mission_id, req.vehicle, req.fence, req.fence_buffer_m, chosen
     )
     view = uploads.view(conn, upload_id, tenant)
     return UploadAccepted(

@@ -107,8 +107,9 @@ def read_file(path: str | Path) -> ZoneSet:
     return read_bytes(data, path.name)
 
 
-def read_bytes(data: bytes, source: str = "zones") -> ZoneSet:
-    """:func:`read_file` on the bytes of a file (``source`` names it in messages)."""
+def read_bytes(data: bytes, source: str = "zones", max_zones: int = MAX_ZONES) -> ZoneSet:
+    """:func:`read_file` on the bytes of a file (``source`` names it in messages); at most
+    ``max_zones`` zones (a service's own, lower limit)."""
     if len(data) > MAX_BYTES:
         raise DataError(f"{source}: zone file larger than the {MAX_BYTES:,} bytes accepted")
     try:
@@ -116,10 +117,10 @@ def read_bytes(data: bytes, source: str = "zones") -> ZoneSet:
     except (ValueError, RecursionError) as exc:
         raise DataError(f"{source}: not JSON ({exc.__class__.__name__}: {exc})"[:300]) from None
     _check_depth(doc, source)
-    return read_dict(doc, source)
+    return read_dict(doc, source, max_zones)
 
 
-def read_dict(doc: Any, source: str = "zones") -> ZoneSet:
+def read_dict(doc: Any, source: str = "zones", max_zones: int = MAX_ZONES) -> ZoneSet:
     """:func:`read_file` on an already parsed JSON document."""
     if not isinstance(doc, dict) or not isinstance(doc.get("features"), list):
         raise DataError(
@@ -128,8 +129,9 @@ def read_dict(doc: Any, source: str = "zones") -> ZoneSet:
             "(a FeatureCollection whose features have 'properties' and 'geometry')"
         )
     features = doc["features"]
-    if len(features) > MAX_ZONES:
-        raise DataError(f"{source}: {len(features)} zones, more than the {MAX_ZONES} accepted")
+    limit = min(max_zones, MAX_ZONES)
+    if len(features) > limit:
+        raise DataError(f"{source}: {len(features)} zones, more than the {limit} accepted")
     reader = _Reader(source)
     ed318 = doc.get("type") == "FeatureCollection" or any(
         isinstance(f, dict) and "properties" in f for f in features
