@@ -24,9 +24,9 @@ from typing import Any
 
 import shapely
 from redis import Redis
-from shapely.geometry import mapping
 
 from saferoute import timing, zones
+from saferoute.export.geojson import zone_geometry
 from saferoute.zones import Zone, ZoneSet
 from services.core import blobs, keys, tenants, usage
 from services.core.settings import Settings
@@ -220,7 +220,7 @@ def features(zone_set: ZoneSet) -> dict[str, Any]:
         out.append(
             {
                 "type": "Feature",
-                "geometry": mapping(z.shape),
+                "geometry": zone_geometry(z.shape),
                 "properties": {
                     "id": z.identifier,
                     "name": z.name,

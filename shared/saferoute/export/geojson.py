@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import shapely
+from shapely import MultiPolygon, Polygon
 from shapely.geometry import mapping
 
 from saferoute.errors import InputError
@@ -83,13 +84,18 @@ def to_dict(
     drawn = [
         {
             "type": "Feature",
-            # RFC 7946: exterior rings counter-clockwise, holes clockwise
-            "geometry": _rounded(mapping(shapely.orient_polygons(z.shape))),
+            "geometry": zone_geometry(z.shape),
             "properties": {"kind": "zone", **z.properties},
         }
         for z in zones
     ]
     return {"type": "FeatureCollection", "features": [route, *points, *others, *drawn]}
+
+
+def zone_geometry(shape: Polygon | MultiPolygon) -> Any:
+    """A zone's shape as a GeoJSON geometry (RFC 7946: exterior rings counter-clockwise,
+    holes clockwise; at most :data:`DECIMALS` decimals)."""
+    return _rounded(mapping(shapely.orient_polygons(shape)))
 
 
 def _rounded(geometry: Any) -> Any:
