@@ -278,16 +278,18 @@ def test_bad_rule_fields_are_422s(svc: InProcess) -> None:
         _refused(_mission(svc, **fields), word)
 
 
-def test_max_igrc_routes_around_dense_ground_or_names_the_place(svc: InProcess) -> None:
-    view = _planned(svc, max_igrc=5, risk="people", departure="2026-06-01T03:00:00Z")
-    if view["status"] == "finished":
-        gr = view["receipt"]["ground_risk"]
-        assert gr["igrc"] <= 5, gr
-    else:
-        assert "iGRC" in view["error"] and "people/km" in view["error"], view
-    impossible = _planned(svc, max_igrc=1, departure="2026-06-01T12:00:00Z")
-    assert impossible["status"] == "failed", impossible
-    assert "iGRC" in impossible["error"] and "ground_risk" in impossible["error"]
+def test_max_igrc_plans_within_the_class_or_names_the_densest_place(svc: InProcess) -> None:
+    view = _planned(svc, max_igrc=7, risk="blend", departure="2026-06-01T12:00:00Z")
+    assert view["status"] == "finished", view
+    gr = view["receipt"]["ground_risk"]
+    assert gr["igrc"] <= 7 and gr["max_igrc"] == 7 and gr["risk_model"] == "blend", gr
+    assert gr["population"]["method"] == "osm-population/1", "the map carries its population"
+    # the goal lies in a denser cell: no route keeps iGRC 6, and the error says where
+    six = _planned(svc, max_igrc=6, risk="blend", departure="2026-06-01T12:00:00Z")
+    assert six["status"] == "failed", six
+    error = six["error"]
+    assert "the goal" in error and "iGRC 7 > the maximum 6" in error, error
+    assert "cell at 60.1" in error and "people/km^2" in error, error
 
 
 def test_alternatives_have_their_files_and_the_choice_switches_the_route(
