@@ -331,6 +331,23 @@ def to_bytes(cmap: ClassMap) -> bytes:
         return buf.getvalue()
 
 
+def split_bytes(data: bytes) -> tuple[bytes, bytes | None]:
+    """The class COG and the companion layers file (None: none) of :func:`to_bytes`'s bytes.
+
+    Raises
+    ------
+    DataError
+        A bundle that is not a saferoute map bundle.
+    """
+    if data[:4] != _ZIP_MAGIC:
+        return data, None
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            return z.read("map.tif"), z.read(layers_path(Path("map.tif")).name)
+    except (zipfile.BadZipFile, KeyError) as exc:
+        raise DataError(f"<bytes>: not a saferoute map bundle ({exc})") from None
+
+
 def from_bytes(data: bytes) -> ClassMap:
     """The class map in ``data``, bytes written by :func:`to_bytes` or read from a file.
 
@@ -339,17 +356,12 @@ def from_bytes(data: bytes) -> ClassMap:
     DataError
         The bytes are not a saferoute class map.
     """
+    cog, layers = split_bytes(data)
     with tempfile.TemporaryDirectory(prefix="saferoute-map-") as tmp:
         path = Path(tmp) / "map.tif"
-        if data[:4] == _ZIP_MAGIC:
-            try:
-                with zipfile.ZipFile(io.BytesIO(data)) as z:
-                    for name in (path.name, layers_path(path).name):
-                        (Path(tmp) / name).write_bytes(z.read(name))
-            except (zipfile.BadZipFile, KeyError) as exc:
-                raise DataError(f"<bytes>: not a saferoute map bundle ({exc})") from None
-        else:
-            path.write_bytes(data)
+        path.write_bytes(cog)
+        if layers is not None:
+            layers_path(path).write_bytes(layers)
         try:
             return load(path)
         except DataError as exc:

@@ -152,3 +152,34 @@ def test_bbox_example_is_in_the_extract(service: Service) -> None:
     assert example["bbox"] == BBOX
     r = service.http.post("/v1/maps", json=example)
     assert r.status_code == 202, r.text
+
+
+def test_zones_and_alternatives_end_to_end(service: Service, tmp_path: Path) -> None:
+    """Through the real processes: a zone set uploaded, a mission that keeps it with two
+    alternatives, the choice, and the chosen route's files in the real readers."""
+    from test_zones import circle, ed269, volume269, zone269
+
+    mid_lat, mid_lon = 60.16915, 24.9412  # between START and GOAL, on the direct way
+    doc = ed269(zone269("E2E-P", "PROHIBITED", [volume269(circle(mid_lat, mid_lon, 30))]))
+    up = service.http.post("/v1/zones", files={"file": ("fin.json", json.dumps(doc).encode())})
+    assert up.status_code == 201, up.text
+    zid = up.json()["zone_set_id"]
+    assert service.other.get(f"/v1/zones/{zid}").status_code == 404
+    body = mission_body("e2e-zones", zones=[zid], alternatives=2, departure="2026-06-01T09:00Z")
+    r = service.http.post("/v1/missions", json=body)
+    assert r.status_code == 202, r.text
+    mid = r.json()["mission_id"]
+    done = service.wait(f"/v1/missions/{mid}", timeout_s=180)
+    assert done["status"] == "finished", done
+    assert [z["id"] for z in done["receipt"]["zones"]["zones"]] == ["E2E-P"]
+    assert {"obstacles", "ground_risk"} <= set(done["receipt"])
+    alts = done["alternatives"]
+    assert len(alts) == 2 and done["chosen"] == 0
+    chose = service.http.post(f"/v1/missions/{mid}/choice", json={"alternative": 1})
+    assert chose.status_code == 200 and chose.json()["chosen"] == 1, chose.text
+    plan = service.http.get(f"/v1/missions/{mid}/route.plan").content
+    assert plan == service.http.get(alts[1]["links"]["plan"]).content
+    (tmp_path / "chosen.plan").write_bytes(plan)
+    assert len(mavsdk_import(tmp_path / "chosen.plan", "plan")) >= 3
+    kml = service.http.get(f"/v1/missions/{mid}/alternatives/0/route.kml").content
+    assert kml_errors(kml) == []

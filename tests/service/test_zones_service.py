@@ -341,3 +341,22 @@ def test_alternatives_have_their_files_and_the_choice_switches_the_route(
     )
     assert r.status_code == 409, r.text
     svc.run_jobs()
+
+
+def test_server_wide_zone_sets_apply_to_every_mission(
+    svc: InProcess, on_route: LatLon, tmp_path: Path
+) -> None:
+    """``SAFEROUTE_ZONE_FILES`` as the settings hold it (this process's settings are the ones
+    the API and the tasks read): a mission that names no zone set keeps the server's."""
+    national = tmp_path / "national.json"
+    national.write_text(json.dumps(ed269(_zone("NAT-1", "PROHIBITED", on_route))))
+    before = svc.settings.zone_files
+    svc.settings.zone_files = [national]
+    try:
+        view = _planned(svc, clearance_m=11.0)  # a mission of its own
+    finally:
+        svc.settings.zone_files = before
+    assert view["status"] == "finished", view
+    assert [z["id"] for z in view["receipt"]["zones"]["zones"]] == ["NAT-1"]
+    assert _inside(_pixels(svc, view), _shape(on_route)) == 0
+    assert view["request"]["rules"]["zones"][0]["id"] == "server:national.json"

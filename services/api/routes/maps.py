@@ -108,7 +108,10 @@ def _class_map(conn: RedisDep, store: BlobStore, map_id: str) -> ClassMap:
 def _blob(
     conn: RedisDep, store: BlobStore, map_id: str, name: str, media_type: str, filename: str
 ) -> Response:
-    data = _stored(conn, store, map_id, name)
+    return _file(_stored(conn, store, map_id, name), media_type, filename)
+
+
+def _file(data: bytes, media_type: str, filename: str) -> Response:
     return Response(
         data,
         media_type=media_type,
@@ -124,7 +127,9 @@ def _blob(
 def get_classes(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
     """The class raster as a Cloud-Optimized GeoTIFF (uint8 codes, see docs/classes.md)."""
     media = "image/tiff; application=geotiff; profile=cloud-optimized"
-    return _blob(conn, store, map_id, "classes", media, f"{map_id}.tif")
+    # a map with companion layers (obstacles, population) is stored as a bundle: its COG
+    cog, _ = mapfile.split_bytes(_stored(conn, store, map_id, "classes"))
+    return _file(cog, media, f"{map_id}.tif")
 
 
 @router.get(
