@@ -326,8 +326,12 @@ def to_bytes(cmap: ClassMap) -> bytes:
             return path.read_bytes()
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
-            z.write(path, path.name)
-            z.write(layers_path(path), layers_path(path).name)
+            for part in (path, layers_path(path)):
+                # a fixed date, not the file's: the same map is the same bytes (content
+                # addressed blob stores rely on it)
+                z.writestr(
+                    zipfile.ZipInfo(part.name, date_time=(1980, 1, 1, 0, 0, 0)), part.read_bytes()
+                )
         return buf.getvalue()
 
 

@@ -63,7 +63,12 @@ def test_cache_miss_builds_then_hit_answers_fast_without_rebuild(
     (tmp_path / "classes.tif").write_bytes(tif.content)
     valid, errors, _ = mapfile.validate_cog(tmp_path / "classes.tif")
     assert valid, errors
+    # the obstacle and population layers, the file `saferoute map` writes beside it
+    layers = service.http.get(built["links"]["layers_tif"])
+    assert layers.status_code == 200, layers.text
+    mapfile.layers_path(tmp_path / "classes.tif").write_bytes(layers.content)
     cmap = mapfile.load(tmp_path / "classes.tif")
+    assert {"obstacles", "population_residents"} <= set(cmap.layers)
     assert cmap.meta["map_id"] == map_id and cmap.weights.safe == body["weights"]["safe"]
     png = service.http.get(f"/v1/maps/{map_id}/preview.png")
     assert png.status_code == 200 and png.content.startswith(b"\x89PNG")

@@ -13,7 +13,7 @@ from test_utm import Declaration, Volumes, check_f3548, parse_details
 from test_wpml import NS, read_points, unpack
 
 from readers import kml_errors, mavsdk_import
-from saferoute import export, timing
+from saferoute import export, missionfile, timing
 from saferoute.export.intent import TIME_BUFFER_S
 from saferoute.geo import LatLon
 from saferoute.mission import Mission
@@ -183,3 +183,20 @@ def test_zones_and_alternatives_end_to_end(service: Service, tmp_path: Path) -> 
     assert len(mavsdk_import(tmp_path / "chosen.plan", "plan")) >= 3
     kml = service.http.get(f"/v1/missions/{mid}/alternatives/0/route.kml").content
     assert kml_errors(kml) == []
+    # the upload flies the chosen route, with the .plan's exclusion fences
+    from test_uploads import _received
+
+    up = service.http.post(f"/v1/missions/{mid}/upload", json={"vehicle": "sim"})
+    assert up.status_code == 202, up.text
+    sent = service.wait(up.json()["links"]["self"], timeout_s=120)
+    assert sent["status"] == "finished", sent
+    wp = service.http.get(f"/v1/missions/{mid}/route.waypoints").content
+    expected = missionfile.parse(wp, ".waypoints").items
+    sim = service.vehicles["sim"]
+    assert _received(sim) == [(i.seq, i.frame, i.command, i.x, i.y, i.z) for i in expected]
+    exclusions = [p for p in json.loads(plan)["geoFence"]["polygons"] if not p["inclusion"]]
+    fences = [
+        p for _, p, *_ in sim.incoming if p.mission_items and p.mission_items[0].mission_type == 1
+    ]
+    commands = {i.command for i in fences[-1].mission_items}
+    assert (5002 in commands) == bool(exclusions), (commands, exclusions)

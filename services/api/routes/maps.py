@@ -28,6 +28,7 @@ def links(map_id: str, source: str | None = None) -> dict[str, str]:
     out = {
         "self": base,
         "classes_tif": f"{base}/classes.tif",
+        "layers_tif": f"{base}/layers.tif",
         "preview_png": f"{base}/preview.png",
         "weights_png": f"{base}/weights.png",
         "georef": f"{base}/georef",
@@ -130,6 +131,22 @@ def get_classes(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
     # a map with companion layers (obstacles, population) is stored as a bundle: its COG
     cog, _ = mapfile.split_bytes(_stored(conn, store, map_id, "classes"))
     return _file(cog, media, f"{map_id}.tif")
+
+
+@router.get(
+    "/{map_id}/layers.tif",
+    response_class=Response,
+    responses={200: {"content": {"image/tiff": {}}}},
+)
+def get_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
+    """The map's companion layers (obstacle heights [m], population components
+    [people/km^2]; float32 bands named by their descriptions), the file ``saferoute map``
+    writes beside the class map: save it as ``<name>.layers.tif`` next to ``<name>.tif``.
+    404 for a map without layers."""
+    _, layers = mapfile.split_bytes(_stored(conn, store, map_id, "classes"))
+    if layers is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"map {map_id} has no companion layers")
+    return _file(layers, "image/tiff; application=geotiff", f"{map_id}.layers.tif")
 
 
 @router.get(

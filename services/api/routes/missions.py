@@ -51,7 +51,7 @@ def media_type(fmt: str) -> str:
 
 def links(mission_id: str) -> dict[str, str]:
     base = f"/v1/missions/{mission_id}"
-    out = {"self": base, "replays": f"{base}/replays"}
+    out = {"self": base, "replays": f"{base}/replays", "choice": f"{base}/choice"}
     out.update({f"route_{f.replace('.', '_')}": f"{base}/route.{f}" for f in ROUTE_FORMATS})
     return out
 
