@@ -152,6 +152,12 @@ def test_zone_upload_summary_features_and_tenant_scoping(svc: InProcess, on_rout
     assert err["loc"] == ["body", "zones", 0] and zid in err["msg"]
     unknown = _mission(svc, zones=["zns-" + "0" * 32])
     assert unknown.status_code == 422 and "zns-" + "0" * 32 in unknown.text
+    # inside a batch too, located at the mission
+    plain = {"start": START, "goal": GOAL, "bbox": BBOX, "weights": WEIGHTS}
+    batch = {"missions": [plain, {**plain, "zones": [zid]}]}
+    r = svc.client.post("/v1/batches", json=batch, headers=svc.headers["bravo"])
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"] == ["body", "missions", 1, "zones", 0]
 
 
 def _refused(r: Any, *words: str) -> None:
@@ -360,3 +366,20 @@ def test_server_wide_zone_sets_apply_to_every_mission(
     assert [z["id"] for z in view["receipt"]["zones"]["zones"]] == ["NAT-1"]
     assert _inside(_pixels(svc, view), _shape(on_route)) == 0
     assert view["request"]["rules"]["zones"][0]["id"] == "server:national.json"
+
+
+def test_a_map_cached_without_layers_is_never_the_map_of_a_new_mission(svc: InProcess) -> None:
+    from dataclasses import replace
+
+    from services.core import sources
+    from services.core.sources import OSM_LAYERS, MapSpec
+
+    r = _mission(svc, clearance_m=9.0)
+    spec = MapSpec.from_json(svc.conn.hget(f"sr:mission:{r.json()['mission_id']}", "map_spec"))
+    assert spec.layers == OSM_LAYERS and spec.has_population
+    old = replace(spec, layers="")  # as maps were filed before they carried layers
+    assert old.map_id != spec.map_id, "the layers are part of the content address"
+    again = json.loads(old.to_json())
+    assert "layers" not in again and MapSpec.from_json(old.to_json()).map_id == old.map_id
+    assert sources.MapSpec.from_json(spec.to_json()) == spec
+    svc.run_jobs()
