@@ -13,7 +13,7 @@ from saferoute.errors import InputError
 from saferoute.geo import BBox, LatLon
 from services.api.errors import invalid
 from services.api.schemas import MapRequest, MissionRequest, UasIn, WeightsIn
-from services.core import quotas, sources, zonesets
+from services.core import blobs, quotas, sources, zonesets
 from services.core.missions import MissionSpec
 from services.core.settings import Settings
 from services.core.sources import ExtractInfo, MapSpec
@@ -109,6 +109,22 @@ def flight_rules(
         refs = zonesets.references(conn, settings, tenant, req.zones)
     except zonesets.UnknownZoneSetError as exc:
         raise invalid([*loc, "zones", exc.index], str(exc)) from None
+    if req.authorisations:
+        try:
+            found = zonesets.zones_of(settings, refs)
+            known = {z.identifier for z in found if z.restriction == "REQ_AUTHORISATION"}
+        except blobs.BlobMissingError:
+            raise invalid(
+                [*loc, "zones"], "a zone set's file is gone from the store: upload it again"
+            ) from None
+        for i, ident in enumerate(req.authorisations):
+            if ident not in known:
+                raise invalid(
+                    [*loc, "authorisations", i],
+                    f"authorisation {ident!r} names no REQ_AUTHORISATION zone of the mission's "
+                    f"zone sets ({len(known)}: {', '.join(sorted(known)[:10]) or 'none'}"
+                    f"{', ...' if len(known) > 10 else ''})",
+                )
     if not spec.has_population:
         for field, needed in (("risk", req.risk != "classes"), ("max_igrc", req.max_igrc)):
             if needed:

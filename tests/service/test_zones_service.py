@@ -259,6 +259,9 @@ def test_authorisation_and_schedule_decide_whether_a_zone_blocks(
     assert _inside(_pixels(svc, blocked), shape) == 0, "unauthorised: kept out"
     (entry,) = blocked["receipt"]["zones"]["zones"]
     assert entry["id"] == "A1" and entry["authorised"] is False
+    typo = _mission(svc, zones=[zid], departure=MONDAY_9, authorisations=["A1", "A7"])
+    _refused(typo, "'A7' names no", "A1")
+    assert typo.json()["detail"][0]["loc"] == ["body", "authorisations", 1]
     allowed = _planned(svc, zones=[zid], departure=MONDAY_9, authorisations=["A1"])
     assert allowed["status"] == "finished", allowed
     assert _inside(_pixels(svc, allowed), shape) > 0, "authorised: flown through"
