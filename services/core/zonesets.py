@@ -13,6 +13,8 @@ covers the zones it was planned with, and the worker reads them from the blob st
 
 from __future__ import annotations
 
+import json
+import logging
 import math
 import re
 import threading
@@ -31,6 +33,8 @@ from saferoute.zones import Zone, ZoneSet
 from services.core import blobs, keys, tenants, usage
 from services.core.settings import Settings
 from services.core.status import now
+
+log = logging.getLogger(__name__)
 
 ZONE_SET_ID = re.compile(r"^zns-[0-9a-f]{32}$")
 SERVER_PREFIX = "server:"
@@ -190,6 +194,18 @@ def zones_of(settings: Settings, refs: Sequence[dict[str, str]]) -> list[Zone]:
     for ref in refs:
         found.extend(parsed(settings, ref["sha256"], ref["id"]).zones)
     return found
+
+
+def preload(conn: Redis, settings: Settings, mission_id: str) -> None:
+    """Read a mission's zone sets into this process's cache (a plans worker does it before it
+    forks the job's work horse, which inherits them instead of reading them again). Errors
+    are the task's to report: here they are ignored."""
+    request: bytes | None = conn.hget(keys.mission_record(mission_id), "request")  # type: ignore[assignment]
+    try:
+        refs = json.loads(request or b"{}").get("rules", {}).get("zones", [])
+        zones_of(settings, refs)
+    except Exception as exc:  # noqa: BLE001 -- the work horse meets it again and says why
+        log.info("mission %s: zone sets not preloaded (%s)", mission_id, exc)
 
 
 def summary(stored: StoredSet, zone_set: ZoneSet) -> dict[str, Any]:

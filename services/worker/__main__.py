@@ -13,7 +13,7 @@ from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.planner import Landmarks
 from saferoute.route import plan_route
-from services.core import jobs, keys, runner
+from services.core import jobs, keys, runner, zonesets
 from services.core.connection import connect
 from services.core.settings import get_settings
 from services.worker.mapcache import CACHE
@@ -38,6 +38,8 @@ def warm_up() -> None:
 def preload(job: Job) -> None:
     if job.func_name in (jobs.PLAN_MISSION, jobs.RUN_REPLAY, jobs.RUN_CHECK) and len(job.args) >= 2:
         CACHE.get(job.connection, get_settings(), str(job.args[1]))
+    if job.func_name == jobs.PLAN_MISSION and job.args:
+        zonesets.preload(job.connection, get_settings(), str(job.args[0]))
 
 
 def main(argv: list[str] | None = None) -> int:
