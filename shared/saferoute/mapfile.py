@@ -33,7 +33,7 @@ import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -327,22 +327,27 @@ def to_bytes(cmap: ClassMap) -> bytes:
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
             for part in (path, layers_path(path)):
-                # a fixed date: the same map gives the same bytes (blobs are content-addressed)
-                z.writestr(zipfile.ZipInfo(part.name, (1980, 1, 1, 0, 0, 0)), part.read_bytes())
+                # a fixed date, not the file's: the same map is the same bytes (content
+                # addressed blob stores rely on it)
+                z.writestr(
+                    zipfile.ZipInfo(part.name, date_time=(1980, 1, 1, 0, 0, 0)), part.read_bytes()
+                )
         return buf.getvalue()
 
 
-def bundle_part(data: bytes, part: Literal["map", "layers"]) -> bytes | None:
-    """One file of bytes written by :func:`to_bytes`: the class map COG (``map``, what
-    :func:`save` writes at ``map.tif``) or its companion layers file (``layers``, at
-    :func:`layers_path`; ``None`` for a map without layers). Saved side by side under those
-    names they load with :func:`load`."""
+def split_bytes(data: bytes) -> tuple[bytes, bytes | None]:
+    """The class COG and the companion layers file (None: none) of :func:`to_bytes`'s bytes.
+
+    Raises
+    ------
+    DataError
+        A bundle that is not a saferoute map bundle.
+    """
     if data[:4] != _ZIP_MAGIC:
-        return data if part == "map" else None
-    name = "map.tif" if part == "map" else layers_path("map.tif").name
+        return data, None
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as z:
-            return z.read(name)
+            return z.read("map.tif"), z.read(layers_path(Path("map.tif")).name)
     except (zipfile.BadZipFile, KeyError) as exc:
         raise DataError(f"<bytes>: not a saferoute map bundle ({exc})") from None
 
@@ -355,17 +360,12 @@ def from_bytes(data: bytes) -> ClassMap:
     DataError
         The bytes are not a saferoute class map.
     """
+    cog, layers = split_bytes(data)
     with tempfile.TemporaryDirectory(prefix="saferoute-map-") as tmp:
         path = Path(tmp) / "map.tif"
-        if data[:4] == _ZIP_MAGIC:
-            try:
-                with zipfile.ZipFile(io.BytesIO(data)) as z:
-                    for name in (path.name, layers_path(path).name):
-                        (Path(tmp) / name).write_bytes(z.read(name))
-            except (zipfile.BadZipFile, KeyError) as exc:
-                raise DataError(f"<bytes>: not a saferoute map bundle ({exc})") from None
-        else:
-            path.write_bytes(data)
+        path.write_bytes(cog)
+        if layers is not None:
+            layers_path(path).write_bytes(layers)
         try:
             return load(path)
         except DataError as exc:

@@ -135,7 +135,7 @@ def _picture(service: Service, url: str, **query: object) -> np.ndarray:
 
 def _stored_map(service: Service, map_id: str, folder: Path) -> ClassMap:
     """The map as the service serves it: classes.tif and its layers saved side by side."""
-    for part, name in (("classes.tif", "m.tif"), ("classes.layers.tif", "m.layers.tif")):
+    for part, name in (("classes.tif", "m.tif"), ("layers.tif", "m.layers.tif")):
         r = service.http.get(f"/v1/maps/{map_id}/{part}")
         assert r.status_code == 200, r.text
         (folder / name).write_bytes(r.content)
