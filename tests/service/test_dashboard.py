@@ -604,6 +604,9 @@ def test_every_control_is_labelled_and_the_tab_order_follows_the_page(page: Page
         here = page.evaluate("() => document.activeElement.id || document.activeElement.tagName")
         if not (order and here == order[-1] == "departure"):  # one stop per part of the date
             order.append(here)
+    sets = page.evaluate(
+        "() => [...document.querySelectorAll('#zone-sets input')].map((e) => e.id)"
+    )
     expected = [
         "A",  # skip link
         "nav-missions",
@@ -631,6 +634,7 @@ def test_every_control_is_labelled_and_the_tab_order_follows_the_page(page: Page
         "lateral",
         "zones-file",
         "zones-upload",
+        *sets,  # this tab's zone sets, uploaded by an earlier test
         "authorisations",
         "risk",
         "max-igrc",
