@@ -1,0 +1,445 @@
+"""Routes across city-wide tiled maps (100 Mpx and more) in bounded memory.
+
+Same cost model as :mod:`saferoute.planner` (step length x mean of the two pixels' weights,
+8-connected, ``inf`` impassable). Two modes:
+
+``metro`` (hierarchical, **not exact**): the weights averaged over ``k x k`` cells make a
+coarse grid (``gsd x k`` per cell) that the planner solves; the coarse route's cells widened
+by ``margin`` cells are a corridor, and the route is the exact optimum *inside the corridor*.
+Its gap to the true optimum is measured, not bounded: ``benchmarks/citywide.py`` compares it
+with exact runs on 100 Mpx maps.
+
+``exact``: the metro route's cost is an upper bound ``UB`` of the optimum. Every pixel ``n``
+on an optimal path has ``d(s, n) + h(n, goal) <= UB`` for the admissible octile bound
+``h = octile x gsd x w_min``; the search loads only the blocks where ``h(s, .) + h(., goal)
+<= UB`` can hold and never queues a node with ``g + h > UB``. What it drops cannot be on an
+optimal path, so the route is the optimum of the whole map (tests compare it with scipy's
+Dijkstra).
+
+Both run one search over a *block-sparse grid*: the loaded ``B x B`` blocks of class codes
+and a table of block ids (-1: not loaded, impassable). Per loaded pixel it keeps the class
+code (1 B, weights come from a 256-entry table), the cost ``g`` (float64, 8 B), the parent
+step (1 B) and a closed flag (1 B): 11 B per pixel plus the queue's frontier, against the
+planner's ~41 B per pixel of the whole map. The queue is Dial's: buckets of width ``delta``
+= the cheapest step's cost, so a node taken from the current bucket cannot be improved by
+another of that bucket and is expanded once (a node improved after its expansion anyway, by
+rounding, is queued again, so costs stay exact).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numba as nb
+import numpy as np
+import numpy.typing as npt
+
+from saferoute import planner
+from saferoute.errors import InputError, NoRouteError
+from saferoute.tiles import TiledMap
+
+Mode = Literal["exact", "metro"]
+MODES: tuple[Mode, ...] = ("exact", "metro")
+CELL_PX = 16
+"""Coarse cell and search block side [px] (a power of two dividing the tile size)."""
+MARGIN_CELLS = 6
+"""Metro corridor half-width in coarse cells around the coarse route (96 px at 16 px)."""
+METRO_GAP_MEASURED_PCT = None
+"""Largest gap of metro mode to exact measured by benchmarks/citywide.py (None: not run)."""
+_PAD = 255  # class code outside the map: the weight table maps unknown codes to inf
+SQRT2 = math.sqrt(2.0)
+_DR = np.array([-1, -1, 0, 1, 1, 1, 0, -1], dtype=np.int64)
+_DC = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
+_LEN = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
+NODE_BYTES = 11
+"""Bytes per loaded pixel held by the search (class, g, parent, closed)."""
+
+
+@dataclass(frozen=True)
+class CityRoute:
+    """A route over a tiled map and what finding it took."""
+
+    mode: Mode
+    exact: bool
+    path: npt.NDArray[np.int64]
+    """(N, 2) pixels ``(row, col)`` from start to goal."""
+    cost: float
+    loaded_px: int
+    """Pixels the search held in memory (blocks loaded)."""
+    expanded: int
+    seconds: dict[str, float] = field(default_factory=dict)
+    """Wall time per stage: coarse, corridor, load, search, total."""
+    upper_bound: float | None = None
+    """exact mode: the metro route's cost, the bound it pruned with."""
+
+    @property
+    def metro_gap_pct(self) -> float | None:
+        """exact mode: how much dearer the metro route was than this optimum [%]."""
+        if self.upper_bound is None or self.cost <= 0:
+            return None
+        return 100.0 * (self.upper_bound - self.cost) / self.cost
+
+    def receipt(self) -> dict[str, object]:
+        """The receipt's ``planner`` section: the mode, and whether the route is optimal."""
+        out: dict[str, object] = {
+            "mode": self.mode,
+            "exact": self.exact,
+            "cost": self.cost,
+            "loaded_px": self.loaded_px,
+            "expanded": self.expanded,
+            "memory_bytes_search": self.loaded_px * NODE_BYTES,
+            "seconds": self.seconds,
+        }
+        if self.exact:
+            out["gap"] = "0 (the optimum over the whole map)"
+        else:
+            out["gap"] = (
+                "not bounded: the optimum inside a corridor around a coarse route; "
+                "measured gap to exact in benchmarks/citywide.py"
+            )
+        if self.upper_bound is not None:
+            out["metro_gap_pct"] = self.metro_gap_pct
+        return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _pool(
+    tile: npt.NDArray[np.uint8], lut: npt.NDArray[np.float64], k: int
+) -> npt.NDArray[np.float64]:
+    """Mean finite weight of each ``k x k`` cell of ``tile`` (inf where none is finite)."""
+    h, w = tile.shape
+    ch, cw = (h + k - 1) // k, (w + k - 1) // k
+    s = np.zeros((ch, cw))
+    n = np.zeros((ch, cw), dtype=np.int64)
+    for r in range(h):
+        for c in range(w):
+            x = lut[tile[r, c]]
+            if x < np.inf:
+                s[r // k, c // k] += x
+                n[r // k, c // k] += 1
+    out = np.full((ch, cw), np.inf)
+    for i in range(ch):
+        for j in range(cw):
+            if n[i, j] > 0:
+                out[i, j] = s[i, j] / n[i, j]
+    return out
+
+
+def coarse_weights(
+    tmap: TiledMap, k: int = CELL_PX, progress: Callable[[float, str], None] | None = None
+) -> npt.NDArray[np.float64]:
+    """The map's weights averaged over ``k x k`` cells (the coarse grid of metro mode)."""
+    index = tmap.index
+    if index.tile_px % k:
+        raise InputError(f"the coarse cell ({k} px) must divide the tile size {index.tile_px}")
+    H, W = tmap.shape
+    lut = tmap.weights.lut()
+    out = np.empty(((H + k - 1) // k, (W + k - 1) // k))
+    t = index.tile_px // k
+    for i in range(index.tile_rows):
+        for j in range(index.tile_cols):
+            cells = _pool(np.asarray(tmap.tile(i, j)), lut, k)
+            out[i * t : i * t + cells.shape[0], j * t : j * t + cells.shape[1]] = cells
+        if progress:
+            progress((i + 1) / index.tile_rows, "coarse grid")
+    return out
+
+
+def _octile_to_boxes(
+    p: tuple[int, int], n_rows: int, n_cols: int, b: int
+) -> npt.NDArray[np.float64]:
+    """Octile distance [px] from pixel ``p`` to the nearest pixel of every ``b x b`` block."""
+    r0 = np.arange(n_rows)[:, None] * b
+    c0 = np.arange(n_cols)[None, :] * b
+    dy = np.maximum(0, np.maximum(r0 - p[0], p[0] - (r0 + b - 1)))
+    dx = np.maximum(0, np.maximum(c0 - p[1], p[1] - (c0 + b - 1)))
+    return np.maximum(dx, dy) + (SQRT2 - 1.0) * np.minimum(dx, dy)
+
+
+def _load_blocks(
+    tmap: TiledMap, keep: npt.NDArray[np.bool_], b: int
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int32], npt.NDArray[np.int64]]:
+    """The ``b x b`` blocks marked in ``keep`` (block grid), read tile by tile.
+
+    Returns the blocks' classes ``(n, b, b)``, the block id table (-1: not loaded) and each
+    loaded block's ``(block row, block col)``.
+    """
+    index = tmap.index
+    t = index.tile_px
+    per = t // b
+    bid = np.full(keep.shape, -1, dtype=np.int32)
+    where = np.argwhere(keep)
+    bid[where[:, 0], where[:, 1]] = np.arange(len(where), dtype=np.int32)
+    blocks = np.empty((len(where), b, b), dtype=np.uint8)
+    padded = np.empty((t, t), dtype=np.uint8)
+    for i in range(index.tile_rows):
+        for j in range(index.tile_cols):
+            sub = keep[i * per : (i + 1) * per, j * per : (j + 1) * per]
+            if not sub.any():
+                continue  # the tile is never read
+            tile = tmap.tile(i, j)
+            padded.fill(_PAD)
+            padded[: tile.shape[0], : tile.shape[1]] = tile
+            cells = padded.reshape(per, b, per, b).transpose(0, 2, 1, 3)
+            li, lj = np.nonzero(sub)
+            blocks[bid[i * per + li, j * per + lj]] = cells[li, lj]
+    return blocks, bid, where.astype(np.int64)
+
+
+@nb.njit(cache=True, nogil=True)
+def _search(  # noqa: PLR0913, PLR0912, PLR0915
+    cls: npt.NDArray[np.uint8],
+    bid: npt.NDArray[np.int32],
+    borg: npt.NDArray[np.int64],
+    shift: int,
+    H: int,
+    W: int,
+    lut: npt.NDArray[np.float64],
+    sr: int,
+    sc: int,
+    gr: int,
+    gc: int,
+    gsd: float,
+    h_scale: float,
+    ub: float,
+    delta: float,
+    n_ring: int,
+    g: npt.NDArray[np.float64],
+    parent: npt.NDArray[np.int8],
+    closed: npt.NDArray[np.uint8],
+) -> int:
+    """Dial's Dijkstra over the block-sparse grid, pruning nodes with ``g + h > ub``."""
+    b = 1 << shift
+    bb = b * b
+    mask = b - 1
+    g[:] = np.inf
+    closed[:] = 0
+    cap = 1024
+    ring = np.empty((n_ring, cap), dtype=np.int32)
+    count = np.zeros(n_ring, dtype=np.int64)
+    s = bid[sr >> shift, sc >> shift] * bb + (sr & mask) * b + (sc & mask)
+    goal = bid[gr >> shift, gc >> shift] * bb + (gr & mask) * b + (gc & mask)
+    g[s] = 0.0
+    ring[0, 0] = s
+    count[0] = 1
+    pending = 1
+    cur = 0
+    expanded = 0
+    while pending > 0:
+        slot = cur % n_ring
+        if cur * delta > g[goal]:
+            break  # every node left has g >= cur x delta: none can improve the goal
+        i = 0
+        while i < count[slot]:
+            u = ring[slot, i]
+            i += 1
+            pending -= 1
+            gu = g[u]
+            if closed[u] or int(gu / delta) > cur:
+                continue  # expanded already, or improved and queued in a later bucket
+            closed[u] = 1
+            expanded += 1
+            blk = u // bb
+            loc = u - blk * bb
+            ur = (borg[blk, 0] << shift) + loc // b
+            uc = (borg[blk, 1] << shift) + (loc & mask)
+            wu = lut[cls[u]]
+            for d in range(8):
+                vr = ur + _DR[d]
+                vc = uc + _DC[d]
+                if vr < 0 or vr >= H or vc < 0 or vc >= W:
+                    continue
+                vb = bid[vr >> shift, vc >> shift]
+                if vb < 0:
+                    continue
+                v = vb * bb + (vr & mask) * b + (vc & mask)
+                wv = lut[cls[v]]
+                if not wv < np.inf:
+                    continue
+                ng = gu + _LEN[d] * gsd * 0.5 * (wu + wv)
+                if not ng < g[v]:
+                    continue
+                dy = abs(vr - gr)
+                dx = abs(vc - gc)
+                if ng + h_scale * (max(dx, dy) + 0.41421356237309515 * min(dx, dy)) > ub:
+                    continue  # cannot be on a route within the bound
+                g[v] = ng
+                parent[v] = d
+                closed[v] = 0  # re-opened if it was expanded (rounding): costs stay exact
+                if v == goal and ng < ub:
+                    ub = ng
+                kb = max(int(ng / delta), cur)
+                ks = kb % n_ring
+                if count[ks] == ring.shape[1]:  # grow every bucket (frontiers are small)
+                    bigger = np.empty((n_ring, 2 * ring.shape[1]), dtype=np.int32)
+                    bigger[:, : ring.shape[1]] = ring
+                    ring = bigger
+                ring[ks, count[ks]] = v
+                count[ks] += 1
+                pending += 1
+        count[slot] = 0
+        cur += 1
+    return expanded
+
+
+@nb.njit(cache=True)
+def _trace(
+    parent: npt.NDArray[np.int8],
+    bid: npt.NDArray[np.int32],
+    shift: int,
+    sr: int,
+    sc: int,
+    gr: int,
+    gc: int,
+) -> npt.NDArray[np.int64]:
+    b = 1 << shift
+    mask = b - 1
+    out = [(gr, gc)]
+    r, c = gr, gc
+    while r != sr or c != sc:
+        d = parent[bid[r >> shift, c >> shift] * b * b + (r & mask) * b + (c & mask)]
+        r -= _DR[d]
+        c -= _DC[d]
+        out.append((r, c))
+    res = np.empty((len(out), 2), dtype=np.int64)
+    for i in range(len(out)):
+        res[len(out) - 1 - i, 0] = out[i][0]
+        res[len(out) - 1 - i, 1] = out[i][1]
+    return res
+
+
+def _check_pixel(tmap: TiledMap, p: tuple[int, int], what: str) -> None:
+    H, W = tmap.shape
+    r, c = p
+    if not (0 <= r < H and 0 <= c < W):
+        raise InputError(f"{what} pixel (row {r}, col {c}) is off the {H}x{W} map")
+    if not tmap.weights.lut()[tmap.window(r, r + 1, c, c + 1)[0, 0]] < np.inf:
+        raise InputError(f"{what} pixel (row {r}, col {c}) is on impassable ground")
+
+
+def _search_blocks(
+    tmap: TiledMap,
+    keep: npt.NDArray[np.bool_],
+    b: int,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    ub: float,
+) -> tuple[npt.NDArray[np.int64], float, int, int, float]:
+    """The least-cost path inside the blocks in ``keep``: path, cost, loaded px, expansions,
+    load seconds."""
+    t0 = time.perf_counter()
+    blocks, bid, borg = _load_blocks(tmap, keep, b)
+    load_s = time.perf_counter() - t0
+    lut = tmap.weights.lut()
+    present = np.unique(blocks)
+    finite = lut[present][np.isfinite(lut[present])]
+    w_min, w_max = float(finite.min()), float(finite.max())
+    gsd = tmap.grid.gsd_m
+    delta = gsd * w_min
+    n_ring = int(SQRT2 * gsd * w_max / delta) + 3
+    n = blocks.size
+    g = np.empty(n)
+    parent = np.empty(n, dtype=np.int8)
+    closed = np.empty(n, dtype=np.uint8)
+    H, W = tmap.shape
+    expanded = _search(
+        blocks.reshape(-1),
+        bid,
+        borg,
+        b.bit_length() - 1,
+        H,
+        W,
+        lut,
+        start[0],
+        start[1],
+        goal[0],
+        goal[1],
+        gsd,
+        gsd * w_min,
+        ub,
+        delta,
+        n_ring,
+        g,
+        parent,
+        closed,
+    )
+    gi = int(bid[goal[0] // b, goal[1] // b]) * b * b + (goal[0] % b) * b + goal[1] % b
+    cost = float(g[gi])
+    if not math.isfinite(cost):
+        raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}")
+    path = _trace(parent, bid, b.bit_length() - 1, start[0], start[1], goal[0], goal[1])
+    return path, cost, n, int(expanded), load_s
+
+
+def plan_city(
+    tmap: TiledMap,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    mode: Mode = "exact",
+    coarse: npt.NDArray[np.float64] | None = None,
+    cell_px: int = CELL_PX,
+    margin_cells: int = MARGIN_CELLS,
+    progress: Callable[[float, str], None] | None = None,
+) -> CityRoute:
+    """The route from ``start`` to ``goal`` (pixels ``(row, col)``) over a tiled map.
+
+    ``coarse`` is the map's precomputed :func:`coarse_weights` (the same ``cell_px``); without
+    it the coarse grid is computed from every tile first.
+    """
+    if mode not in MODES:
+        raise InputError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if cell_px < 2 or cell_px & (cell_px - 1):
+        raise InputError(f"cell_px must be a power of two >= 2, got {cell_px}")
+    if margin_cells < 1:
+        raise InputError(f"margin_cells must be >= 1, got {margin_cells}")
+    _check_pixel(tmap, start, "start")
+    _check_pixel(tmap, goal, "goal")
+    k = cell_px
+    secs: dict[str, float] = {}
+    t_all = time.perf_counter()
+    t = t_all
+    if coarse is None:
+        coarse = coarse_weights(tmap, k, progress)
+    expected = ((tmap.shape[0] + k - 1) // k, (tmap.shape[1] + k - 1) // k)
+    if coarse.shape != expected:
+        raise InputError(f"the coarse grid is {coarse.shape}, this map's is {expected}")
+    secs["coarse"] = time.perf_counter() - t
+    if progress:
+        progress(0.3, "coarse route")
+    t = time.perf_counter()
+    cs, cg = (start[0] // k, start[1] // k), (goal[0] // k, goal[1] // k)
+    coarse_route = planner.plan(coarse, cs, cg, tmap.grid.gsd_m * k)
+    band = np.zeros(coarse.shape, dtype=np.uint8)
+    band[coarse_route.path[:, 0], coarse_route.path[:, 1]] = 1
+    side = 2 * margin_cells + 1
+    corridor = cv2.dilate(band, np.ones((side, side), dtype=np.uint8)).astype(bool)
+    secs["coarse_route"] = time.perf_counter() - t
+    if progress:
+        progress(0.4, "corridor search")
+    t = time.perf_counter()
+    path, cost, loaded, expanded, load_s = _search_blocks(tmap, corridor, k, start, goal, np.inf)
+    secs["corridor_load"] = load_s
+    secs["corridor_search"] = time.perf_counter() - t - load_s
+    if mode == "metro":
+        secs["total"] = time.perf_counter() - t_all
+        return CityRoute("metro", False, path, cost, loaded, expanded, secs)
+    if progress:
+        progress(0.6, "exact search")
+    # exact: keep every block where a route within the bound can pass, prune inside
+    t = time.perf_counter()
+    ub = cost * (1.0 + 1e-9)  # the bound's own rounding must not cut the optimum
+    lut = tmap.weights.lut()
+    w_min = float(lut[np.isfinite(lut)].min())
+    scale = tmap.grid.gsd_m * w_min
+    lb = _octile_to_boxes(start, *coarse.shape, k) + _octile_to_boxes(goal, *coarse.shape, k)
+    keep = (lb * scale <= ub) & np.isfinite(coarse)
+    path, cost, loaded, expanded, load_s = _search_blocks(tmap, keep, k, start, goal, ub)
+    secs["exact_load"] = load_s
+    secs["exact_search"] = time.perf_counter() - t - load_s
+    secs["total"] = time.perf_counter() - t_all
+    return CityRoute("exact", True, path, cost, loaded, expanded, secs, upper_bound=ub)

@@ -1,0 +1,148 @@
+"""City-wide maps: tiles round trip, the exact mode against scipy's Dijkstra, metro's gap."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from saferoute import citywide, tiles
+from saferoute.classes import DANGER, NEUTRAL, SAFE, Weights
+from saferoute.errors import DataError, InputError, NoRouteError
+from saferoute.geo import Grid
+from saferoute.mapfile import ClassMap
+from saferoute.planner import path_cost
+from saferoute.synthetic import city_classes
+
+GRID_WKT = 'LOCAL_CS["test"]'
+
+
+def _cmap(classes: np.ndarray, weights: Weights | None = None) -> ClassMap:
+    h, w = classes.shape
+    grid = Grid(GRID_WKT, 1000.0, 2000.0, 1.0, w, h)
+    return ClassMap(classes.astype(np.uint8), grid, weights or Weights(), {"src": "test"})
+
+
+def _scipy_cost(w: np.ndarray, s: tuple[int, int], g: tuple[int, int], gsd: float) -> float:
+    """Independent Dijkstra: the 8-connected graph with the planner's step cost, in scipy."""
+    h, wd = w.shape
+    idx = np.arange(h * wd).reshape(h, wd)
+    rows, cols, vals = [], [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r0, r1 = max(0, dr), h + min(0, dr)
+        c0, c1 = max(0, dc), wd + min(0, dc)
+        b = idx[r0:r1, c0:c1]
+        a = idx[r0 - dr : r1 - dr, c0 - dc : c1 - dc]
+        wa, wb = w.flat[a.ravel()], w.flat[b.ravel()]
+        ok = np.isfinite(wa) & np.isfinite(wb)
+        cost = math.hypot(dr, dc) * gsd * 0.5 * (wa + wb)
+        rows += [a.ravel()[ok]]
+        cols += [b.ravel()[ok]]
+        vals += [cost[ok]]
+    m = sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(h * wd,) * 2
+    )
+    d = dijkstra(m, directed=False, indices=s[0] * wd + s[1])
+    return float(d[g[0] * wd + g[1]])
+
+
+def test_tiles_round_trip_equals_the_untiled_map(tmp_path: Path) -> None:
+    cmap = _cmap(city_classes(300, 470, seed=3))
+    root = tiles.save(cmap, tmp_path / "t", tile_px=64)
+    assert tiles.is_tiled(root)
+    back = tiles.open_dir(root)
+    assert back.index.tile_rows == 5 and back.index.tile_cols == 8
+    full = back.to_classmap()
+    assert np.array_equal(full.classes, cmap.classes)
+    assert full.grid == cmap.grid and full.weights == cmap.weights and full.meta == cmap.meta
+    assert np.array_equal(back.window(50, 200, 60, 333), cmap.classes[50:200, 60:333])
+    # identical tiles are stored once
+    _, blobs = tiles.split(_cmap(np.full((256, 256), NEUTRAL)), 64)
+    assert len(blobs) == 1
+
+
+def test_a_damaged_tile_is_refused(tmp_path: Path) -> None:
+    root = tiles.save(_cmap(city_classes(128, 128, seed=1)), tmp_path / "t", tile_px=64)
+    victim = sorted((root / "tiles").iterdir())[0]
+    data = bytearray(victim.read_bytes())
+    data[0] ^= 1
+    victim.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="does not match its hash"):
+        tiles.open_dir(root).to_classmap()
+    (root / "index.json").write_bytes(b'{"format": "x"}')
+    with pytest.raises(DataError, match="not a saferoute tile index"):
+        tiles.open_dir(root)
+
+
+def test_a_map_with_layers_is_not_tiled() -> None:
+    from saferoute.mapfile import Layer
+
+    cmap = _cmap(np.full((32, 32), SAFE))
+    cmap.layers["obstacles"] = Layer(np.zeros((32, 32), np.float32), "m")
+    with pytest.raises(InputError, match="class raster only"):
+        tiles.split(cmap, 16)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_exact_mode_equals_scipy_dijkstra(tmp_path: Path, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(40, 120)), int(rng.integers(40, 120))
+    classes = rng.choice([SAFE, NEUTRAL, DANGER, 9], size=(h, w), p=[0.4, 0.3, 0.2, 0.1])
+    classes[0, 0] = classes[h - 1, w - 1] = SAFE
+    cmap = _cmap(classes.astype(np.uint8), Weights(safe=1.0, neutral=3.5, danger=40.0))
+    gsd = 1.0
+    s = (int(rng.integers(0, h)), int(rng.integers(0, w)))
+    g = (int(rng.integers(0, h)), int(rng.integers(0, w)))
+    classes[s] = classes[g] = SAFE
+    tmap = tiles.open_dir(
+        tiles.save(_cmap(classes.astype(np.uint8), cmap.weights), tmp_path / "u", 32)
+    )
+    want = _scipy_cost(cmap.weights.lut()[classes], s, g, gsd)
+    if not math.isfinite(want):
+        with pytest.raises(NoRouteError):
+            citywide.plan_city(tmap, s, g, "exact", cell_px=4, margin_cells=1)
+        return
+    got = citywide.plan_city(tmap, s, g, "exact", cell_px=4, margin_cells=1)
+    assert got.exact and got.mode == "exact"
+    assert got.cost == pytest.approx(want, rel=1e-9)
+    assert got.path[0].tolist() == list(s) and got.path[-1].tolist() == list(g)
+    assert path_cost(cmap.weights.lut()[classes], got.path, gsd) == pytest.approx(want, rel=1e-9)
+    metro = citywide.plan_city(tmap, s, g, "metro", cell_px=4, margin_cells=1)
+    assert not metro.exact and metro.cost >= want * (1 - 1e-9)
+    assert got.metro_gap_pct == pytest.approx(100 * (metro.cost - got.cost) / got.cost, abs=1e-6)
+
+
+def test_metro_mode_says_it_is_not_exact_and_its_gap_is_measured(tmp_path: Path) -> None:
+    classes = city_classes(600, 600, seed=5)
+    tmap = tiles.open_dir(tiles.save(_cmap(classes), tmp_path / "t", tile_px=128))
+    s, g = (20, 20), (580, 570)
+    for p in (s, g):
+        classes[p] = NEUTRAL
+    tmap = tiles.open_dir(tiles.save(_cmap(classes), tmp_path / "u", tile_px=128))
+    metro = citywide.plan_city(tmap, s, g, "metro", margin_cells=2)
+    exact = citywide.plan_city(tmap, s, g, "exact")
+    want = _scipy_cost(Weights().lut()[classes], s, g, 1.0)
+    assert exact.cost == pytest.approx(want, rel=1e-9)
+    assert metro.receipt()["exact"] is False and "not bounded" in str(metro.receipt()["gap"])
+    assert metro.cost >= exact.cost * (1 - 1e-9)
+    assert exact.receipt()["metro_gap_pct"] == pytest.approx(
+        100 * (metro.cost - exact.cost) / exact.cost
+    )
+    # the corridor holds far fewer pixels than the map
+    assert metro.loaded_px < classes.size / 2
+
+
+def test_bad_pixels_are_refused(tmp_path: Path) -> None:
+    classes = np.full((64, 64), SAFE, dtype=np.uint8)
+    classes[10, 10] = 9
+    tmap = tiles.open_dir(tiles.save(_cmap(classes), tmp_path / "t", tile_px=32))
+    with pytest.raises(InputError, match="off the 64x64 map"):
+        citywide.plan_city(tmap, (0, 0), (64, 3))
+    with pytest.raises(InputError, match="impassable"):
+        citywide.plan_city(tmap, (10, 10), (3, 3))
+    with pytest.raises(InputError, match="mode must be one of"):
+        citywide.plan_city(tmap, (0, 0), (3, 3), "fast")  # type: ignore[arg-type]
