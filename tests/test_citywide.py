@@ -124,7 +124,7 @@ def test_metro_mode_says_it_is_not_exact_and_its_gap_is_measured(tmp_path: Path)
         classes[p] = NEUTRAL
     tmap = tiles.open_dir(tiles.save(_cmap(classes), tmp_path / "u", tile_px=128))
     metro = citywide.plan_city(tmap, s, g, "metro", margin_cells=2)
-    exact = citywide.plan_city(tmap, s, g, "exact")
+    exact = citywide.plan_city(tmap, s, g, "exact", margin_cells=2)
     want = _scipy_cost(Weights().lut()[classes], s, g, 1.0)
     assert exact.cost == pytest.approx(want, rel=1e-9)
     assert metro.receipt()["exact"] is False and "not bounded" in str(metro.receipt()["gap"])
