@@ -146,3 +146,29 @@ def test_bad_pixels_are_refused(tmp_path: Path) -> None:
         citywide.plan_city(tmap, (10, 10), (3, 3))
     with pytest.raises(InputError, match="mode must be one of"):
         citywide.plan_city(tmap, (0, 0), (3, 3), "fast")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_exact_mode_with_landmarks_equals_scipy_dijkstra(tmp_path: Path, seed: int) -> None:
+    rng = np.random.default_rng(100 + seed)
+    classes = city_classes(200, 260, seed=seed, block_px=40)
+    classes[rng.random(classes.shape) < 0.05] = 9  # scattered impassable pixels
+    s = (int(rng.integers(0, 200)), int(rng.integers(0, 260)))
+    g = (int(rng.integers(0, 200)), int(rng.integers(0, 260)))
+    classes[s] = classes[g] = NEUTRAL
+    tmap = tiles.open_dir(tiles.save(_cmap(classes), tmp_path / "t", tile_px=64))
+    pre = citywide.precompute(tmap, cell_px=8, out=tmp_path / "pre")
+    assert isinstance(pre.landmarks, np.memmap) and pre.landmarks.shape == (200 * 260, 4)
+    again = citywide.load_precomputed(tmap, tmp_path / "pre")
+    assert np.array_equal(again.coarse, pre.coarse)
+    want = _scipy_cost(Weights().lut()[classes], s, g, 1.0)
+    got = citywide.plan_city(tmap, s, g, "exact", pre=pre, margin_cells=1)
+    plain = citywide.plan_city(tmap, s, g, "exact", cell_px=8, margin_cells=1)
+    assert got.cost == pytest.approx(want, rel=1e-9)
+    assert plain.cost == pytest.approx(want, rel=1e-9)
+    assert got.expanded <= plain.expanded
+    # the landmark table holds exact costs (rounded down) from the corners
+    lm_px = tuple(int(x) for x in np.argwhere(pre.landmarks[:, 0] == 0)[0])
+    r0, c0 = divmod(lm_px[0], 260)
+    corner = _scipy_cost(Weights().lut()[classes], (r0, c0), g, 1.0)
+    assert float(pre.landmarks[g[0] * 260 + g[1], 0]) == pytest.approx(corner, rel=1e-6)

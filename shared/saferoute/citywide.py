@@ -28,10 +28,13 @@ rounding, is queued again, so costs stay exact).
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import cv2
@@ -40,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from saferoute import planner
-from saferoute.errors import InputError, NoRouteError
+from saferoute.errors import DataError, InputError, NoRouteError
 from saferoute.tiles import TiledMap
 
 Mode = Literal["exact", "metro"]
@@ -49,8 +52,6 @@ CELL_PX = 16
 """Coarse cell and search block side [px] (a power of two dividing the tile size)."""
 MARGIN_CELLS = 6
 """Metro corridor half-width in coarse cells around the coarse route (96 px at 16 px)."""
-METRO_GAP_MEASURED_PCT = None
-"""Largest gap of metro mode to exact measured by benchmarks/citywide.py (None: not run)."""
 _PAD = 255  # class code outside the map: the weight table maps unknown codes to inf
 SQRT2 = math.sqrt(2.0)
 _DR = np.array([-1, -1, 0, 1, 1, 1, 0, -1], dtype=np.int64)
@@ -114,19 +115,19 @@ def _pool(
     """Mean finite weight of each ``k x k`` cell of ``tile`` (inf where none is finite)."""
     h, w = tile.shape
     ch, cw = (h + k - 1) // k, (w + k - 1) // k
-    s = np.zeros((ch, cw))
-    n = np.zeros((ch, cw), dtype=np.int64)
-    for r in range(h):
-        for c in range(w):
-            x = lut[tile[r, c]]
-            if x < np.inf:
-                s[r // k, c // k] += x
-                n[r // k, c // k] += 1
     out = np.full((ch, cw), np.inf)
     for i in range(ch):
         for j in range(cw):
-            if n[i, j] > 0:
-                out[i, j] = s[i, j] / n[i, j]
+            s = 0.0
+            n = 0
+            for r in range(i * k, min(h, i * k + k)):
+                for c in range(j * k, min(w, j * k + k)):
+                    x = lut[tile[r, c]]
+                    if x < np.inf:
+                        s += x
+                        n += 1
+            if n > 0:
+                out[i, j] = s / n
     return out
 
 
@@ -207,23 +208,37 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     gsd: float,
     h_scale: float,
     ub: float,
+    lm: npt.NDArray[np.float32],
+    lm_goal: npt.NDArray[np.float64],
+    lm_eps: float,
     delta: float,
     n_ring: int,
     g: npt.NDArray[np.float64],
     parent: npt.NDArray[np.int8],
     closed: npt.NDArray[np.uint8],
 ) -> int:
-    """Dial's Dijkstra over the block-sparse grid, pruning nodes with ``g + h > ub``."""
+    """Dial's Dijkstra over the block-sparse grid, pruning nodes with ``g + h > ub``.
+
+    ``h`` is the octile bound, or the landmarks' bound where larger (``lm``: ``(H x W, L)``
+    costs from the landmarks, row-major pixels; ``L = 0``: none). A goal off the map
+    (``gr < 0``) makes it a full Dijkstra from the start (building landmarks).
+    """
     b = 1 << shift
-    bb = b * b
+    shift2 = 2 * shift
     mask = b - 1
+    mask2 = b * b - 1
+    ring_mask = n_ring - 1  # a power of two
+    inv_delta = 1.0 / delta
     g[:] = np.inf
     closed[:] = 0
     cap = 1024
     ring = np.empty((n_ring, cap), dtype=np.int32)
     count = np.zeros(n_ring, dtype=np.int64)
-    s = bid[sr >> shift, sc >> shift] * bb + (sr & mask) * b + (sc & mask)
-    goal = bid[gr >> shift, gc >> shift] * bb + (gr & mask) * b + (gc & mask)
+    s = (bid[sr >> shift, sc >> shift] << shift2) + ((sr & mask) << shift) + (sc & mask)
+    goal = -1
+    if gr >= 0:
+        goal = (bid[gr >> shift, gc >> shift] << shift2) + ((gr & mask) << shift) + (gc & mask)
+    n_lm = lm_goal.shape[0]
     g[s] = 0.0
     ring[0, 0] = s
     count[0] = 1
@@ -231,8 +246,8 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     cur = 0
     expanded = 0
     while pending > 0:
-        slot = cur % n_ring
-        if cur * delta > g[goal]:
+        slot = cur & ring_mask
+        if goal >= 0 and cur * delta > g[goal]:
             break  # every node left has g >= cur x delta: none can improve the goal
         i = 0
         while i < count[slot]:
@@ -240,13 +255,13 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
             i += 1
             pending -= 1
             gu = g[u]
-            if closed[u] or int(gu / delta) > cur:
+            if closed[u] or int(gu * inv_delta) > cur:
                 continue  # expanded already, or improved and queued in a later bucket
             closed[u] = 1
             expanded += 1
-            blk = u // bb
-            loc = u - blk * bb
-            ur = (borg[blk, 0] << shift) + loc // b
+            blk = u >> shift2
+            loc = u & mask2
+            ur = (borg[blk, 0] << shift) + (loc >> shift)
             uc = (borg[blk, 1] << shift) + (loc & mask)
             wu = lut[cls[u]]
             for d in range(8):
@@ -257,24 +272,30 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
                 vb = bid[vr >> shift, vc >> shift]
                 if vb < 0:
                     continue
-                v = vb * bb + (vr & mask) * b + (vc & mask)
+                v = (vb << shift2) + ((vr & mask) << shift) + (vc & mask)
                 wv = lut[cls[v]]
                 if not wv < np.inf:
                     continue
                 ng = gu + _LEN[d] * gsd * 0.5 * (wu + wv)
                 if not ng < g[v]:
                     continue
-                dy = abs(vr - gr)
-                dx = abs(vc - gc)
-                if ng + h_scale * (max(dx, dy) + 0.41421356237309515 * min(dx, dy)) > ub:
-                    continue  # cannot be on a route within the bound
+                if goal >= 0:
+                    dy = abs(vr - gr)
+                    dx = abs(vc - gc)
+                    h = h_scale * (max(dx, dy) + 0.41421356237309515 * min(dx, dy))
+                    for li in range(n_lm):
+                        a = abs(lm_goal[li] - np.float64(lm[vr * W + vc, li])) - lm_eps
+                        if a > h:
+                            h = a
+                    if ng + h > ub:
+                        continue  # cannot be on a route within the bound
                 g[v] = ng
                 parent[v] = d
                 closed[v] = 0  # re-opened if it was expanded (rounding): costs stay exact
                 if v == goal and ng < ub:
                     ub = ng
-                kb = max(int(ng / delta), cur)
-                ks = kb % n_ring
+                kb = max(int(ng * inv_delta), cur)
+                ks = kb & ring_mask
                 if count[ks] == ring.shape[1]:  # grow every bucket (frontiers are small)
                     bigger = np.empty((n_ring, 2 * ring.shape[1]), dtype=np.int32)
                     bigger[:, : ring.shape[1]] = ring
@@ -322,31 +343,54 @@ def _check_pixel(tmap: TiledMap, p: tuple[int, int], what: str) -> None:
         raise InputError(f"{what} pixel (row {r}, col {c}) is on impassable ground")
 
 
-def _search_blocks(
+@dataclass(frozen=True)
+class Precomputed:
+    """A tiled map's precomputed data: its coarse grid and, optionally, landmark costs.
+
+    ``landmarks`` are exact costs from a few pixels (the map's corners) to every pixel,
+    ``(H x W, L)`` float32 rounded down, row-major pixels (one row holds all landmarks of a
+    pixel), usually memory-mapped: a search pages in only the pixels it looks at. By the
+    triangle inequality ``|d(L, goal) - d(L, n)|`` is a lower bound of ``d(n, goal)``.
+    """
+
+    cell_px: int
+    coarse: npt.NDArray[np.float64]
+    landmarks: npt.NDArray[np.float32] | None = None
+    landmark_eps: float = 0.0
+    """Subtracted from the landmark bound: float32 rounding of the stored costs."""
+
+
+def _search_blocks(  # noqa: PLR0913
     tmap: TiledMap,
     keep: npt.NDArray[np.bool_],
     b: int,
     start: tuple[int, int],
-    goal: tuple[int, int],
+    goal: tuple[int, int] | None,
     ub: float,
-) -> tuple[npt.NDArray[np.int64], float, int, int, float]:
-    """The least-cost path inside the blocks in ``keep``: path, cost, loaded px, expansions,
-    load seconds."""
+    landmarks: npt.NDArray[np.float32] | None = None,
+    lm_eps: float = 0.0,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int8], npt.NDArray[np.int32], int, float]:
+    """Search the blocks in ``keep`` from ``start`` (to ``goal``, or everywhere when None).
+
+    Returns the costs and parent steps (block-sparse), the block id table, the expansions
+    and the seconds spent loading the blocks.
+    """
     t0 = time.perf_counter()
     blocks, bid, borg = _load_blocks(tmap, keep, b)
     load_s = time.perf_counter() - t0
     lut = tmap.weights.lut()
-    present = np.unique(blocks)
-    finite = lut[present][np.isfinite(lut[present])]
-    w_min, w_max = float(finite.min()), float(finite.max())
+    finite = lut[np.isfinite(lut)]
     gsd = tmap.grid.gsd_m
-    delta = gsd * w_min
-    n_ring = int(SQRT2 * gsd * w_max / delta) + 3
+    delta = gsd * float(finite.min())
+    n_ring = 1 << (int(SQRT2 * float(finite.max()) / float(finite.min())) + 3).bit_length()
     n = blocks.size
     g = np.empty(n)
     parent = np.empty(n, dtype=np.int8)
     closed = np.empty(n, dtype=np.uint8)
     H, W = tmap.shape
+    gr, gc = goal if goal is not None else (-1, -1)
+    lm = landmarks if landmarks is not None and goal is not None else _NO_LANDMARKS
+    lm_goal = np.asarray(lm[gr * W + gc], dtype=np.float64) if lm.shape[1] else np.zeros(0)
     expanded = _search(
         blocks.reshape(-1),
         bid,
@@ -357,23 +401,145 @@ def _search_blocks(
         lut,
         start[0],
         start[1],
-        goal[0],
-        goal[1],
+        gr,
+        gc,
         gsd,
-        gsd * w_min,
+        delta,
         ub,
+        lm,
+        lm_goal,
+        lm_eps,
         delta,
         n_ring,
         g,
         parent,
         closed,
     )
+    return g, parent, bid, int(expanded), load_s
+
+
+_NO_LANDMARKS = np.zeros((1, 0), dtype=np.float32)
+
+
+def _route_in(
+    tmap: TiledMap,
+    keep: npt.NDArray[np.bool_],
+    b: int,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    ub: float,
+    pre: Precomputed | None = None,
+) -> tuple[npt.NDArray[np.int64], float, int, int, float]:
+    """The least-cost path inside the blocks in ``keep``: path, cost, loaded px, expansions,
+    load seconds."""
+    lm = pre.landmarks if pre is not None else None
+    eps = pre.landmark_eps if pre is not None else 0.0
+    g, parent, bid, expanded, load_s = _search_blocks(tmap, keep, b, start, goal, ub, lm, eps)
     gi = int(bid[goal[0] // b, goal[1] // b]) * b * b + (goal[0] % b) * b + goal[1] % b
     cost = float(g[gi])
     if not math.isfinite(cost):
         raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}")
     path = _trace(parent, bid, b.bit_length() - 1, start[0], start[1], goal[0], goal[1])
-    return path, cost, n, int(expanded), load_s
+    return path, cost, g.size, expanded, load_s
+
+
+def _corners(tmap: TiledMap, coarse: npt.NDArray[np.float64], k: int) -> list[tuple[int, int]]:
+    """The passable pixel nearest each corner of the map (searched in the nearest cells)."""
+    H, W = tmap.shape
+    cells = np.argwhere(np.isfinite(coarse))
+    lut = tmap.weights.lut()
+    picked: list[tuple[int, int]] = []
+    for r, c in ((0, 0), (0, W - 1), (H - 1, W - 1), (H - 1, 0)):
+        i = int(np.argmin((cells[:, 0] * k - r) ** 2 + (cells[:, 1] * k - c) ** 2))
+        r0, c0 = int(cells[i, 0]) * k, int(cells[i, 1]) * k
+        win = tmap.window(r0, r0 + k, c0, c0 + k)
+        ok = np.argwhere(np.isfinite(lut[win]))
+        j = int(np.argmin((ok[:, 0] + r0 - r) ** 2 + (ok[:, 1] + c0 - c) ** 2))
+        p = (int(ok[j, 0]) + r0, int(ok[j, 1]) + c0)
+        if p not in picked:
+            picked.append(p)
+    return picked
+
+
+def precompute(
+    tmap: TiledMap,
+    cell_px: int = CELL_PX,
+    landmarks: bool = True,
+    out: str | Path | None = None,
+    progress: Callable[[float, str], None] | None = None,
+) -> Precomputed:
+    """The map's coarse grid and (``landmarks``) the corners' landmark costs.
+
+    With ``out`` the landmark table is written there as ``.npy`` (memory-mapped on load,
+    :func:`load_precomputed`) and the coarse grid beside it; one full Dijkstra per landmark
+    at 11 B per pixel, two at a time (they release the GIL).
+    """
+    coarse = coarse_weights(tmap, cell_px, progress)
+    if not landmarks:
+        return Precomputed(cell_px, coarse)
+    H, W = tmap.shape
+    picked = _corners(tmap, coarse, cell_px)
+    keep = np.isfinite(coarse)
+    if out is not None:
+        root = Path(out)
+        root.mkdir(parents=True, exist_ok=True)
+        np.save(root / "coarse.npy", coarse)
+        table = np.lib.format.open_memmap(
+            root / "landmarks.npy.tmp", mode="w+", dtype=np.float32, shape=(H * W, len(picked))
+        )
+    else:
+        table = np.empty((H * W, len(picked)), dtype=np.float32)
+    b = cell_px
+    BH, BW = keep.shape
+
+    def one(i: int) -> float:
+        g, _, bid, _, _ = _search_blocks(tmap, keep, b, picked[i], None, np.inf)
+        full = np.full((BH, BW, b, b), np.inf, dtype=np.float64)
+        where = np.argwhere(bid >= 0)
+        full[where[:, 0], where[:, 1]] = g.reshape(-1, b, b)
+        d = full.transpose(0, 2, 1, 3).reshape(BH * b, BW * b)[:H, :W]
+        d32 = d.astype(np.float32)
+        over = d32.astype(np.float64) > d
+        d32[over] = np.nextafter(d32[over], np.float32(0))  # round down: stay a lower bound
+        table[:, i] = d32.reshape(-1)
+        return float(d[np.isfinite(d)].max())
+
+    tops = []
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for done, top in enumerate(pool.map(one, range(len(picked)))):
+            tops.append(top)
+            if progress:
+                progress((done + 1) / len(picked), "landmarks")
+    # each stored cost is low by at most one float32 ulp of the largest: their difference is
+    # off by at most that, so subtracting it keeps the bound admissible
+    eps = float(np.spacing(np.float32(max(tops))))
+    if out is not None:
+        assert isinstance(table, np.memmap)
+        table.flush()
+        del table
+        root = Path(out)
+        (root / "landmarks.npy.tmp").replace(root / "landmarks.npy")
+        (root / "precomputed.json").write_text(
+            json.dumps({"cell_px": cell_px, "landmark_eps": eps, "landmarks": picked})
+        )
+        return load_precomputed(tmap, root)
+    return Precomputed(cell_px, coarse, table, eps)
+
+
+def load_precomputed(tmap: TiledMap, directory: str | Path) -> Precomputed:
+    """Precomputed data written by :func:`precompute` (the landmark table memory-mapped)."""
+    root = Path(directory)
+    try:
+        info = json.loads((root / "precomputed.json").read_text())
+        coarse = np.load(root / "coarse.npy")
+        lm = np.load(root / "landmarks.npy", mmap_mode="r")
+    except (OSError, ValueError, KeyError) as exc:
+        raise DataError(f"cannot read the precomputed data in {root}: {exc}") from None
+    k = int(info["cell_px"])
+    H, W = tmap.shape
+    if coarse.shape != ((H + k - 1) // k, (W + k - 1) // k) or lm.shape[0] != H * W:
+        raise DataError(f"the precomputed data in {root} is for another map")
+    return Precomputed(k, coarse, lm, float(info["landmark_eps"]))
 
 
 def plan_city(
@@ -381,18 +547,20 @@ def plan_city(
     start: tuple[int, int],
     goal: tuple[int, int],
     mode: Mode = "exact",
-    coarse: npt.NDArray[np.float64] | None = None,
+    pre: Precomputed | None = None,
     cell_px: int = CELL_PX,
     margin_cells: int = MARGIN_CELLS,
     progress: Callable[[float, str], None] | None = None,
 ) -> CityRoute:
     """The route from ``start`` to ``goal`` (pixels ``(row, col)``) over a tiled map.
 
-    ``coarse`` is the map's precomputed :func:`coarse_weights` (the same ``cell_px``); without
-    it the coarse grid is computed from every tile first.
+    ``pre`` is the map's :func:`precompute` d data: its coarse grid saves reading every tile
+    first, its landmarks tighten the exact mode's bound (far fewer pixels searched).
     """
     if mode not in MODES:
         raise InputError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if pre is not None:
+        cell_px = pre.cell_px
     if cell_px < 2 or cell_px & (cell_px - 1):
         raise InputError(f"cell_px must be a power of two >= 2, got {cell_px}")
     if margin_cells < 1:
@@ -403,11 +571,7 @@ def plan_city(
     secs: dict[str, float] = {}
     t_all = time.perf_counter()
     t = t_all
-    if coarse is None:
-        coarse = coarse_weights(tmap, k, progress)
-    expected = ((tmap.shape[0] + k - 1) // k, (tmap.shape[1] + k - 1) // k)
-    if coarse.shape != expected:
-        raise InputError(f"the coarse grid is {coarse.shape}, this map's is {expected}")
+    coarse = pre.coarse if pre is not None else coarse_weights(tmap, k, progress)
     secs["coarse"] = time.perf_counter() - t
     if progress:
         progress(0.3, "coarse route")
@@ -422,7 +586,7 @@ def plan_city(
     if progress:
         progress(0.4, "corridor search")
     t = time.perf_counter()
-    path, cost, loaded, expanded, load_s = _search_blocks(tmap, corridor, k, start, goal, np.inf)
+    path, cost, loaded, expanded, load_s = _route_in(tmap, corridor, k, start, goal, np.inf)
     secs["corridor_load"] = load_s
     secs["corridor_search"] = time.perf_counter() - t - load_s
     if mode == "metro":
@@ -434,11 +598,10 @@ def plan_city(
     t = time.perf_counter()
     ub = cost * (1.0 + 1e-9)  # the bound's own rounding must not cut the optimum
     lut = tmap.weights.lut()
-    w_min = float(lut[np.isfinite(lut)].min())
-    scale = tmap.grid.gsd_m * w_min
+    scale = tmap.grid.gsd_m * float(lut[np.isfinite(lut)].min())
     lb = _octile_to_boxes(start, *coarse.shape, k) + _octile_to_boxes(goal, *coarse.shape, k)
     keep = (lb * scale <= ub) & np.isfinite(coarse)
-    path, cost, loaded, expanded, load_s = _search_blocks(tmap, keep, k, start, goal, ub)
+    path, cost, loaded, expanded, load_s = _route_in(tmap, keep, k, start, goal, ub, pre)
     secs["exact_load"] = load_s
     secs["exact_search"] = time.perf_counter() - t - load_s
     secs["total"] = time.perf_counter() - t_all
