@@ -157,8 +157,8 @@ def test_exact_mode_with_landmarks_equals_scipy_dijkstra(tmp_path: Path, seed: i
     g = (int(rng.integers(0, 200)), int(rng.integers(0, 260)))
     classes[s] = classes[g] = NEUTRAL
     tmap = tiles.open_dir(tiles.save(_cmap(classes), tmp_path / "t", tile_px=64))
-    pre = citywide.precompute(tmap, cell_px=8, out=tmp_path / "pre")
-    assert isinstance(pre.landmarks, np.memmap) and pre.landmarks.shape == (200 * 260, 4)
+    pre = citywide.precompute(tmap, tmp_path / "pre", cell_px=8)
+    assert isinstance(pre.landmarks, np.memmap) and pre.landmarks.shape == (4, 200 * 260)
     again = citywide.load_precomputed(tmap, tmp_path / "pre")
     assert np.array_equal(again.coarse, pre.coarse)
     want = _scipy_cost(Weights().lut()[classes], s, g, 1.0)
@@ -168,7 +168,7 @@ def test_exact_mode_with_landmarks_equals_scipy_dijkstra(tmp_path: Path, seed: i
     assert plain.cost == pytest.approx(want, rel=1e-9)
     assert got.expanded <= plain.expanded
     # the landmark table holds exact costs (rounded down) from the corners
-    lm_px = tuple(int(x) for x in np.argwhere(pre.landmarks[:, 0] == 0)[0])
+    lm_px = tuple(int(x) for x in np.argwhere(pre.landmarks[0] == 0)[0])
     r0, c0 = divmod(lm_px[0], 260)
     corner = _scipy_cost(Weights().lut()[classes], (r0, c0), g, 1.0)
-    assert float(pre.landmarks[g[0] * 260 + g[1], 0]) == pytest.approx(corner, rel=1e-6)
+    assert float(pre.landmarks[0, g[0] * 260 + g[1]]) == pytest.approx(corner, rel=1e-6)

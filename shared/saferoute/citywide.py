@@ -32,7 +32,6 @@ import json
 import math
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -219,7 +218,7 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
 ) -> int:
     """Dial's Dijkstra over the block-sparse grid, pruning nodes with ``g + h > ub``.
 
-    ``h`` is the octile bound, or the landmarks' bound where larger (``lm``: ``(H x W, L)``
+    ``h`` is the octile bound, or the landmarks' bound where larger (``lm``: ``(L, H x W)``
     costs from the landmarks, row-major pixels; ``L = 0``: none). A goal off the map
     (``gr < 0``) makes it a full Dijkstra from the start (building landmarks).
     """
@@ -284,7 +283,7 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
                     dx = abs(vc - gc)
                     h = h_scale * (max(dx, dy) + 0.41421356237309515 * min(dx, dy))
                     for li in range(n_lm):
-                        a = abs(lm_goal[li] - np.float64(lm[vr * W + vc, li])) - lm_eps
+                        a = abs(lm_goal[li] - np.float64(lm[li, vr * W + vc])) - lm_eps
                         if a > h:
                             h = a
                     if ng + h > ub:
@@ -348,9 +347,9 @@ class Precomputed:
     """A tiled map's precomputed data: its coarse grid and, optionally, landmark costs.
 
     ``landmarks`` are exact costs from a few pixels (the map's corners) to every pixel,
-    ``(H x W, L)`` float32 rounded down, row-major pixels (one row holds all landmarks of a
-    pixel), usually memory-mapped: a search pages in only the pixels it looks at. By the
-    triangle inequality ``|d(L, goal) - d(L, n)|`` is a lower bound of ``d(n, goal)``.
+    ``(L, H x W)`` float32 rounded down, row-major pixels, usually memory-mapped: a search
+    pages in only the pixels it looks at. By the triangle inequality
+    ``|d(L, goal) - d(L, n)|`` is a lower bound of ``d(n, goal)``.
     """
 
     cell_px: int
@@ -390,7 +389,7 @@ def _search_blocks(  # noqa: PLR0913
     H, W = tmap.shape
     gr, gc = goal if goal is not None else (-1, -1)
     lm = landmarks if landmarks is not None and goal is not None else _NO_LANDMARKS
-    lm_goal = np.asarray(lm[gr * W + gc], dtype=np.float64) if lm.shape[1] else np.zeros(0)
+    lm_goal = np.asarray(lm[:, gr * W + gc], dtype=np.float64) if len(lm) else np.zeros(0)
     expanded = _search(
         blocks.reshape(-1),
         bid,
@@ -418,7 +417,7 @@ def _search_blocks(  # noqa: PLR0913
     return g, parent, bid, int(expanded), load_s
 
 
-_NO_LANDMARKS = np.zeros((1, 0), dtype=np.float32)
+_NO_LANDMARKS = np.zeros((0, 1), dtype=np.float32)
 
 
 def _route_in(
@@ -461,69 +460,76 @@ def _corners(tmap: TiledMap, coarse: npt.NDArray[np.float64], k: int) -> list[tu
     return picked
 
 
+@nb.njit(cache=True)
+def _unblock(
+    g: npt.NDArray[np.float64],
+    bid: npt.NDArray[np.int32],
+    shift: int,
+    H: int,
+    W: int,
+) -> tuple[npt.NDArray[np.float32], float]:
+    """Block-sparse costs as a row-major float32 ``H x W`` plane rounded down (a lower
+    bound), and the largest finite cost."""
+    b = 1 << shift
+    mask = b - 1
+    out = np.empty(H * W, dtype=np.float32)
+    top = 0.0
+    for r in range(H):
+        for c in range(W):
+            k = bid[r >> shift, c >> shift]
+            x = np.inf if k < 0 else g[(k << (2 * shift)) + ((r & mask) << shift) + (c & mask)]
+            f = np.float32(x)
+            while np.float64(f) > x:  # rounded up: step down until below
+                f = np.float32(np.float64(f) * (1.0 - 1e-7))
+            out[r * W + c] = f
+            if x < np.inf and x > top:
+                top = x
+    return out, top
+
+
 def precompute(
     tmap: TiledMap,
+    out: str | Path,
     cell_px: int = CELL_PX,
-    landmarks: bool = True,
-    out: str | Path | None = None,
     progress: Callable[[float, str], None] | None = None,
 ) -> Precomputed:
-    """The map's coarse grid and (``landmarks``) the corners' landmark costs.
+    """Compute and write into ``out`` the map's coarse grid and its corners' landmark costs.
 
-    With ``out`` the landmark table is written there as ``.npy`` (memory-mapped on load,
-    :func:`load_precomputed`) and the coarse grid beside it; one full Dijkstra per landmark
-    at 11 B per pixel, two at a time (they release the GIL).
+    One full Dijkstra per landmark (11 B per pixel), one at a time so that the peak memory
+    stays one search's; each landmark's plane is written to ``landmarks.npy`` as it is done
+    (``(L, H x W)`` float32), so the table is never held in memory.
     """
+    root = Path(out)
     coarse = coarse_weights(tmap, cell_px, progress)
-    if not landmarks:
-        return Precomputed(cell_px, coarse)
     H, W = tmap.shape
     picked = _corners(tmap, coarse, cell_px)
     keep = np.isfinite(coarse)
-    if out is not None:
-        root = Path(out)
+    tops = []
+    try:
         root.mkdir(parents=True, exist_ok=True)
         np.save(root / "coarse.npy", coarse)
-        table = np.lib.format.open_memmap(
-            root / "landmarks.npy.tmp", mode="w+", dtype=np.float32, shape=(H * W, len(picked))
-        )
-    else:
-        table = np.empty((H * W, len(picked)), dtype=np.float32)
-    b = cell_px
-    BH, BW = keep.shape
-
-    def one(i: int) -> float:
-        g, _, bid, _, _ = _search_blocks(tmap, keep, b, picked[i], None, np.inf)
-        full = np.full((BH, BW, b, b), np.inf, dtype=np.float64)
-        where = np.argwhere(bid >= 0)
-        full[where[:, 0], where[:, 1]] = g.reshape(-1, b, b)
-        d = full.transpose(0, 2, 1, 3).reshape(BH * b, BW * b)[:H, :W]
-        d32 = d.astype(np.float32)
-        over = d32.astype(np.float64) > d
-        d32[over] = np.nextafter(d32[over], np.float32(0))  # round down: stay a lower bound
-        table[:, i] = d32.reshape(-1)
-        return float(d[np.isfinite(d)].max())
-
-    tops = []
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        for done, top in enumerate(pool.map(one, range(len(picked)))):
-            tops.append(top)
-            if progress:
-                progress((done + 1) / len(picked), "landmarks")
-    # each stored cost is low by at most one float32 ulp of the largest: their difference is
-    # off by at most that, so subtracting it keeps the bound admissible
-    eps = float(np.spacing(np.float32(max(tops))))
-    if out is not None:
-        assert isinstance(table, np.memmap)
-        table.flush()
-        del table
-        root = Path(out)
-        (root / "landmarks.npy.tmp").replace(root / "landmarks.npy")
+        tmp = root / "landmarks.npy.tmp"
+        with tmp.open("wb") as f:
+            header = {"descr": "<f4", "fortran_order": False, "shape": (len(picked), H * W)}
+            np.lib.format.write_array_header_2_0(f, header)
+            for i, p in enumerate(picked):
+                g, _, bid, _, _ = _search_blocks(tmap, keep, cell_px, p, None, np.inf)
+                plane, top = _unblock(g, bid, cell_px.bit_length() - 1, H, W)
+                del g
+                f.write(plane.tobytes())
+                tops.append(top)
+                if progress:
+                    progress((i + 1) / len(picked), "landmarks")
+        tmp.replace(root / "landmarks.npy")
+        # a stored cost is low by at most ~2 float32 ulps of the largest: the difference of
+        # two is off by at most that, so subtracting 4 ulps keeps the bound admissible
+        eps = 4.0 * float(np.spacing(np.float32(max(tops))))
         (root / "precomputed.json").write_text(
             json.dumps({"cell_px": cell_px, "landmark_eps": eps, "landmarks": picked})
         )
-        return load_precomputed(tmap, root)
-    return Precomputed(cell_px, coarse, table, eps)
+    except OSError as exc:
+        raise DataError(f"cannot write the precomputed data into {root}: {exc}") from None
+    return load_precomputed(tmap, root)
 
 
 def load_precomputed(tmap: TiledMap, directory: str | Path) -> Precomputed:
@@ -537,7 +543,7 @@ def load_precomputed(tmap: TiledMap, directory: str | Path) -> Precomputed:
         raise DataError(f"cannot read the precomputed data in {root}: {exc}") from None
     k = int(info["cell_px"])
     H, W = tmap.shape
-    if coarse.shape != ((H + k - 1) // k, (W + k - 1) // k) or lm.shape[0] != H * W:
+    if coarse.shape != ((H + k - 1) // k, (W + k - 1) // k) or lm.shape[1:] != (H * W,):
         raise DataError(f"the precomputed data in {root} is for another map")
     return Precomputed(k, coarse, lm, float(info["landmark_eps"]))
 
