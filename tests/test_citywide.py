@@ -172,3 +172,47 @@ def test_exact_mode_with_landmarks_equals_scipy_dijkstra(tmp_path: Path, seed: i
     r0, c0 = divmod(lm_px[0], 260)
     corner = _scipy_cost(Weights().lut()[classes], (r0, c0), g, 1.0)
     assert float(pre.landmarks[0, g[0] * 260 + g[1]]) == pytest.approx(corner, rel=1e-6)
+
+
+def test_cli_tiles_a_map_and_plans_on_it_in_both_modes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from saferoute import cli, mapfile
+    from saferoute.geo import BBox
+
+    grid = Grid.for_bbox(BBox(60.160, 24.920, 60.166, 24.935), 2.0)
+    cmap = ClassMap(city_classes(grid.height, grid.width, seed=2, block_px=40), grid)
+    mapfile.save(cmap, tmp_path / "m.tif")
+    pre = tmp_path / "pre"
+    argv = ["tile", "--map", str(tmp_path / "m.tif"), "--out", str(tmp_path / "t")]
+    assert cli.main([*argv, "--tile-px", "64", "--precompute", str(pre)]) == 0
+    capsys.readouterr()
+    assert np.array_equal(tiles.open_dir(tmp_path / "t").to_classmap().classes, cmap.classes)
+    ends = ["--start", "60.1605,24.9205", "--goal", "60.1655,24.9345"]
+    receipts = {}
+    for mode in ("exact", "metro"):
+        out = tmp_path / f"{mode}.geojson"
+        plan = ["plan", "--map", str(tmp_path / "t"), *ends, "--mode", mode, "--out", str(out)]
+        assert cli.main([*plan, "--precomputed", str(pre)]) == 0
+        receipts[mode] = json.loads(capsys.readouterr().out)
+        assert json.loads(out.read_text())["type"] == "FeatureCollection"
+    assert receipts["exact"]["planner"]["exact"] is True
+    assert receipts["metro"]["planner"] == receipts["metro"]["planner"] | {
+        "mode": "metro",
+        "exact": False,
+    }
+    assert receipts["metro"]["optimal_path_cost"] >= receipts["exact"]["optimal_path_cost"]
+    # the single-file pipeline plans the same optimum on the untiled map
+    capsys.readouterr()
+    single = ["plan", "--map", str(tmp_path / "m.tif"), *ends, "--out", str(tmp_path / "s.kml")]
+    assert cli.main(single) == 0
+    want = json.loads(capsys.readouterr().out)["optimal_path_cost"]
+    assert receipts["exact"]["optimal_path_cost"] == pytest.approx(want, rel=1e-9)
+    # options the tiled path does not apply are refused, by name
+    plan = ["plan", "--map", str(tmp_path / "t"), *ends, "--out", str(tmp_path / "x.geojson")]
+    assert cli.main([*plan, "--alternatives", "3"]) == 2
+    assert "--alternatives: not applied to tiled maps" in capsys.readouterr().err
+    assert cli.main([*single, "--mode", "metro"]) == 2
+    assert "for tiled maps" in capsys.readouterr().err

@@ -74,6 +74,7 @@ def test_the_dispatch_names_every_command_and_the_service_adds_its_own() -> None
         "replay",
         "experiment",
         "zones",
+        "tile",
     }
     assert set(commands) == set(cli.COMMANDS) | {"up", "keys"}
     usage = parser.format_help()

@@ -46,6 +46,7 @@ from saferoute.errors import DataError, InputError, NoRouteError
 from saferoute.tiles import TiledMap
 
 Mode = Literal["exact", "metro"]
+Progress = Callable[[float, str], None]
 MODES: tuple[Mode, ...] = ("exact", "metro")
 CELL_PX = 16
 """Coarse cell and search block side [px] (a power of two dividing the tile size)."""
@@ -131,7 +132,7 @@ def _pool(
 
 
 def coarse_weights(
-    tmap: TiledMap, k: int = CELL_PX, progress: Callable[[float, str], None] | None = None
+    tmap: TiledMap, k: int = CELL_PX, progress: Progress | None = None
 ) -> npt.NDArray[np.float64]:
     """The map's weights averaged over ``k x k`` cells (the coarse grid of metro mode)."""
     index = tmap.index
@@ -491,7 +492,7 @@ def precompute(
     tmap: TiledMap,
     out: str | Path,
     cell_px: int = CELL_PX,
-    progress: Callable[[float, str], None] | None = None,
+    progress: Progress | None = None,
 ) -> Precomputed:
     """Compute and write into ``out`` the map's coarse grid and its corners' landmark costs.
 
@@ -556,7 +557,7 @@ def plan_city(
     pre: Precomputed | None = None,
     cell_px: int = CELL_PX,
     margin_cells: int = MARGIN_CELLS,
-    progress: Callable[[float, str], None] | None = None,
+    progress: Progress | None = None,
 ) -> CityRoute:
     """The route from ``start`` to ``goal`` (pixels ``(row, col)``) over a tiled map.
 
@@ -605,7 +606,8 @@ def plan_city(
     ub = cost * (1.0 + 1e-9)  # the bound's own rounding must not cut the optimum
     lut = tmap.weights.lut()
     scale = tmap.grid.gsd_m * float(lut[np.isfinite(lut)].min())
-    lb = _octile_to_boxes(start, *coarse.shape, k) + _octile_to_boxes(goal, *coarse.shape, k)
+    n_r, n_c = coarse.shape
+    lb = _octile_to_boxes(start, n_r, n_c, k) + _octile_to_boxes(goal, n_r, n_c, k)
     keep = (lb * scale <= ub) & np.isfinite(coarse)
     path, cost, loaded, expanded, load_s = _route_in(tmap, keep, k, start, goal, ub, pre)
     secs["exact_load"] = load_s

@@ -12,6 +12,9 @@ saferoute plan --map MAP.tif --start LAT,LON --goal LAT,LON [--altitude 50] [--s
                [--uas-max-speed-mps 23] [--ground-risk-buffer M] [--zones FILE ...]
                [--authorisation ZONE_ID ...] [--osm-zones OSM] [--clearance-m 10]
                [--lateral-m 5] --out FILE [--out FILE ...]
+saferoute plan --map TILED_DIR --start LAT,LON --goal LAT,LON [--mode exact|metro]
+               [--precomputed DIR] [--altitude 50] [--speed 8] [--departure ISO8601] --out FILE
+saferoute tile --map MAP.tif --out TILED_DIR [--tile-px 1024] [--precompute DIR]
 saferoute zones FILE [--bbox SOUTH,WEST,NORTH,EAST]
 saferoute demo [--out DIR]
 saferoute traffic --osm PATH [--bbox SOUTH,WEST,NORTH,EAST] --duration S --vehicles N
@@ -42,6 +45,8 @@ from typing import TYPE_CHECKING, Any, TypeVar
 from tqdm import tqdm
 
 from saferoute import (
+    cityroute,
+    citywide,
     export,
     mapbuild,
     mapfile,
@@ -49,6 +54,7 @@ from saferoute import (
     obstacles,
     population,
     sora,
+    tiles,
     timing,
     tracks,
     traffic,
@@ -868,6 +874,29 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, Run]]:
     )
     _zone_options(pl, planning=True)
     _ground_risk_options(pl, planning=True)
+    cw = pl.add_argument_group(
+        "city-wide tiled maps (a directory from `saferoute tile`; the options above the zone "
+        "group except --max-detour and --alternatives apply; zones, obstacles and ground risk "
+        "are not applied to tiled maps yet)"
+    )
+    cw.add_argument(
+        "--mode",
+        choices=citywide.MODES,
+        default=None,
+        help="exact: the optimum over the whole map (default); metro: a coarse corridor, then "
+        "the optimum inside it (not exact; its measured gap is in the README)",
+    )
+    cw.add_argument("--precomputed", type=Path, help="the map's `saferoute tile --precompute` DIR")
+    tl = sub.add_parser("tile", help="a class map as a tiled map for city-wide planning")
+    tl.add_argument("--map", type=Path, required=True, help="class map .tif")
+    tl.add_argument("--out", type=Path, required=True, help="output directory")
+    tl.add_argument("--tile-px", type=int, default=tiles.TILE_PX, help="tile side (default 1024)")
+    tl.add_argument(
+        "--precompute",
+        type=Path,
+        metavar="DIR",
+        help="also write the map's coarse grid and landmark table here (faster exact routes)",
+    )
     _obstacle_options(pl)
 
     zs = sub.add_parser("zones", help="summarise an ED-269 / ED-318 zone file as JSON")
@@ -985,6 +1014,13 @@ def _run_map(args: argparse.Namespace) -> int:
 
 
 def _run_plan(args: argparse.Namespace) -> int:
+    if tiles.is_tiled(args.map):
+        return _run_plan_city(args)
+    if args.mode is not None or args.precomputed is not None:
+        raise InputError(
+            f"--mode and --precomputed are for tiled maps; {args.map} is a single-file map "
+            "(make a tiled one with `saferoute tile`)"
+        )
     cmap = mapfile.load(args.map)
     routes = cmd_plan(
         cmap,
@@ -1006,6 +1042,65 @@ def _run_plan(args: argparse.Namespace) -> int:
     )
     receipts = [r.receipt.to_dict() for r in routes]
     print(json.dumps(receipts[0] if args.alternatives <= 1 else receipts, indent=2))
+    return 0
+
+
+_CITY_UNSUPPORTED = (
+    "max_detour",
+    "zones",
+    "osm_zones",
+    "authorisation",
+    "max_igrc",
+    "off_nominal_buffer",
+    "takeoff_elevation",
+)
+
+
+def _run_plan_city(args: argparse.Namespace) -> int:
+    given = [n for n in _CITY_UNSUPPORTED if getattr(args, n, None) not in (None, [], ())]
+    if args.alternatives != 1:
+        given.append("alternatives")
+    if args.risk != "classes":
+        given.append("risk")
+    if args.ground_risk_buffer is not None:
+        given.append("ground_risk_buffer")
+    if given:
+        names = ", ".join("--" + n.replace("_", "-") for n in given)
+        raise InputError(
+            f"{names}: not applied to tiled maps yet; a tiled map takes --start, --goal, "
+            "--mode, --precomputed, --altitude, --speed, --departure and --out"
+        )
+    tmap = tiles.open_dir(args.map)
+    pre = citywide.load_precomputed(tmap, args.precomputed) if args.precomputed else None
+    for out in args.out:
+        export.check_path(out, with_map=False)
+    with _bar(f"plan {args.mode or 'exact'}") as progress:
+        done = cityroute.plan(
+            tmap,
+            args.start,
+            args.goal,
+            args.altitude,
+            args.speed,
+            args.mode or "exact",
+            pre,
+            args.departure,
+            progress,
+        )
+        fence = corridor(done.mission.waypoints, args.fence_buffer)
+        for out in args.out:
+            export.write(done.mission, out, fence=fence)
+    print(json.dumps(done.receipt.to_dict(), indent=2))
+    return 0
+
+
+def _run_tile(args: argparse.Namespace) -> int:
+    cmap = mapfile.load(args.map)
+    tiles.save(cmap, args.out, args.tile_px)
+    if args.precompute is not None:
+        tmap = tiles.open_dir(args.out)
+        with _bar("precompute") as progress:
+            citywide.precompute(tmap, args.precompute, progress=progress)
+    print(json.dumps({"tiled_map": str(args.out), "precomputed": str(args.precompute)}))
     return 0
 
 
@@ -1083,6 +1178,7 @@ def _run_experiment(args: argparse.Namespace) -> int:
 COMMANDS: dict[str, Run] = {
     "map": _run_map,
     "plan": _run_plan,
+    "tile": _run_tile,
     "upload": _run_upload,
     "check": _run_check,
     "zones": _run_zones,

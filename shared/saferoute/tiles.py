@@ -186,7 +186,7 @@ class TiledMap:
         sha = self.index.tiles[i * self.index.tile_cols + j]
         raw = self.fetch(sha, h * w)
         buf = np.frombuffer(raw, dtype=np.uint8) if isinstance(raw, bytes) else raw
-        if buf.size != h * w or hashlib.sha256(buf).hexdigest() != sha:
+        if buf.size != h * w or hashlib.sha256(buf.data).hexdigest() != sha:
             raise DataError(
                 f"tile ({i}, {j}) of the tiled map does not match its hash {sha[:12]}...: "
                 "the store is damaged; build the tiles again"

@@ -1,0 +1,130 @@
+"""A city-wide route as a mission with its risk receipt, without the whole map in memory.
+
+The single-file pipeline (:mod:`saferoute.route`) simplifies and measures on the map's full
+weight array; a 100 Mpx map's is 800 MB. Here the waypoints are the pixel path's corners
+(every change of direction: the mission flies exactly the optimal pixel path) and the receipt's
+line integrals are summed piece by piece over small windows read from the tiles (a line
+integral is additive over a polyline's pieces).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from datetime import datetime
+
+import numpy as np
+import numpy.typing as npt
+
+from saferoute import citywide
+from saferoute.classes import CLASS_NAMES
+from saferoute.geo import LatLon
+from saferoute.lines import class_lengths, polyline_integral
+from saferoute.mission import Mission
+from saferoute.receipt import LegStats, Receipt
+from saferoute.tiles import TiledMap
+
+_PIECE_PX = 256
+"""Largest extent of one measured piece [px]: its window is at most ~(256 + 4)^2 px."""
+
+
+@dataclass(frozen=True)
+class CityMission:
+    mission: Mission
+    receipt: Receipt
+    route: citywide.CityRoute
+    waypoint_pixels: npt.NDArray[np.float64]
+
+
+def corners(path: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """Indices of a pixel path's ends and the points where its direction changes."""
+    if len(path) < 3:
+        return np.arange(len(path))
+    d = np.diff(path, axis=0)
+    turn = np.any(d[1:] != d[:-1], axis=1)
+    return np.concatenate([[0], np.nonzero(turn)[0] + 1, [len(path) - 1]])
+
+
+def measure_tiled(tmap: TiledMap, points: npt.NDArray[np.float64]) -> LegStats:
+    """:func:`saferoute.receipt.measure` of a polyline over a tiled map, piece by piece."""
+    pts = _densify(np.asarray(points, dtype=np.float64))
+    lut = tmap.weights.lut()
+    length = cost = 0.0
+    by_code = dict.fromkeys(CLASS_NAMES, 0.0)
+    i = 0
+    while i < len(pts) - 1:
+        j = i + 1
+        lo, hi = np.minimum(pts[i], pts[j]), np.maximum(pts[i], pts[j])
+        while j + 1 < len(pts):
+            nlo, nhi = np.minimum(lo, pts[j + 1]), np.maximum(hi, pts[j + 1])
+            if np.any(nhi - nlo > _PIECE_PX):
+                break
+            lo, hi, j = nlo, nhi, j + 1
+        r0, c0 = math.floor(lo[0]) - 2, math.floor(lo[1]) - 2
+        win = tmap.window(r0, math.ceil(hi[0]) + 3, c0, math.ceil(hi[1]) + 3)
+        piece = np.ascontiguousarray(pts[i : j + 1] - [max(r0, 0), max(c0, 0)])
+        seg_len, seg_cost = polyline_integral(piece, lut[win])
+        length += seg_len
+        cost += seg_cost
+        for code, v in class_lengths(piece, win, list(CLASS_NAMES)).items():
+            by_code[code] += v
+        i = j
+    share = {
+        CLASS_NAMES[c]: (round(v / length, 4) if length > 0 else 0.0) for c, v in by_code.items()
+    }
+    gsd = tmap.grid.gsd_m
+    return LegStats(length * gsd, cost * gsd, share, len(points))
+
+
+def _densify(pts: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The polyline with points added so that no segment is longer than a piece."""
+    out = [pts[:1]]
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        n = max(1, math.ceil(float(np.max(np.abs(b - a))) / (_PIECE_PX / 2)))
+        t = np.linspace(0, 1, n + 1)[1:, None]
+        out.append(a + t * (b - a))
+    return np.concatenate(out)
+
+
+def plan(
+    tmap: TiledMap,
+    start: LatLon,
+    goal: LatLon,
+    altitude_m: float,
+    speed_mps: float,
+    mode: citywide.Mode = "exact",
+    pre: citywide.Precomputed | None = None,
+    departure: datetime | None = None,
+    progress: citywide.Progress | None = None,
+) -> CityMission:
+    """Plan over a tiled map and make the mission; the receipt's ``planner`` section names
+    the mode and whether the route is the optimum."""
+    # the mission checks altitude and speed: fail before the search, not after it
+    Mission((start, goal), altitude_m, speed_mps, departure=departure)
+    t0 = time.perf_counter()
+    grid = tmap.grid
+    s_px = grid.pixel_of(start, "start")
+    g_px = grid.pixel_of(goal, "goal")
+    route = citywide.plan_city(tmap, s_px, g_px, mode, pre=pre, progress=progress)
+    if progress:
+        progress(0.9, "receipt")
+    s_col, s_row = grid.to_pixel(start.lat, start.lon)
+    g_col, g_row = grid.to_pixel(goal.lat, goal.lon)
+    wp = route.path[corners(route.path)].astype(np.float64)
+    wp[0] = (s_row, s_col)  # the exact ends, not their pixel centres
+    wp[-1] = (g_row, g_col)
+    receipt = Receipt(
+        route=measure_tiled(tmap, wp),
+        straight=measure_tiled(tmap, np.array([wp[0], wp[-1]])),
+        optimal_path_cost=route.cost,
+        planning_time_s=time.perf_counter() - t0,
+        expanded_nodes=route.expanded,
+        sections={"planner": route.receipt()},
+    )
+    lat, lon = grid.to_latlon(wp[:, 1], wp[:, 0])
+    inner = tuple(LatLon(float(a), float(o)) for a, o in zip(lat[1:-1], lon[1:-1], strict=True))
+    mission = Mission(
+        (start, *inner, goal), altitude_m, speed_mps, receipt.to_dict(), departure=departure
+    )
+    return CityMission(mission, receipt, route, wp)
