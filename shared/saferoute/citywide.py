@@ -492,9 +492,11 @@ def precompute(
     tmap: TiledMap,
     out: str | Path,
     cell_px: int = CELL_PX,
+    landmarks: bool = True,
     progress: Progress | None = None,
 ) -> Precomputed:
-    """Compute and write into ``out`` the map's coarse grid and its corners' landmark costs.
+    """Compute and write into ``out`` the map's coarse grid and (``landmarks``) its corners'
+    landmark costs.
 
     One full Dijkstra per landmark (11 B per pixel), one at a time so that the peak memory
     stays one search's; each landmark's plane is written to ``landmarks.npy`` as it is done
@@ -503,25 +505,28 @@ def precompute(
     root = Path(out)
     coarse = coarse_weights(tmap, cell_px, progress)
     H, W = tmap.shape
-    picked = _corners(tmap, coarse, cell_px)
+    picked = _corners(tmap, coarse, cell_px) if landmarks else []
     keep = np.isfinite(coarse)
-    tops = []
+    tops = [0.0]
     try:
         root.mkdir(parents=True, exist_ok=True)
         np.save(root / "coarse.npy", coarse)
-        tmp = root / "landmarks.npy.tmp"
-        with tmp.open("wb") as f:
-            header = {"descr": "<f4", "fortran_order": False, "shape": (len(picked), H * W)}
-            np.lib.format.write_array_header_2_0(f, header)
-            for i, p in enumerate(picked):
-                g, _, bid, _, _ = _search_blocks(tmap, keep, cell_px, p, None, np.inf)
-                plane, top = _unblock(g, bid, cell_px.bit_length() - 1, H, W)
-                del g
-                f.write(plane.tobytes())
-                tops.append(top)
-                if progress:
-                    progress((i + 1) / len(picked), "landmarks")
-        tmp.replace(root / "landmarks.npy")
+        (root / "landmarks.npy").unlink(missing_ok=True)
+        if picked:
+            tmp = root / "landmarks.npy.tmp"
+            with tmp.open("wb") as f:
+                header = {"descr": "<f4", "fortran_order": False, "shape": (len(picked), H * W)}
+                np.lib.format.write_array_header_2_0(f, header)
+                for i, p in enumerate(picked):
+                    g, _, bid, _, _ = _search_blocks(tmap, keep, cell_px, p, None, np.inf)
+                    plane, top = _unblock(g, bid, cell_px.bit_length() - 1, H, W)
+                    del g
+                    f.write(plane.tobytes())
+                    del plane  # before the next search: one plane at a time
+                    tops.append(top)
+                    if progress:
+                        progress((i + 1) / len(picked), "landmarks")
+            tmp.replace(root / "landmarks.npy")
         # a stored cost is low by at most ~2 float32 ulps of the largest: the difference of
         # two is off by at most that, so subtracting 4 ulps keeps the bound admissible
         eps = 4.0 * float(np.spacing(np.float32(max(tops))))
@@ -539,12 +544,14 @@ def load_precomputed(tmap: TiledMap, directory: str | Path) -> Precomputed:
     try:
         info = json.loads((root / "precomputed.json").read_text())
         coarse = np.load(root / "coarse.npy")
-        lm = np.load(root / "landmarks.npy", mmap_mode="r")
+        lm = np.load(root / "landmarks.npy", mmap_mode="r") if info["landmarks"] else None
     except (OSError, ValueError, KeyError) as exc:
         raise DataError(f"cannot read the precomputed data in {root}: {exc}") from None
     k = int(info["cell_px"])
     H, W = tmap.shape
-    if coarse.shape != ((H + k - 1) // k, (W + k - 1) // k) or lm.shape[1:] != (H * W,):
+    if coarse.shape != ((H + k - 1) // k, (W + k - 1) // k) or (
+        lm is not None and lm.shape[1:] != (H * W,)
+    ):
         raise DataError(f"the precomputed data in {root} is for another map")
     return Precomputed(k, coarse, lm, float(info["landmark_eps"]))
 
