@@ -119,6 +119,10 @@ class Settings(BaseSettings):
     bbox_snap_deg: float = Field(default=0.005, ge=0.0, le=1.0)
     """... grown outwards to a grid of this step [deg], so nearby missions share one map."""
     max_map_pixels: int = Field(default=16_000_000, ge=1)
+    """Largest map stored as one class-map blob; larger ones are tiled (tiledmaps.py)."""
+    max_tiled_map_pixels: int = Field(default=400_000_000, ge=1)
+    """Largest tiled map (400 Mpx: 20 km x 20 km at 1 m/px; city-wide planning keeps a
+    worker's peak memory bounded, see docs/citywide.md)."""
     landmarks_max_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
     """Maps whose landmark table would be larger are planned without one (slower A*)."""
     max_batch: int = Field(default=5000, ge=1)
