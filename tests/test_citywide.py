@@ -166,7 +166,7 @@ def test_exact_mode_with_landmarks_equals_scipy_dijkstra(tmp_path: Path, seed: i
     plain = citywide.plan_city(tmap, s, g, "exact", cell_px=8, margin_cells=1)
     assert got.cost == pytest.approx(want, rel=1e-9)
     assert plain.cost == pytest.approx(want, rel=1e-9)
-    assert got.expanded <= plain.expanded
+    assert got.expanded <= plain.expanded and got.loaded_px <= plain.loaded_px
     # the landmark table holds exact costs (rounded down) from the corners
     lm_px = tuple(int(x) for x in np.argwhere(pre.landmarks[0] == 0)[0])
     r0, c0 = divmod(lm_px[0], 260)

@@ -358,6 +358,29 @@ class Precomputed:
     landmarks: npt.NDArray[np.float32] | None = None
     landmark_eps: float = 0.0
     """Subtracted from the landmark bound: float32 rounding of the stored costs."""
+    block_range: npt.NDArray[np.float32] | None = None
+    """``(2, L, BH, BW)``: the smallest and largest finite landmark cost in each ``cell_px``
+    block (inf, -inf: none), so that whole blocks are bounded without reading the table."""
+    width: int = 0
+    """The map's width [px] (the table's rows are row-major pixels)."""
+
+    def block_bound(self, p: tuple[int, int]) -> npt.NDArray[np.float64]:
+        """A lower bound of the cost from pixel ``p`` to every pixel of each block
+        (``(BH, BW)``; inf: no pixel of the block is reachable from ``p``)."""
+        assert self.landmarks is not None and self.block_range is not None
+        W = self.width
+        lo = self.block_range[0].astype(np.float64)
+        hi = self.block_range[1].astype(np.float64)
+        out = np.zeros(lo.shape[1:])
+        for i in range(lo.shape[0]):
+            dp = float(self.landmarks[i, p[0] * W + p[1]])
+            if not math.isfinite(dp):
+                continue  # p is not reachable from this landmark: it says nothing
+            # |d(L, p) - d(L, n)| over n in the block is at least the distance to [lo, hi]
+            gap = np.maximum(np.maximum(lo[i] - dp, dp - hi[i]), 0.0) - self.landmark_eps
+            gap[~(lo[i] <= hi[i])] = np.inf  # no pixel of the block reachable from L
+            np.maximum(out, gap, out=out)
+        return out
 
 
 def _search_blocks(  # noqa: PLR0913
@@ -488,6 +511,19 @@ def _unblock(
     return out, top
 
 
+def _block_range(plane: npt.NDArray[np.float32], k: int) -> npt.NDArray[np.float32]:
+    """``(2, BH, BW)`` smallest and largest finite value of each ``k x k`` block."""
+    H, W = plane.shape
+    BH, BW = -(-H // k), -(-W // k)
+    pad = np.full((BH * k, BW * k), np.inf, dtype=np.float32)
+    pad[:H, :W] = plane
+    blocks = pad.reshape(BH, k, BW, k)
+    lo = blocks.min(axis=(1, 3))
+    pad[~np.isfinite(pad)] = -np.inf
+    hi = blocks.max(axis=(1, 3))
+    return np.stack([lo, hi])
+
+
 def precompute(
     tmap: TiledMap,
     out: str | Path,
@@ -508,6 +544,7 @@ def precompute(
     picked = _corners(tmap, coarse, cell_px) if landmarks else []
     keep = np.isfinite(coarse)
     tops = [0.0]
+    ranges = np.empty((2, len(picked), *coarse.shape), dtype=np.float32)
     try:
         root.mkdir(parents=True, exist_ok=True)
         np.save(root / "coarse.npy", coarse)
@@ -522,11 +559,13 @@ def precompute(
                     plane, top = _unblock(g, bid, cell_px.bit_length() - 1, H, W)
                     del g
                     f.write(plane.tobytes())
+                    ranges[:, i] = _block_range(plane.reshape(H, W), cell_px)
                     del plane  # before the next search: one plane at a time
                     tops.append(top)
                     if progress:
                         progress((i + 1) / len(picked), "landmarks")
             tmp.replace(root / "landmarks.npy")
+            np.save(root / "block_range.npy", ranges)
         # a stored cost is low by at most ~2 float32 ulps of the largest: the difference of
         # two is off by at most that, so subtracting 4 ulps keeps the bound admissible
         eps = 4.0 * float(np.spacing(np.float32(max(tops))))
@@ -545,6 +584,7 @@ def load_precomputed(tmap: TiledMap, directory: str | Path) -> Precomputed:
         info = json.loads((root / "precomputed.json").read_text())
         coarse = np.load(root / "coarse.npy")
         lm = np.load(root / "landmarks.npy", mmap_mode="r") if info["landmarks"] else None
+        ranges = np.load(root / "block_range.npy") if info["landmarks"] else None
     except (OSError, ValueError, KeyError) as exc:
         raise DataError(f"cannot read the precomputed data in {root}: {exc}") from None
     k = int(info["cell_px"])
@@ -553,7 +593,9 @@ def load_precomputed(tmap: TiledMap, directory: str | Path) -> Precomputed:
         lm is not None and lm.shape[1:] != (H * W,)
     ):
         raise DataError(f"the precomputed data in {root} is for another map")
-    return Precomputed(k, coarse, lm, float(info["landmark_eps"]))
+    if ranges is not None and ranges.shape[2:] != coarse.shape:
+        raise DataError(f"the precomputed data in {root} is for another map")
+    return Precomputed(k, coarse, lm, float(info["landmark_eps"]), ranges, W)
 
 
 def plan_city(
@@ -614,8 +656,13 @@ def plan_city(
     lut = tmap.weights.lut()
     scale = tmap.grid.gsd_m * float(lut[np.isfinite(lut)].min())
     n_r, n_c = coarse.shape
-    lb = _octile_to_boxes(start, n_r, n_c, k) + _octile_to_boxes(goal, n_r, n_c, k)
-    keep = (lb * scale <= ub) & np.isfinite(coarse)
+    lb_s = _octile_to_boxes(start, n_r, n_c, k) * scale
+    lb_g = _octile_to_boxes(goal, n_r, n_c, k) * scale
+    if pre is not None and pre.block_range is not None:  # the landmarks bound whole blocks
+        lb_s = np.maximum(lb_s, pre.block_bound(start))
+        lb_g = np.maximum(lb_g, pre.block_bound(goal))
+    lb = lb_s + lb_g
+    keep = (lb <= ub) & np.isfinite(coarse)
     path, cost, loaded, expanded, load_s = _route_in(tmap, keep, k, start, goal, ub, pre)
     secs["exact_load"] = load_s
     secs["exact_search"] = time.perf_counter() - t - load_s
