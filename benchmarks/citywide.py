@@ -77,11 +77,15 @@ def worker(method: str, map_dir: str, pre_dir: str, pair: str) -> dict[str, Any]
         tiles.save(ClassMap(np.full((64, 64), 2, np.uint8), grid), tiny, 32)
     warm = tiles.open_dir(tiny)
     citywide.plan_city(warm, (0, 0), (63, 63), "exact", cell_px=16, margin_cells=1)
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     if method == "precompute":
         tmap = tiles.open_dir(map_dir)
         citywide.precompute(tmap, pre_dir, landmarks=pair == "landmarks")
-        return {"seconds": time.perf_counter() - t, "peak_mb": _hwm_mb()}
+        return {
+            "seconds": time.perf_counter() - t,
+            "cpu_s": time.process_time() - cpu,
+            "peak_mb": _hwm_mb(),
+        }
     tmap = tiles.open_dir(map_dir)
     n = tmap.shape[0]
     start, goal = pairs_for(n)[pair]
@@ -92,12 +96,18 @@ def worker(method: str, map_dir: str, pre_dir: str, pair: str) -> dict[str, Any]
         mcp = MCP_Geometric(w)
         costs, _ = mcp.find_costs([start], [goal])
         cost = float(costs[goal]) * tmap.grid.gsd_m
-        return {"seconds": time.perf_counter() - t, "peak_mb": _hwm_mb(), "cost": cost}
+        return {
+            "seconds": time.perf_counter() - t,
+            "cpu_s": time.process_time() - cpu,
+            "peak_mb": _hwm_mb(),
+            "cost": cost,
+        }
     mode, _, with_pre = method.partition("+")
     pre = citywide.load_precomputed(tmap, pre_dir) if with_pre else None
     r = citywide.plan_city(tmap, start, goal, mode, pre=pre)  # type: ignore[arg-type]
     return {
         "seconds": time.perf_counter() - t,
+        "cpu_s": time.process_time() - cpu,
         "peak_mb": _hwm_mb(),
         "cost": r.cost,
         "expanded": r.expanded,
@@ -132,22 +142,23 @@ def main() -> None:
         return
     args.dir.mkdir(parents=True, exist_ok=True)
     lines = [
-        "| map | pair | method | time [s] | vs MCP | peak RSS [MB] | cost | gap to exact |"
-        " pixels searched | expanded |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| map | pair | method | wall [s] | CPU [s] | vs MCP (CPU) | peak RSS [MB] | cost |"
+        " gap to exact | pixels held | expanded |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def row(name: str, pair: str, method: str, r: dict[str, Any], ref: dict[str, Any]) -> None:
         if "error" in r:
-            lines.append(f"| {name} | {pair} | {method} | error: {r['error']} |||||||")
+            lines.append(f"| {name} | {pair} | {method} | error: {r['error']} ||||||||")
         else:
-            vs = f"{ref['seconds'] / r['seconds']:.1f}x" if "seconds" in ref else "-"
+            vs = f"{ref['cpu_s'] / r['cpu_s']:.1f}x" if "cpu_s" in ref else "-"
             gap = "-"
             if "cost" in r and "cost" in ref and method != "exact":
                 gap = f"{100 * (r['cost'] - ref['cost']) / ref['cost']:+.3f} %"
             cost = f"{r['cost']:.1f}" if "cost" in r else "-"
             lines.append(
-                f"| {name} | {pair} | {method} | {r['seconds']:.2f} | {vs} | {r['peak_mb']:.0f} |"
+                f"| {name} | {pair} | {method} | {r['seconds']:.2f} | {r['cpu_s']:.2f} | {vs} |"
+                f" {r['peak_mb']:.0f} |"
                 f" {cost} | {gap} | {r.get('loaded_px', '-')} | {r.get('expanded', '-')} |"
             )
         print(lines[-1], flush=True)
@@ -173,7 +184,7 @@ def main() -> None:
                 peer = run("mcp", str(map_dir), str(pre_dir), pair)
                 row(name, pair, "mcp (skimage)", peer, {})
             for m, r in res.items():
-                ref = {"seconds": peer["seconds"]} if "seconds" in peer else {}
+                ref = {"cpu_s": peer["cpu_s"]} if "cpu_s" in peer else {}
                 if "cost" in exact:
                     ref["cost"] = exact["cost"]
                 row(name, pair, m, r, ref)
