@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -73,6 +74,11 @@ def test_a_damaged_tile_is_refused(tmp_path: Path) -> None:
     victim.write_bytes(bytes(data))
     with pytest.raises(DataError, match="does not match its hash"):
         tiles.open_dir(root).to_classmap()
+    doc = json.loads((root / "index.json").read_text())
+    doc["grid"]["width"] = doc["grid"]["height"] = 10**6  # a hostile index: a huge grid
+    (root / "index.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="at most 2000000000 pixels"):
+        tiles.open_dir(root)
     (root / "index.json").write_bytes(b'{"format": "x"}')
     with pytest.raises(DataError, match="not a saferoute tile index"):
         tiles.open_dir(root)
@@ -177,8 +183,6 @@ def test_exact_mode_with_landmarks_equals_scipy_dijkstra(tmp_path: Path, seed: i
 def test_cli_tiles_a_map_and_plans_on_it_in_both_modes(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import json
-
     from saferoute import cli, mapfile
     from saferoute.geo import BBox
 

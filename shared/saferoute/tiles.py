@@ -43,6 +43,8 @@ TILE_PX = 1024
 INDEX_NAME = "index.json"
 MAX_INDEX_BYTES = 64 << 20
 """An index larger than this is refused before it is parsed (a 1 Gpx map's is ~70 kB)."""
+MAX_PIXELS = 2_000_000_000
+"""Largest tiled map (45 km x 45 km at 1 m/px); an index naming a larger grid is refused."""
 _HEX = frozenset("0123456789abcdef")
 
 Fetch = Callable[[str, int], bytes | npt.NDArray[np.uint8]]
@@ -132,6 +134,11 @@ class TileIndex:
             raise DataError(f"{where}: tile_px must be 16..8192, got {self.tile_px}")
         if self.grid.width < 1 or self.grid.height < 1:
             raise DataError(f"{where}: the grid is empty ({self.grid.height}x{self.grid.width})")
+        if self.grid.width * self.grid.height > MAX_PIXELS:
+            raise DataError(
+                f"{where}: a {self.grid.height}x{self.grid.width} grid; a tiled map holds at most"
+                f" {MAX_PIXELS} pixels"
+            )
         n = self.tile_rows * self.tile_cols
         if len(self.tiles) != n:
             raise DataError(f"{where}: {len(self.tiles)} tile hashes for {n} tiles")
