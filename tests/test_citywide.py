@@ -220,3 +220,18 @@ def test_cli_tiles_a_map_and_plans_on_it_in_both_modes(
     assert "--alternatives: not applied to tiled maps" in capsys.readouterr().err
     assert cli.main([*single, "--mode", "metro"]) == 2
     assert "for tiled maps" in capsys.readouterr().err
+
+
+def test_a_wall_thinner_than_a_cell_fails_metro_clearly_and_exact_goes_round(
+    tmp_path: Path,
+) -> None:
+    classes = np.full((64, 64), NEUTRAL, dtype=np.uint8)
+    classes[:63, 30:32] = 9  # impassable, with a one-pixel gap at the bottom
+    tmap = tiles.open_dir(tiles.save(_cmap(classes), tmp_path / "t", tile_px=32))
+    s, g = (5, 5), (5, 58)
+    with pytest.raises(NoRouteError, match="inside its corridor"):
+        citywide.plan_city(tmap, s, g, "metro", cell_px=4, margin_cells=1)
+    got = citywide.plan_city(tmap, s, g, "exact", cell_px=4, margin_cells=1)
+    assert got.cost == pytest.approx(_scipy_cost(Weights().lut()[classes], s, g, 1.0), rel=1e-9)
+    assert got.upper_bound is None and got.metro_gap_pct is None
+    assert (got.path[:, 0] == 63).any(), "through the gap"

@@ -642,7 +642,18 @@ def plan_city(
     if progress:
         progress(0.4, "corridor search")
     t = time.perf_counter()
-    path, cost, loaded, expanded, load_s = _route_in(tmap, corridor, k, start, goal, np.inf)
+    try:
+        path, cost, loaded, expanded, load_s = _route_in(tmap, corridor, k, start, goal, np.inf)
+    except NoRouteError:
+        # the averaged cells passed where the pixels do not (a wall thinner than a cell):
+        # metro says so; exact searches without an upper bound
+        if mode == "metro":
+            raise NoRouteError(
+                f"metro mode found no route from pixel {start} to pixel {goal} inside its "
+                f"corridor ({margin_cells} cells each side of the coarse route); a wider "
+                "margin or the exact mode may find one"
+            ) from None
+        cost, loaded, expanded, load_s = np.inf, 0, 0, 0.0
     secs["corridor_load"] = load_s
     secs["corridor_search"] = time.perf_counter() - t - load_s
     if mode == "metro":
@@ -667,4 +678,5 @@ def plan_city(
     secs["exact_load"] = load_s
     secs["exact_search"] = time.perf_counter() - t - load_s
     secs["total"] = time.perf_counter() - t_all
-    return CityRoute("exact", True, path, cost, loaded, expanded, secs, upper_bound=ub)
+    bound = ub if math.isfinite(ub) else None
+    return CityRoute("exact", True, path, cost, loaded, expanded, secs, upper_bound=bound)
