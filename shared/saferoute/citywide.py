@@ -11,10 +11,12 @@ with exact runs on 100 Mpx maps.
 
 ``exact``: the metro route's cost is an upper bound ``UB`` of the optimum. Every pixel ``n``
 on an optimal path has ``d(s, n) + h(n, goal) <= UB`` for the admissible octile bound
-``h = octile x gsd x w_min``; the search loads only the blocks where ``h(s, .) + h(., goal)
-<= UB`` can hold and never queues a node with ``g + h > UB``. What it drops cannot be on an
-optimal path, so the route is the optimum of the whole map (tests compare it with scipy's
-Dijkstra).
+``h = octile x gsd x w_min``, or the landmark bound of the map's precomputed data
+(:func:`precompute`) where larger; the search loads only the blocks where ``h(s, .) + h(.,
+goal) <= UB`` can hold and never queues a node with ``g + h > UB``. What it drops cannot be
+on an optimal path, so the route is the optimum of the whole map (tests compare it with
+scipy's Dijkstra). When the corridor holds no route (a wall thinner than a cell), ``UB`` is
+infinite and the search covers every block.
 
 Both run one search over a *block-sparse grid*: the loaded ``B x B`` blocks of class codes
 and a table of block ids (-1: not loaded, impassable). Per loaded pixel it keeps the class
@@ -57,6 +59,8 @@ SQRT2 = math.sqrt(2.0)
 _DR = np.array([-1, -1, 0, 1, 1, 1, 0, -1], dtype=np.int64)
 _DC = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
 _LEN = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
+METRO_GAP_MEASURED_PCT = 0.59
+"""The largest gap of metro mode to exact measured by benchmarks/citywide.py (README)."""
 NODE_BYTES = 11
 """Bytes per loaded pixel held by the search (class, g, parent, closed)."""
 
@@ -100,8 +104,9 @@ class CityRoute:
             out["gap"] = "0 (the optimum over the whole map)"
         else:
             out["gap"] = (
-                "not bounded: the optimum inside a corridor around a coarse route; "
-                "measured gap to exact in benchmarks/citywide.py"
+                "not bounded: the optimum inside a corridor around a coarse route; measured "
+                f"up to +{METRO_GAP_MEASURED_PCT} % against exact on the 100 Mpx benchmark "
+                "pairs (README, benchmarks/citywide.py)"
             )
         if self.upper_bound is not None:
             out["metro_gap_pct"] = self.metro_gap_pct
