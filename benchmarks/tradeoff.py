@@ -2,9 +2,10 @@
 
 1. ``--max-detour 10`` on random pairs 500-1400 m apart over both sample maps (0.5 m/px),
    with the map's landmark table as the service plans: each route's detour, the gap to the
-   Lagrangian lower bound, the searches it took. Beside it the peer way of bounding a
-   detour, one search at a fixed length price (weighted sum, ``lam`` = the mean weight),
-   which keeps some budgets and not others.
+   proved lower bound, the searches and the time it took. Beside it, on the same pairs, the
+   Lagrangian bisection alone (no gap-closing search: the gap it leaves) and the peer way of
+   bounding a detour, one search at a fixed length price (weighted sum, ``lam`` = the mean
+   weight), which keeps some budgets and not others.
 2. ``--alternatives 5`` on the demo pair against one route, end to end (planning,
    simplification, receipts), in the same process.
 
@@ -27,7 +28,7 @@ from saferoute.mapfile import ClassMap
 from saferoute.planner import Landmarks, path_cost, plan
 from saferoute.route import plan_alternatives, plan_route
 from saferoute.samples import sample_extract
-from saferoute.tradeoff import path_length_m
+from saferoute.tradeoff import path_length_m, within_length
 
 
 def _pairs(cmap: ClassMap, n: int, seed: int) -> list[tuple[LatLon, LatLon]]:
@@ -49,35 +50,46 @@ def _pairs(cmap: ClassMap, n: int, seed: int) -> list[tuple[LatLon, LatLon]]:
 
 def budget(n: int) -> None:
     print(
-        "| area | pairs | budget binds | detour max | gap p50 | gap p95 | gap max | searches p50 |"
+        "| area | pairs | budget binds | detour max | gap p50 / p95 / max |"
+        " Lagrangian alone: gap p50 / p95 / max | searches p50 | labels max | time p50 / max [s] |"
         " fixed price: over budget | fixed price: cost vs ours |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for area in ("helsinki", "karhula"):
         cmap = mapbuild.build_from_file(sample_extract(area), gsd_m=0.5)
         w = cmap.weight_array()
         lm = Landmarks.build(w, cmap.grid.gsd_m)  # valid for w + lam: every search uses it
-        gaps, detours, searches, binds, over, ratio = [], [], [], 0, 0, []
+        gaps, lagr, detours, searches, labels, times = [], [], [], [], [], []
+        binds, over, ratio = 0, 0, []
         for a, b in _pairs(cmap, n, seed=1):
+            t = time.perf_counter()
             r = plan_route(cmap, a, b, landmarks=lm, max_detour_pct=10.0)
+            times.append(time.perf_counter() - t)
             sec = r.receipt.to_dict()["detour_budget"]
             gaps.append(sec["gap_pct"])
             searches.append(sec["searches"])
+            labels.append(sec["labels"])
             detours.append(r.receipt.detour_pct)
             binds += sec["binding"]
-            # the peer way: one search at a fixed length price
             s, g = cmap.grid.pixel_of(a), cmap.grid.pixel_of(b)
+            alone = within_length(w, s, g, cmap.grid.gsd_m, sec["length_limit_m"], lm, max_labels=0)
+            lagr.append(alone.gap_pct)
+            # the peer way: one search at a fixed length price
             lam = float(np.mean(w[np.isfinite(w)]))
             fixed = plan(w + lam, s, g, cmap.grid.gsd_m, lm)
             straight = r.receipt.straight.length_m
             over += path_length_m(fixed.path, cmap.grid.gsd_m) > 1.10 * straight
             ratio.append(path_cost(w, fixed.path, cmap.grid.gsd_m) / sec["path_cost"])
-        g_ = np.array(gaps)
         print(
-            f"| {area} | {n} | {binds} | {max(detours):.2f} % | {np.median(g_):.3f} % | "
-            f"{np.percentile(g_, 95):.3f} % | {g_.max():.3f} % | {int(np.median(searches))} | "
-            f"{over} of {n} | {np.median(ratio):.2f}x median |"
+            f"| {area} | {n} | {binds} | {max(detours):.2f} % | {_dist(gaps)} | {_dist(lagr)} | "
+            f"{int(np.median(searches))} | {max(labels):,} | {np.median(times):.2f} / "
+            f"{max(times):.2f} | {over} of {n} | {np.median(ratio):.2f}x median |"
         )
+
+
+def _dist(v: list[float]) -> str:
+    a = np.array(v)
+    return f"{np.median(a):.3f} / {np.percentile(a, 95):.3f} / {a.max():.3f} %"
 
 
 def alternatives() -> None:

@@ -18,7 +18,7 @@ from saferoute.dynamic import DynamicParams, predicted_approach, threats
 from saferoute.errors import InputError, NoRouteError
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap, save
-from saferoute.planner import plan
+from saferoute.planner import path_cost, plan
 from saferoute.replay import ReplayConfig, run_replay
 from saferoute.route import plan_alternatives, plan_route
 from saferoute.synthetic import city_classes
@@ -67,13 +67,30 @@ def test_budgeted_path_keeps_the_budget_and_the_bound_brackets_the_optimum(
     s, g = (0, 0), (6, 7)
     shortest = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0)
     limit = shortest * slack
+    opt = brute_budgeted(w, s, g, limit)
+    # the Lagrangian bisection alone: the bound brackets the optimum, the gap may stay open
+    lagr = within_length(w, s, g, 1.0, limit, max_labels=0)
+    assert lagr.best.length_m <= limit + 1e-9
+    assert lagr.lower_bound <= opt + 1e-6 <= lagr.best.cost + 2e-6
+    # with the gap-closing search: the budgeted optimum itself, and a gap of zero
     b = within_length(w, s, g, 1.0, limit)
     assert b.best.length_m <= limit + 1e-9
+    assert path_cost(w, b.best.result.path, 1.0) == pytest.approx(b.best.cost)
+    assert b.best.cost == pytest.approx(opt, rel=1e-9)
+    assert b.gap_pct < 1e-6
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), slack=st.floats(1.02, 1.3))
+def test_gap_closing_out_of_labels_still_proves_a_bound(seed: int, slack: float) -> None:
+    rng = np.random.default_rng(seed)
+    w = rng.choice([5.0, 20.0, 100.0], size=(12, 14), p=[0.3, 0.3, 0.4])
+    s, g = (0, 0), (11, 13)
+    limit = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0) * slack
     opt = brute_budgeted(w, s, g, limit)
+    b = within_length(w, s, g, 1.0, limit, max_labels=40)
+    assert b.best.length_m <= limit + 1e-9
     assert b.lower_bound <= opt + 1e-6 <= b.best.cost + 2e-6
-    # a closed gap means the route is the budgeted optimum itself
-    if b.gap_pct < 1e-9:
-        assert b.best.cost == pytest.approx(opt)
 
 
 def test_no_route_within_a_budget_below_the_shortest_path() -> None:

@@ -25,11 +25,16 @@ import numpy.typing as npt
 from saferoute.dynamic import Blobs, raise_weights
 from saferoute.errors import NoRouteError
 from saferoute.lines import densify, simplify
-from saferoute.planner import Landmarks, plan
+from saferoute.planner import SQRT2, Landmarks, plan
 from saferoute.route import SIMPLIFY_TOLERANCE
 from saferoute.tradeoff import within_length
 
 FloatArray = npt.NDArray[np.float64]
+
+REPLAN_GAP = 0.02
+REPLAN_SEARCHES = 6
+"""A replan within the budget is one frame's work (500 ms at 2 frames/s): at most 6 searches,
+stopping within 2 % of the bound, and no gap-closing search (the next frame replans anyway)."""
 
 
 @dataclass(frozen=True)
@@ -155,9 +160,21 @@ class Replanner:
             rest = global_path[j:]
             rest_m = float(np.hypot(*np.diff(rest, axis=0).T).sum()) * self.gsd_m
             local_max = max_length_m - rest_m - 2 * self.gsd_m  # the ends move by < 1 px each
-            if local_max <= 0:
+            dr, dc = abs(s[0] - g[0]), abs(s[1] - g[1])
+            if local_max <= (max(dr, dc) + (SQRT2 - 1) * min(dr, dc)) * self.gsd_m:
+                # not even the octile distance fits: refused without a search
                 raise NoRouteError("no length left in the detour budget for a local path")
-            res = within_length(w, s, g, self.gsd_m, local_max, lm).best.result
+            res = within_length(
+                w,
+                s,
+                g,
+                self.gsd_m,
+                local_max,
+                lm,
+                gap=REPLAN_GAP,
+                max_searches=REPLAN_SEARCHES,
+                max_labels=0,
+            ).best.result
         local = res.path.astype(np.float64)
         local[0] = (uav_rc[0] - r0, uav_rc[1] - c0)
         # fewer vertices, judged on the raised weights (on the static ones, shortcuts would cut

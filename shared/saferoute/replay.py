@@ -51,13 +51,42 @@ class ReplayConfig:
     """The danger area is the square the UAV reaches in this many seconds."""
     max_flight_s: float = 3600.0
     max_detour_pct: float | None = None
-    """Detour budget over the whole flight: path flown <= (1 + pct/100) x the straight line."""
+    """Detour budget over the whole flight: path flown <= (1 + pct/100) x the straight line.
+
+    Without it, the dynamic strategy flies within :meth:`default_budget_pct` of its static
+    route (see ``replan_allowance_pts``)."""
+    replan_allowance_pts: float | None = 5.0
+    """The dynamic strategy's default budget: replans may add at most this many points to the
+    static route's detour, and never take the flight past ``detour_cap_pct`` (a static route
+    already over the cap is planned again within it). None: no default budget."""
+    detour_cap_pct: float = 20.0
 
     def __post_init__(self) -> None:
         check_speed(self.speed_mps)
         check_altitude(self.altitude_m)
         if self.max_detour_pct is not None and not 0 <= self.max_detour_pct <= 500:
             raise InputError(f"max detour must be 0-500 %, got {self.max_detour_pct!r}")
+        if self.replan_allowance_pts is not None and not 0 <= self.replan_allowance_pts <= 500:
+            raise InputError(
+                f"replan allowance must be 0-500 points, got {self.replan_allowance_pts!r}"
+            )
+        if not 0 <= self.detour_cap_pct <= 500:
+            raise InputError(f"detour cap must be 0-500 %, got {self.detour_cap_pct!r}")
+
+    def default_budget_pct(self, static_detour_pct: float) -> float | None:
+        """The dynamic strategy's whole-flight budget for a static route of this detour.
+
+        Replanning buys safety with length; the static route already bought most of it (the
+        replans' C_g is a few thousandths of the straight line's), so the replans get a fixed
+        allowance on top of it, ``min(static + allowance, cap)``, rather than an open
+        cheque: unbounded, single replans round a car's elongated Gaussian bought 100-240 m
+        each and nothing measurable in C_g (README, experiment).
+        """
+        if self.max_detour_pct is not None:
+            return self.max_detour_pct
+        if self.replan_allowance_pts is None:
+            return None
+        return min(static_detour_pct + self.replan_allowance_pts, self.detour_cap_pct)
         if not (0.2 <= self.fps <= 60):
             raise InputError(f"fps must be between 0.2 and 60 frames/s, got {self.fps!r}")
 
@@ -131,19 +160,27 @@ def run_replay(  # noqa: PLR0913, PLR0915
     s_col, s_row = grid.to_pixel(start.lat, start.lon)
     g_col, g_row = grid.to_pixel(goal.lat, goal.lon)
     weights = cmap.weight_array()
+    straight_px = max(float(np.hypot(g_row - s_row, g_col - s_col)), 1e-9)
+    budget_pct = None
     if strategy == "straight":
         flown = np.array([[s_row, s_col], [g_row, g_col]])
     else:
-        if route is None:
-            route = plan_route(
-                cmap,
-                start,
-                goal,
-                cfg.altitude_m,
-                cfg.speed_mps,
-                landmarks,
-                max_detour_pct=cfg.max_detour_pct,
+
+        def planned(pct: float | None) -> Route:
+            return plan_route(
+                cmap, start, goal, cfg.altitude_m, cfg.speed_mps, landmarks, max_detour_pct=pct
             )
+
+        if route is None:
+            route = planned(cfg.max_detour_pct)
+        if strategy == "dynamic":
+            static_pct = 100 * (_length_px(route.waypoint_pixels) / straight_px - 1)
+            budget_pct = cfg.default_budget_pct(static_pct)
+            if budget_pct is not None and static_pct > budget_pct:
+                try:
+                    route = planned(budget_pct)  # over the cap: the budget's own route
+                except NoRouteError:
+                    budget_pct = static_pct  # nothing fits the cap: replans may add nothing
         flown = route.waypoint_pixels.copy()
     global_path = densify(flown)
     path = global_path.copy()
@@ -163,11 +200,7 @@ def run_replay(  # noqa: PLR0913, PLR0915
     metrics = FlightMetrics(dt_s=dt)
     s_xy, g_xy = to_xy(np.array([s_row, s_col])), to_xy(np.array([g_row, g_col]))
     metrics.straight_length_m = float(np.hypot(*(g_xy - s_xy)))
-    budget_m = (
-        None
-        if cfg.max_detour_pct is None
-        else (1 + cfg.max_detour_pct / 100) * metrics.straight_length_m
-    )
+    budget_m = None if budget_pct is None else (1 + budget_pct / 100) * metrics.straight_length_m
     t = timeline.t0_s if cfg.t0_s is None else cfg.t0_s
     t_start = t
     seg, pos = 0, path[0].copy()
@@ -300,6 +333,7 @@ def run_replay(  # noqa: PLR0913, PLR0915
         frames_without_tracks=without_tracks,
         replan_times_ms=[round(1e3 * v, 3) for v in metrics.replan_times_s],
         collisions_predicted=predicted,
+        detour_budget_pct=None if budget_pct is None else round(budget_pct, 3),
         start={"lat": start.lat, "lon": start.lon},
         goal={"lat": goal.lat, "lon": goal.lon},
         t0_s=t_start,

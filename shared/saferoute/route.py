@@ -231,6 +231,7 @@ def _budget_section(b: Budgeted, max_detour_pct: float) -> dict[str, Any]:
         "lower_bound": round(b.lower_bound, 3),
         "gap_pct": round(b.gap_pct, 3),
         "searches": b.searches,
+        "labels": b.labels,
     }
 
 

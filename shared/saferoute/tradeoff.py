@@ -24,6 +24,7 @@ is nowhere lighter).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from saferoute.constrained import MAX_LABELS, close_gap
 from saferoute.errors import InputError, NoRouteError
 from saferoute.planner import SQRT2, Landmarks, PlanResult, path_cost, plan
 
@@ -86,8 +88,11 @@ class Budgeted:
     best: Candidate
     limit_m: float
     lower_bound: float
-    """No path of length <= ``limit_m`` costs less than this (Lagrangian bound)."""
+    """No path of length <= ``limit_m`` costs less than this (Lagrangian bound, raised by the
+    gap-closing search)."""
     searches: int
+    labels: int = 0
+    """Labels the gap-closing search created (0: it did not run)."""
 
     @property
     def gap_pct(self) -> float:
@@ -101,15 +106,23 @@ class Budgeted:
         return self.best.lam > 0
 
 
-def within_length(
+def within_length(  # noqa: PLR0913
     w: FloatArray,
     start: Pixel,
     goal: Pixel,
     gsd_m: float,
     limit_m: float,
     landmarks: Landmarks | None = None,
+    *,
+    gap: float = BUDGET_GAP,
+    max_searches: int = MAX_SEARCHES,
+    max_labels: int = MAX_LABELS,
 ) -> Budgeted:
     """The least-risk path from ``start`` to ``goal`` whose length is at most ``limit_m``.
+
+    Lagrangian bisection until the best path is within ``gap`` of the bound (or after
+    ``max_searches`` searches), then, if a gap is left, the exact gap-closing search of
+    :mod:`saferoute.constrained` with up to ``max_labels`` labels (0: none).
 
     Raises
     ------
@@ -122,15 +135,16 @@ def within_length(
     c0 = solve(0.0)
     if c0.length_m <= limit_m:
         return Budgeted(c0, limit_m, c0.cost, 1)
-    bound = c0.cost
+    bound, bound_lam = c0.cost, 0.0
     n = 1
     lo, hi = 0.0, max(c0.cost / c0.length_m, 1e-12)  # the min-risk path's mean weight
     top = _length_price(w)
     best: Candidate | None = None
     while best is None:
-        c = solve(min(hi, top))
+        c = solve(hi)
         n += 1
-        bound = max(bound, c.cost + c.lam * (c.length_m - limit_m))
+        if c.cost + c.lam * (c.length_m - limit_m) > bound:
+            bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
         if c.length_m <= limit_m:
             best = c
         elif hi >= top:
@@ -139,18 +153,34 @@ def within_length(
                 f"the budget allows {limit_m:.0f} m"
             )
         else:
-            lo, hi = hi, hi * 4.0
-    while n < MAX_SEARCHES and best.cost - bound > BUDGET_GAP * bound and hi - lo > 1e-9 * hi:
-        c = solve(0.5 * (lo + hi))
+            # x4 twice, then straight to the shortest path (an infeasible budget costs 4
+            # searches, not a dozen)
+            lo, hi = hi, (hi * 4.0 if n < 3 else top)
+    while n < max_searches and best.cost - bound > gap * bound and hi - lo > 1e-9 * hi:
+        # geometric steps while the bracket spans orders of magnitude
+        mid = math.sqrt(lo * hi) if lo > 0 and hi > 4 * lo else 0.5 * (lo + hi)
+        c = solve(mid)
         n += 1
-        bound = max(bound, c.cost + c.lam * (c.length_m - limit_m))
+        if c.cost + c.lam * (c.length_m - limit_m) > bound:
+            bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
         if c.length_m <= limit_m:
             hi = c.lam
             if c.cost < best.cost:
                 best = c
         else:
             lo = c.lam
-    return Budgeted(best, limit_m, min(bound, best.cost), n)
+    labels = 0
+    if max_labels > 0 and best.cost - bound > 1e-9 * best.cost:
+        t0 = time.perf_counter()
+        cl = close_gap(w, start, goal, gsd_m, limit_m, bound_lam, best.cost, landmarks, max_labels)
+        labels = cl.labels
+        bound = max(bound, cl.lower_bound)
+        if cl.path is not None:
+            r = PlanResult(cl.path, cl.cost, cl.labels, time.perf_counter() - t0)
+            best = Candidate(
+                r, best.lam, path_cost(w, cl.path, gsd_m), path_length_m(cl.path, gsd_m)
+            )
+    return Budgeted(best, limit_m, min(bound, best.cost), n, labels)
 
 
 def supported_front(
