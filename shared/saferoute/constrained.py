@@ -55,6 +55,7 @@ def _corridor(  # noqa: PLR0913
     lm_eps: float,
     lm_scale: float,
     cutoff: float,
+    pot: FloatArray,
 ) -> FloatArray:
     """Exact Lagrangian costs to ``(gr, gc)`` on ``w + lam`` of every pixel whose cost plus the
     lower bound to ``(sr, sc)`` is at most ``cutoff``; ``inf`` elsewhere."""
@@ -105,10 +106,7 @@ def _corridor(  # noqa: PLR0913
             if not nd < d[v]:
                 continue
             d[v] = nd
-            dy = abs(vr - sr)
-            dx = abs(vc - sc)
-            oct_s = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
-            f = nd + _h(vr, vc, sr, sc, h_scale, lm, lm_s, v, lm_eps, lm_scale) + lam_step * oct_s
+            f = nd + _h(vr, vc, sr, sc, h_scale, lm, lm_s, v, lm_eps, lm_scale, lam_step, pot)
             if f > cutoff:
                 continue
             if pos[v] >= 0:
@@ -326,22 +324,37 @@ def close_gap(
     incumbent: float,
     landmarks: Landmarks | None = None,
     max_labels: int = MAX_LABELS,
+    potential: FloatArray | None = None,
 ) -> Closed:
     """Search the paths within ``limit_m`` cheaper than ``incumbent`` (module docstring).
 
     ``lam`` is the multiplier of the best Lagrangian bound; ``w`` the risk weights (``inf``
-    impassable), ``landmarks`` built for ``w`` or a lighter map.
+    impassable), ``landmarks`` built for ``w`` or a lighter map, ``potential`` consistent lower
+    bounds of the cost on ``w`` from ``start`` (:attr:`saferoute.planner.PlanResult.potential`).
     """
     w = np.ascontiguousarray(w, dtype=np.float64)
     finite = w[np.isfinite(w)]
-    h_scale = gsd_m * float(finite.min())
+    h_scale = gsd_m * (float(finite.min()) + lam)
     lm = np.zeros((1, 0), dtype=np.float32)
     lm_eps, lm_scale = 0.0, 1.0
     if landmarks is not None:
         lm, lm_eps, lm_scale = landmarks.dist, landmarks.eps, landmarks.scale
     cutoff = incumbent + lam * limit_m
+    pot = np.zeros(0) if potential is None else potential
     d = _corridor(
-        w, lam, start[0], start[1], goal[0], goal[1], gsd_m, h_scale, lm, lm_eps, lm_scale, cutoff
+        w,
+        lam,
+        start[0],
+        start[1],
+        goal[0],
+        goal[1],
+        gsd_m,
+        h_scale,
+        lm,
+        lm_eps,
+        lm_scale,
+        cutoff,
+        pot,
     )
     cost, bound, count, path, best = _labels(
         w, d, lam, start[0], start[1], goal[0], goal[1], gsd_m, limit_m, incumbent, max_labels

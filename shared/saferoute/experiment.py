@@ -32,7 +32,7 @@ from saferoute.errors import DataError, InputError
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.planner import Landmarks
-from saferoute.replay import STRATEGIES, ReplayConfig, run_replay
+from saferoute.replay import STRATEGIES, ReplayConfig, dynamic_route, run_replay
 from saferoute.route import plan_route
 from saferoute.tracks import Timeline
 
@@ -133,6 +133,8 @@ class _Job:
 
 
 _SHARED: dict[str, Any] = {}
+_ROUTES = {"dynamic": "dynamic_routes", BUDGETED: "budget_routes"}
+"""Which planned routes a strategy flies from (the others: the static ones)."""
 
 
 def _fly(job: _Job) -> dict[str, Any]:
@@ -152,7 +154,7 @@ def _fly(job: _Job) -> dict[str, Any]:
         "dynamic" if budgeted else job.strategy,
         cfg,
         landmarks=s["landmarks"],
-        route=s["budget_routes" if budgeted else "routes"][job.pair],
+        route=s[_ROUTES.get(job.strategy, "routes")][job.pair],
     )
     report["strategy"] = job.strategy
     report["pair"] = job.pair
@@ -181,6 +183,8 @@ def run_experiment(
         landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m)
     # the static route of a pair does not depend on the speed: plan it once
     routes = [plan_route(cmap, a, b, cfg.altitude_m, cfg.speed_mps, landmarks) for a, b in pairs]
+    # the dynamic strategy's own start where the static route is over its default budget
+    dynamic_routes = [dynamic_route(cmap, r, cfg, landmarks)[0] for r in routes]
     strategies: tuple[str, ...] = STRATEGIES
     budget_routes = []
     if max_detour_pct is not None:
@@ -198,6 +202,7 @@ def run_experiment(
         config=cfg,
         landmarks=landmarks,
         routes=routes,
+        dynamic_routes=dynamic_routes,
         budget_routes=budget_routes,
         max_detour_pct=max_detour_pct,
     )

@@ -26,14 +26,26 @@ def _start_cell(x0: float, dx: float) -> int:
     return int(k)
 
 
+_NO_HIST = np.zeros(0)
+
+
 @nb.njit(cache=True)
 def _segment(
-    r0: float, c0: float, r1: float, c1: float, values: npt.NDArray[np.float64], H: int, W: int
+    r0: float,
+    c0: float,
+    r1: float,
+    c1: float,
+    values: npt.NDArray[np.float64] | npt.NDArray[np.uint8],
+    H: int,
+    W: int,
+    hist: npt.NDArray[np.float64] = _NO_HIST,
 ) -> tuple[float, float, bool]:
     """(length [px], integral of values [px x value], stays on the map) for one segment.
 
     A grid walk (Amanatides & Woo): from cell to cell, at the parameter ``t`` where the segment
     crosses the next row or column boundary; a crossing through a corner steps both at once.
+    With ``hist`` (integer ``values``, e.g. class codes), the length over each value is added
+    to ``hist[value]`` as well.
     """
     dr = r1 - r0
     dc = c1 - c0
@@ -57,6 +69,8 @@ def _segment(
         if t_next > t:
             if 0 <= r < H and 0 <= c < W:
                 total += (t_next - t) * length * values[r, c]
+                if hist.size:
+                    hist[int(values[r, c])] += (t_next - t) * length
             else:
                 inside = False
         t = t_next
@@ -94,13 +108,21 @@ def polyline_integral(
 def class_lengths(
     points: npt.NDArray[np.float64], classes: npt.NDArray[np.uint8], codes: list[int]
 ) -> dict[int, float]:
-    """Length [px] of a polyline over each class code."""
-    out: dict[int, float] = {}
-    pts = np.ascontiguousarray(points, dtype=np.float64)
-    for code in codes:
-        mask = (classes == code).astype(np.float64)
-        out[code] = polyline_integral(pts, mask)[1]
-    return out
+    """Length [px] of a polyline over each class code (one walk, no per-class masks)."""
+    hist = np.zeros(256)
+    _class_walk(np.ascontiguousarray(points, dtype=np.float64), classes, hist)
+    return {code: float(hist[code]) for code in codes}
+
+
+@nb.njit(cache=True)
+def _class_walk(
+    points: npt.NDArray[np.float64], classes: npt.NDArray[np.uint8], hist: npt.NDArray[np.float64]
+) -> None:
+    H, W = classes.shape
+    for i in range(points.shape[0] - 1):
+        _segment(
+            points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1], classes, H, W, hist
+        )
 
 
 @nb.njit(cache=True)

@@ -41,6 +41,7 @@ _DR = np.array([-1, -1, 0, 1, 1, 1, 0, -1], dtype=np.int64)
 _DC = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
 _LEN = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
 _MAX_BUCKETS = 1 << 16
+_NO_POTENTIAL = np.zeros(0)
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,11 @@ class PlanResult:
     expanded: int
     """Nodes taken off the queue and expanded (re-expansions counted)."""
     seconds: float
+    potential: npt.NDArray[np.float64] | None = None
+    """With ``plan(..., keep_potential=True)``: per pixel (row-major), a lower bound of the cost
+    between the start and it, exact where the search settled it, elsewhere ``cost - h`` (a
+    pixel the search left had ``g + h >= cost``); consistent, so it is a heuristic towards the
+    start for later searches on these weights or heavier ones."""
 
 
 @nb.njit(cache=True, inline="always")
@@ -68,10 +74,23 @@ def _h(
     node: int,
     lm_eps: float,
     lm_scale: float,
+    lam_step: float = 0.0,
+    pot: npt.NDArray[np.float64] = _NO_POTENTIAL,
 ) -> float:
+    """The heuristic at pixel ``(r, c)``: the largest of its lower bounds.
+
+    ``lam_step`` is the length price per pixel (``lam x gsd``) included in the weights: the
+    landmark bound and the potential ``pot`` (both on the weights without it) are raised by
+    ``lam_step x`` the octile distance, each sum a consistent bound on ``w + lam``."""
     dy = abs(r - gr)
     dx = abs(c - gc)
-    h = h_scale * (max(dx, dy) + 0.41421356237309515 * min(dx, dy))
+    octile = max(dx, dy) + 0.41421356237309515 * min(dx, dy)
+    h = h_scale * octile
+    extra = lam_step * octile
+    if pot.shape[0] > 0:
+        a = pot[node] + extra
+        if a > h:
+            h = a
     for i in range(lm_goal.shape[0]):
         dn = np.float64(lm[node, i])
         dg = lm_goal[i]
@@ -79,7 +98,7 @@ def _h(
             if dn != dg:
                 return np.inf  # different components: the goal cannot be reached from here
             continue
-        a = lm_scale * abs(dg - dn) - lm_eps
+        a = lm_scale * abs(dg - dn) - lm_eps + extra
         if a > h:
             h = a
     return h
@@ -152,6 +171,8 @@ def _search(  # noqa: PLR0913, PLR0915
     prv: npt.NDArray[np.int32],
     hn: npt.NDArray[np.int32],
     hk: npt.NDArray[np.float64],
+    lam_step: float,
+    pot: npt.NDArray[np.float64],
 ) -> int:
     """Bucket-queue A* from ``(sr, sc)`` to ``(gr, gc)``.
 
@@ -176,7 +197,7 @@ def _search(  # noqa: PLR0913, PLR0915
         lm_goal[i] = lm[goal, i]
 
     s = sr * W + sc
-    f0 = _h(sr, sc, gr, gc, h_scale, lm, lm_goal, s, lm_eps, lm_scale)
+    f0 = _h(sr, sc, gr, gc, h_scale, lm, lm_goal, s, lm_eps, lm_scale, lam_step, pot)
     best = np.inf
     g[s] = 0.0
     hn[0] = s
@@ -202,7 +223,7 @@ def _search(  # noqa: PLR0913, PLR0915
                 hn[size] = v
                 r = v // W
                 hk[size] = g[v] + _h(
-                    r, v - r * W, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale
+                    r, v - r * W, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot
                 )
                 _sift_up(hn, hk, nxt, size)
                 size += 1
@@ -239,7 +260,7 @@ def _search(  # noqa: PLR0913, PLR0915
                 continue
             g[v] = ng
             parent[v] = d
-            f = ng + _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale)
+            f = ng + _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot)
             if not f < best:
                 continue
             kb = int((f - f0) / delta)
@@ -485,6 +506,8 @@ class _Workspace:
         lm: npt.NDArray[np.float32] = _NO_LANDMARKS,
         lm_eps: float = 0.0,
         lm_scale: float = 1.0,
+        lam_step: float = 0.0,
+        pot: npt.NDArray[np.float64] = _NO_POTENTIAL,
     ) -> int:
         """Run :func:`_search` in this workspace."""
         return int(
@@ -508,6 +531,8 @@ class _Workspace:
                 self.prv,
                 self.hn,
                 self.hk,
+                lam_step,
+                pot,
             )
         )
 
@@ -589,18 +614,63 @@ class Landmarks:
         return cls(np.array(picked, dtype=np.int64), dist, u, scale, (H, W), gsd_m)
 
 
-def plan(
+@nb.njit(cache=True, nogil=True)
+def _potential(  # noqa: PLR0913
+    g: npt.NDArray[np.float64],
+    cost: float,
+    H: int,
+    W: int,
+    gr: int,
+    gc: int,
+    h_scale: float,
+    lm: npt.NDArray[np.float32],
+    lm_eps: float,
+    lm_scale: float,
+    lam_step: float,
+    pot: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
+    """:attr:`PlanResult.potential` from a finished search's costs ``g`` (``cost``: the goal's).
+
+    A pixel with ``g + h < cost`` was expanded, so its ``g`` is exact; any other has a true
+    cost of at least ``cost - h`` (else A* would have expanded it). Both kinds are consistent
+    with each other across a step (``h`` is consistent), so the result is too.
+    """
+    out = np.empty(H * W)
+    lm_goal = np.empty(lm.shape[1])
+    for i in range(lm_goal.shape[0]):
+        lm_goal[i] = lm[gr * W + gc, i]
+    for v in range(H * W):
+        r = v // W
+        h = _h(r, v - r * W, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot)
+        if g[v] + h < cost:
+            out[v] = g[v]
+        else:
+            out[v] = max(0.0, cost - h)
+    return out
+
+
+def plan(  # noqa: PLR0913
     weights: npt.NDArray[np.float64],
     start: tuple[int, int],
     goal: tuple[int, int],
     gsd_m: float = 1.0,
     landmarks: Landmarks | None = None,
+    *,
+    length_price: float = 0.0,
+    potential: npt.NDArray[np.float64] | None = None,
+    keep_potential: bool = False,
 ) -> PlanResult:
     """The least-cost 8-connected path from ``start`` to ``goal`` (pixels ``(row, col)``).
 
     ``weights`` are positive per-pixel weights (``inf`` = impassable); ``gsd_m`` the pixel size,
     so costs are in metres x weight. ``landmarks`` built for this map (or for a map whose weights
     are nowhere heavier) make the search expand far fewer nodes; the result is the same.
+
+    ``length_price`` ``lam``: the weights are some ``w + lam`` and ``landmarks`` and
+    ``potential`` are bounds on ``w``; each is raised by ``lam`` x the octile distance (a
+    tighter, still consistent heuristic). ``potential``: per pixel, a consistent lower bound
+    of the cost on ``w`` to ``goal`` (an earlier search's :attr:`PlanResult.potential` from
+    ``goal``). ``keep_potential``: return the potential of this search from ``start``.
     """
     w, w_min, delta, n_buckets = _prepare(weights, gsd_m)
     _check_pixel(w, start, "start")
@@ -613,16 +683,31 @@ def plan(
                 f" not this {w.shape} map at {gsd_m} m/px"
             )
         lm, lm_eps, lm_scale = landmarks.dist, landmarks.eps, landmarks.scale
+    pot = _NO_POTENTIAL
+    if potential is not None:
+        pot = np.ascontiguousarray(potential, dtype=np.float64)
+        if pot.shape != (w.size,):
+            raise InputError(f"the potential has {pot.size} values, the map {w.size} pixels")
+    if not (math.isfinite(length_price) and length_price >= 0):
+        raise InputError(f"the length price must be >= 0, got {length_price!r}")
     t0 = time.perf_counter()
     ws = _Workspace.get(w.size)
+    lam_step = length_price * gsd_m
+    h_scale = gsd_m * w_min
     expanded = ws.search(
-        w, start, goal, gsd_m, gsd_m * w_min, delta, n_buckets, lm, lm_eps, lm_scale
+        w, start, goal, gsd_m, h_scale, delta, n_buckets, lm, lm_eps, lm_scale, lam_step, pot
     )
-    cost = float(ws.g[goal[0] * w.shape[1] + goal[1]])
+    H, W = w.shape
+    cost = float(ws.g[goal[0] * W + goal[1]])
     if not math.isfinite(cost):
         raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}")
-    path = _trace(ws.parent, w.shape[1], start[0], start[1], goal[0], goal[1])
-    return PlanResult(path, cost, int(expanded), time.perf_counter() - t0)
+    path = _trace(ws.parent, W, start[0], start[1], goal[0], goal[1])
+    kept = None
+    if keep_potential:
+        kept = _potential(
+            ws.g, cost, H, W, goal[0], goal[1], h_scale, lm, lm_eps, lm_scale, lam_step, pot
+        )
+    return PlanResult(path, cost, int(expanded), time.perf_counter() - t0, kept)
 
 
 def path_cost(

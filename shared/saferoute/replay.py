@@ -127,6 +127,37 @@ def _length_px(path: FloatArray) -> float:
     return float(np.hypot(*np.diff(path, axis=0).T).sum()) if len(path) > 1 else 0.0
 
 
+def dynamic_route(
+    cmap: ClassMap, route: Route, cfg: ReplayConfig, landmarks: Landmarks | None = None
+) -> tuple[Route, float | None]:
+    """The route the dynamic strategy starts from, and its whole-flight budget [%].
+
+    The static ``route`` itself, unless it is longer than the budget
+    (:meth:`ReplayConfig.default_budget_pct`): then the least-risk route within the budget
+    (or, if none fits, the static route with no allowance for replans).
+    """
+    wp = route.waypoint_pixels
+    straight_px = max(float(np.hypot(*(wp[-1] - wp[0]))), 1e-9)
+    static_pct = 100 * (_length_px(wp) / straight_px - 1)
+    budget_pct = cfg.default_budget_pct(static_pct)
+    if budget_pct is None or static_pct <= budget_pct:
+        return route, budget_pct
+    m = route.mission
+    try:
+        capped = plan_route(
+            cmap,
+            m.waypoints[0],
+            m.waypoints[-1],
+            cfg.altitude_m,
+            cfg.speed_mps,
+            landmarks,
+            max_detour_pct=budget_pct,
+        )
+    except NoRouteError:
+        return route, static_pct
+    return capped, budget_pct
+
+
 def run_replay(  # noqa: PLR0913, PLR0915
     cmap: ClassMap,
     tracks: Tracks | Timeline,
@@ -160,27 +191,22 @@ def run_replay(  # noqa: PLR0913, PLR0915
     s_col, s_row = grid.to_pixel(start.lat, start.lon)
     g_col, g_row = grid.to_pixel(goal.lat, goal.lon)
     weights = cmap.weight_array()
-    straight_px = max(float(np.hypot(g_row - s_row, g_col - s_col)), 1e-9)
     budget_pct = None
     if strategy == "straight":
         flown = np.array([[s_row, s_col], [g_row, g_col]])
     else:
-
-        def planned(pct: float | None) -> Route:
-            return plan_route(
-                cmap, start, goal, cfg.altitude_m, cfg.speed_mps, landmarks, max_detour_pct=pct
-            )
-
         if route is None:
-            route = planned(cfg.max_detour_pct)
+            route = plan_route(
+                cmap,
+                start,
+                goal,
+                cfg.altitude_m,
+                cfg.speed_mps,
+                landmarks,
+                max_detour_pct=cfg.max_detour_pct,
+            )
         if strategy == "dynamic":
-            static_pct = 100 * (_length_px(route.waypoint_pixels) / straight_px - 1)
-            budget_pct = cfg.default_budget_pct(static_pct)
-            if budget_pct is not None and static_pct > budget_pct:
-                try:
-                    route = planned(budget_pct)  # over the cap: the budget's own route
-                except NoRouteError:
-                    budget_pct = static_pct  # nothing fits the cap: replans may add nothing
+            route, budget_pct = dynamic_route(cmap, route, cfg, landmarks)
         flown = route.waypoint_pixels.copy()
     global_path = densify(flown)
     path = global_path.copy()

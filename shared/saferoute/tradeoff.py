@@ -25,9 +25,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -65,14 +64,45 @@ class Candidate:
     length_m: float
 
 
-def _solver(
-    w: FloatArray, start: Pixel, goal: Pixel, gsd_m: float, landmarks: Landmarks | None
-) -> Callable[[float], Candidate]:
-    def solve(lam: float) -> Candidate:
-        r = plan(w if lam == 0 else w + lam, start, goal, gsd_m, landmarks)
-        return Candidate(r, lam, path_cost(w, r.path, gsd_m), path_length_m(r.path, gsd_m))
+class _Solver:
+    """Exact searches on ``w + lam`` between two pixels.
 
-    return solve
+    The first search at ``lam = 0`` keeps its potential (costs from the start, exact where it
+    settled them); every later search runs from the goal back to the start with that
+    potential plus ``lam`` x the distance as its heuristic, a far tighter bound than the
+    landmarks alone (the path is reversed; costs are symmetric)."""
+
+    def __init__(
+        self,
+        w: FloatArray,
+        start: Pixel,
+        goal: Pixel,
+        gsd_m: float,
+        landmarks: Landmarks | None,
+    ) -> None:
+        self.w, self.start, self.goal, self.gsd_m, self.landmarks = w, start, goal, gsd_m, landmarks
+        self.potential: FloatArray | None = None
+
+    def __call__(self, lam: float) -> Candidate:
+        w, gsd = self.w, self.gsd_m
+        if lam == 0:
+            r = plan(w, self.start, self.goal, gsd, self.landmarks, keep_potential=True)
+            self.potential = r.potential
+            r = replace(r, potential=None)
+        elif self.potential is None:
+            r = plan(w + lam, self.start, self.goal, gsd, self.landmarks, length_price=lam)
+        else:
+            back = plan(
+                w + lam,
+                self.goal,
+                self.start,
+                gsd,
+                self.landmarks,
+                length_price=lam,
+                potential=self.potential,
+            )
+            r = replace(back, path=back.path[::-1].copy())
+        return Candidate(r, lam, path_cost(w, r.path, gsd), path_length_m(r.path, gsd))
 
 
 def _length_price(w: FloatArray) -> float:
@@ -131,7 +161,7 @@ def within_length(  # noqa: PLR0913
     """
     if not (math.isfinite(limit_m) and limit_m > 0):
         raise InputError(f"the length limit must be a positive number of metres, got {limit_m}")
-    solve = _solver(w, start, goal, gsd_m, landmarks)
+    solve = _Solver(w, start, goal, gsd_m, landmarks)
     c0 = solve(0.0)
     if c0.length_m <= limit_m:
         return Budgeted(c0, limit_m, c0.cost, 1)
@@ -201,7 +231,7 @@ def supported_front(
     """
     if not (isinstance(k, int) and 1 <= k <= 10):
         raise InputError(f"alternatives must be a whole number from 1 to 10, got {k!r}")
-    solve = _solver(w, start, goal, gsd_m, landmarks)
+    solve = _Solver(w, start, goal, gsd_m, landmarks)
     with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
         if k == 1:
             return [solve(0.0)]
