@@ -16,6 +16,7 @@ in its window, and a replan takes milliseconds.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -25,11 +26,14 @@ import numpy.typing as npt
 from saferoute.dynamic import Blobs, raise_weights
 from saferoute.errors import NoRouteError
 from saferoute.lines import densify, simplify
-from saferoute.planner import SQRT2, Landmarks, plan
+from saferoute.planner import Landmarks, PlanResult, plan
 from saferoute.route import SIMPLIFY_TOLERANCE
 from saferoute.tradeoff import within_length
 
 FloatArray = npt.NDArray[np.float64]
+OCTILE_SLACK = math.sqrt(4.0 - 2.0 * math.sqrt(2.0))
+"""The largest ratio of an 8-connected pixel path to the straight segment it follows
+(octile / Euclidean distance, 1.0824 at 22.5 degrees)."""
 
 REPLAN_GAP = 0.02
 REPLAN_SEARCHES = 6
@@ -154,37 +158,59 @@ class Replanner:
             min(max(int(round(target[0])), r0), r1 - 1) - r0,
             min(max(int(round(target[1])), c0), c1 - 1) - c0,
         )
+        uav_local = np.array([uav_rc[0] - r0, uav_rc[1] - c0])
+
+        def shaped(res: PlanResult) -> FloatArray:
+            local = res.path.astype(np.float64)
+            local[0] = uav_local
+            # fewer vertices, judged on the raised weights (on the static ones, shortcuts would
+            # cut straight back through the objects)
+            return local[simplify(local, w, SIMPLIFY_TOLERANCE, 200)]
+
         if max_length_m is None:
             res = plan(w, s, g, self.gsd_m, lm)
+            local = shaped(res)
         else:
             rest = global_path[j:]
             rest_m = float(np.hypot(*np.diff(rest, axis=0).T).sum()) * self.gsd_m
             local_max = max_length_m - rest_m - 2 * self.gsd_m  # the ends move by < 1 px each
-            dr, dc = abs(s[0] - g[0]), abs(s[1] - g[1])
-            if local_max <= (max(dr, dc) + (SQRT2 - 1) * min(dr, dc)) * self.gsd_m:
-                # not even the octile distance fits: refused without a search
+            if local_max <= math.hypot(s[0] - g[0], s[1] - g[1]) * self.gsd_m:
+                # not even the straight line fits: refused without a search
                 raise NoRouteError("no length left in the detour budget for a local path")
-            res = within_length(
-                w,
-                s,
-                g,
-                self.gsd_m,
-                local_max,
-                lm,
-                gap=REPLAN_GAP,
-                max_searches=REPLAN_SEARCHES,
-                max_labels=0,
-            ).best.result
-        local = res.path.astype(np.float64)
-        local[0] = (uav_rc[0] - r0, uav_rc[1] - c0)
-        # fewer vertices, judged on the raised weights (on the static ones, shortcuts would cut
-        # straight back through the objects)
-        local = local[simplify(local, w, SIMPLIFY_TOLERANCE, 200)] + np.array(
-            [r0, c0], dtype=np.float64
-        )
+
+            def within(limit_m: float) -> PlanResult:
+                return within_length(
+                    w,
+                    s,
+                    g,
+                    self.gsd_m,
+                    limit_m,
+                    lm,
+                    gap=REPLAN_GAP,
+                    max_searches=REPLAN_SEARCHES,
+                    max_labels=0,
+                ).best.result
+
+            # the route flown is the simplified path, up to 8.2 % shorter than the pixel path
+            # (the octile / Euclidean ratio at 22.5 degrees): bound the pixel path that much
+            # more loosely, keep it when its simplified form fits, else the strict bound
+            try:
+                res = within(local_max * OCTILE_SLACK)
+                local = shaped(res)
+                fits = _length(local) * self.gsd_m <= local_max
+            except NoRouteError:
+                fits = False
+            if not fits:
+                res = within(local_max)
+                local = shaped(res)
+        local = local + np.array([r0, c0], dtype=np.float64)
         # points every pixel, so that checks against the path ahead see every leg's middle
         local = densify(local)
         if j + 1 >= len(global_path):
             local[-1] = global_path[-1]  # the goal itself, not its pixel centre
         path = np.vstack([local, global_path[j + 1 :]])
         return Replan(path, local, j, time.perf_counter() - t0, res.expanded)
+
+
+def _length(path: FloatArray) -> float:
+    return float(np.hypot(*np.diff(path, axis=0).T).sum()) if len(path) > 1 else 0.0
