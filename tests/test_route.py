@@ -8,7 +8,7 @@ import pytest
 from saferoute.classes import DANGER, NEUTRAL, SAFE
 from saferoute.errors import InputError
 from saferoute.geo import BBox, Grid, LatLon
-from saferoute.lines import polyline_integral
+from saferoute.lines import class_lengths, polyline_integral
 from saferoute.mapfile import ClassMap
 from saferoute.planner import path_cost
 from saferoute.route import SIMPLIFY_TOLERANCE, plan_route
@@ -97,3 +97,13 @@ def test_altitude_and_speed_limits(city: ClassMap, alt: float, speed: float, msg
 def test_start_off_the_map_is_a_clear_error(city: ClassMap) -> None:
     with pytest.raises(InputError, match="start .* is off the map"):
         plan_route(city, LatLon(60.30, 24.9370), LatLon(60.1712, 24.9470))
+
+
+def test_class_lengths_in_one_walk_match_the_integral_of_each_class_mask() -> None:
+    rng = np.random.default_rng(3)
+    classes = rng.choice([SAFE, NEUTRAL, DANGER], size=(60, 80)).astype(np.uint8)
+    pts = rng.uniform(-2.0, 62.0, size=(12, 2))  # some legs leave the map
+    got = class_lengths(pts, classes, [SAFE, NEUTRAL, DANGER])
+    for code in (SAFE, NEUTRAL, DANGER):
+        want = polyline_integral(pts, (classes == code).astype(np.float64))[1]
+        assert got[code] == pytest.approx(want, rel=1e-12, abs=1e-9)

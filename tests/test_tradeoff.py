@@ -5,6 +5,7 @@ from __future__ import annotations
 import heapq
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -63,9 +64,13 @@ def test_budgeted_path_keeps_the_budget_and_the_bound_brackets_the_optimum(
     seed: int, slack: float
 ) -> None:
     rng = np.random.default_rng(seed)
-    w = rng.choice([5.0, 20.0, 100.0], size=(7, 8), p=[0.3, 0.3, 0.4])
+    w = rng.choice([5.0, 20.0, 100.0, np.inf], size=(7, 8), p=[0.3, 0.3, 0.3, 0.1])
     s, g = (0, 0), (6, 7)
-    shortest = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0)
+    w[s] = w[g] = 5.0
+    try:
+        shortest = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0)
+    except NoRouteError:
+        return  # walled off
     limit = shortest * slack
     opt = brute_budgeted(w, s, g, limit)
     # the Lagrangian bisection alone: the bound brackets the optimum, the gap may stay open
@@ -225,3 +230,60 @@ def test_replay_budget_bounds_the_whole_flight() -> None:
     cfg = ReplayConfig(speed_mps=8.0, t0_s=0.0, max_detour_pct=1.0)
     r = run_replay(cmap, crossing, a, b, "dynamic", cfg)
     assert r["detour_pct"] <= 1.0 + 0.5  # the budget, plus half a frame of flight
+
+
+def test_dynamic_default_budget_is_the_static_detour_plus_the_allowance_under_the_cap() -> None:
+    cfg = ReplayConfig()
+    assert cfg.default_budget_pct(3.0) == pytest.approx(8.0)
+    assert cfg.default_budget_pct(17.0) == pytest.approx(20.0)
+    assert cfg.default_budget_pct(31.0) == pytest.approx(20.0)
+    assert ReplayConfig(max_detour_pct=12.0).default_budget_pct(3.0) == 12.0
+    assert ReplayConfig(replan_allowance_pts=None).default_budget_pct(3.0) is None
+    with pytest.raises(InputError, match="replan allowance"):
+        ReplayConfig(replan_allowance_pts=-1.0)
+
+
+def test_dynamic_flight_keeps_its_default_budget_and_starts_within_the_cap(
+    city: ClassMap,
+) -> None:
+    # the static route detours > 20 % here: the dynamic strategy flies the capped route, and
+    # a walker on its way makes it replan within what the budget leaves
+    static = plan_route(city, START, GOAL)
+    cfg = ReplayConfig(speed_mps=8.0, t0_s=0.0, detour_cap_pct=10.0)
+    assert static.receipt.detour_pct > 10.0
+    mid = static.waypoint_pixels[len(static.waypoint_pixels) // 2]
+    walker = _walker(city, float(mid[1]) - 30.0, float(mid[0]), 1.2, seconds=600.0)
+    free = run_replay(city, walker, START, GOAL, "dynamic", replace(cfg, replan_allowance_pts=None))
+    capped = run_replay(city, walker, START, GOAL, "dynamic", cfg)
+    assert free["detour_budget_pct"] is None and free["detour_pct"] > 10.0
+    assert capped["detour_budget_pct"] == pytest.approx(10.0)
+    assert capped["detour_pct"] <= 10.0 + 0.5  # the budget, plus half a frame of flight
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), lam=st.floats(0.0, 200.0))
+def test_potential_and_length_price_keep_the_search_exact(seed: int, lam: float) -> None:
+    rng = np.random.default_rng(seed)
+    w = rng.choice([5.0, 20.0, 100.0, np.inf], size=(30, 34), p=[0.3, 0.3, 0.3, 0.1])
+    s, g = (0, 0), (29, 33)
+    w[s] = w[g] = 5.0
+    try:
+        first = plan(w, s, g, 0.5, keep_potential=True)
+    except NoRouteError:
+        return
+    assert first.potential is not None
+    plain = plan(w + lam, g, s, 0.5)
+    tight = plan(w + lam, g, s, 0.5, length_price=lam, potential=first.potential)
+    assert tight.cost == pytest.approx(plain.cost, rel=1e-12)
+    assert tight.expanded <= plain.expanded
+    # the potential is a lower bound of the cost from the start everywhere
+    exact = np.array(
+        [
+            plan(w, s, (r, c), 0.5).cost if np.isfinite(w[r, c]) else np.inf
+            for r in range(0, 30, 7)
+            for c in range(0, 34, 5)
+        ]
+    )
+    pot = first.potential.reshape(w.shape)[0:30:7, 0:34:5].ravel()
+    reach = np.isfinite(exact)
+    assert np.all(pot[reach] <= exact[reach] + 1e-9)
