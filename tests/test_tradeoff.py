@@ -77,12 +77,16 @@ def test_budgeted_path_keeps_the_budget_and_the_bound_brackets_the_optimum(
     lagr = within_length(w, s, g, 1.0, limit, max_labels=0)
     assert lagr.best.length_m <= limit + 1e-9
     assert lagr.lower_bound <= opt + 1e-6 <= lagr.best.cost + 2e-6
-    # with the gap-closing search: the budgeted optimum itself, and a gap of zero
-    b = within_length(w, s, g, 1.0, limit)
+    # with the gap-closing search to a gap of 0: the budgeted optimum itself
+    b = within_length(w, s, g, 1.0, limit, gap=0.0)
     assert b.best.length_m <= limit + 1e-9
     assert path_cost(w, b.best.result.path, 1.0) == pytest.approx(b.best.cost)
     assert b.best.cost == pytest.approx(opt, rel=1e-9)
     assert b.gap_pct < 1e-6
+    # to the default gap: within 0.5 % of the optimum, and the bound proved brackets it
+    d = within_length(w, s, g, 1.0, limit)
+    assert d.lower_bound <= opt + 1e-6 <= d.best.cost + 2e-6
+    assert d.best.cost <= opt * 1.005 + 1e-9 and d.gap_pct <= 0.5 + 1e-9
 
 
 @settings(max_examples=15, deadline=None)

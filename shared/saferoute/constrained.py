@@ -18,9 +18,11 @@ Wood's Lagrangian relaxation and enumeration for constrained shortest paths):
    dominates (no riskier and no longer) are dropped. Each label reaching the goal within the
    limit lowers ``UB``.
 
-When the queue's smallest key reaches ``UB`` the incumbent is optimal (gap 0). When the label
-budget runs out first, the smallest key is a proved lower bound (no unexplored path costs
-less), so the gap reported stays honest. Lengths are counted as (orthogonal, diagonal) steps,
+When the queue's smallest key reaches ``UB`` the incumbent is optimal (gap 0); with a target
+gap ``g``, labels within ``g`` of ``UB`` are dropped as well, and the smallest key dropped is
+the bound proved (a much smaller search for a gap of at most ``g``). When the label budget
+runs out first, the smallest key is a proved lower bound (no unexplored path costs less), so
+the gap reported stays honest. Lengths are counted as (orthogonal, diagonal) steps,
 so equal lengths compare equal; risks compare with a relative tolerance of 1e-12.
 """
 
@@ -172,9 +174,12 @@ def _labels(  # noqa: PLR0913, PLR0915
     limit: float,
     ub: float,
     max_labels: int,
+    rel_gap: float,
 ) -> tuple[float, float, int, npt.NDArray[np.int64], int]:
-    """Best-first label setting; returns (best risk, proved bound, best label's steps as a
-    path, labels created) with an empty path when nothing beat ``ub``."""
+    """Best-first label setting; returns (best risk, proved bound, labels created, the best
+    path, its label) with label -1 when nothing beat ``ub``. Labels whose bound is within
+    ``rel_gap`` of the incumbent are dropped too (0: exact); the smallest bound dropped
+    stays part of the bound proved."""
     H, W = w.shape
     n = H * W
     head = np.full(n, -1, dtype=np.int32)
@@ -203,6 +208,8 @@ def _labels(  # noqa: PLR0913, PLR0915
     best = -1
     capped = False
     bound = 0.0
+    dropped = np.inf  # the smallest bound of a label dropped for being close to the incumbent
+    keep = 1.0 - max(rel_gap, tol)
     while size > 0:
         key = hk[0]
         a = hl[0]
@@ -210,11 +217,12 @@ def _labels(  # noqa: PLR0913, PLR0915
         size -= 1
         if dead[a]:
             continue
-        if key >= ub * (1.0 - tol):
+        if key >= ub * keep:
+            dropped = min(dropped, key)
             break
         if count + 8 > max_labels:
             capped = True
-            bound = key  # every path not yet completed costs at least this
+            bound = min(key, dropped)  # every path not yet completed costs at least this
             break
         u = node[a]
         ur = u // W
@@ -239,7 +247,8 @@ def _labels(  # noqa: PLR0913, PLR0915
                 continue
             nc = cost[a] + _LEN[k] * gsd * 0.5 * (wu + wv)
             nk = nc + dv - lam * (limit - ln)
-            if nk >= ub * (1.0 - tol):
+            if nk >= ub * keep:
+                dropped = min(dropped, nk)
                 continue
             if v == goal:
                 if not nc < ub * (1.0 - tol):
@@ -282,7 +291,7 @@ def _labels(  # noqa: PLR0913, PLR0915
                 _push(hk, hl, size, nk, i)
                 size += 1
     if not capped:
-        bound = ub
+        bound = min(ub, dropped)
     steps = 0
     b = best
     while b != -1:
@@ -325,12 +334,15 @@ def close_gap(
     landmarks: Landmarks | None = None,
     max_labels: int = MAX_LABELS,
     potential: FloatArray | None = None,
+    rel_gap: float = 0.0,
 ) -> Closed:
     """Search the paths within ``limit_m`` cheaper than ``incumbent`` (module docstring).
 
     ``lam`` is the multiplier of the best Lagrangian bound; ``w`` the risk weights (``inf``
     impassable), ``landmarks`` built for ``w`` or a lighter map, ``potential`` consistent lower
     bounds of the cost on ``w`` from ``start`` (:attr:`saferoute.planner.PlanResult.potential`).
+    ``rel_gap``: paths less than this fraction cheaper than the best found are not looked for
+    (the search is then much smaller; the bound proved says what was left).
     """
     w = np.ascontiguousarray(w, dtype=np.float64)
     finite = w[np.isfinite(w)]
@@ -357,7 +369,18 @@ def close_gap(
         pot,
     )
     cost, bound, count, path, best = _labels(
-        w, d, lam, start[0], start[1], goal[0], goal[1], gsd_m, limit_m, incumbent, max_labels
+        w,
+        d,
+        lam,
+        start[0],
+        start[1],
+        goal[0],
+        goal[1],
+        gsd_m,
+        limit_m,
+        incumbent,
+        max_labels,
+        rel_gap,
     )
     corridor = int(np.isfinite(d).sum())
     if best < 0:

@@ -36,8 +36,8 @@ OCTILE_SLACK = math.sqrt(4.0 - 2.0 * math.sqrt(2.0))
 (octile / Euclidean distance, 1.0824 at 22.5 degrees)."""
 
 REPLAN_GAP = 0.02
-REPLAN_SEARCHES = 6
-"""A replan within the budget is one frame's work (500 ms at 2 frames/s): at most 6 searches,
+REPLAN_SEARCHES = 8
+"""A replan within the budget is one frame's work (500 ms at 2 frames/s): at most 8 searches,
 stopping within 2 % of the bound, and no gap-closing search (the next frame replans anyway)."""
 
 

@@ -39,7 +39,8 @@ FloatArray = npt.NDArray[np.float64]
 Pixel = tuple[int, int]
 
 BUDGET_GAP = 0.005
-""":func:`within_length` stops bisecting once the best path is within 0.5 % of the bound."""
+""":func:`within_length` stops bisecting once the best path is within 0.5 % of the bound, and
+the gap-closing search looks for paths at least that much cheaper."""
 MAX_SEARCHES = 24
 """At most this many exact searches for one budgeted path."""
 
@@ -151,8 +152,9 @@ def within_length(  # noqa: PLR0913
     """The least-risk path from ``start`` to ``goal`` whose length is at most ``limit_m``.
 
     Lagrangian bisection until the best path is within ``gap`` of the bound (or after
-    ``max_searches`` searches), then, if a gap is left, the exact gap-closing search of
-    :mod:`saferoute.constrained` with up to ``max_labels`` labels (0: none).
+    ``max_searches`` searches), then, if more is left, the gap-closing search of
+    :mod:`saferoute.constrained` down to ``gap`` (0: exact) with up to ``max_labels`` labels
+    (0: none).
 
     Raises
     ------
@@ -170,6 +172,7 @@ def within_length(  # noqa: PLR0913
     lo, hi = 0.0, max(c0.cost / c0.length_m, 1e-12)  # the min-risk path's mean weight
     top = _length_price(w)
     best: Candidate | None = None
+    c_long = c0
     while best is None:
         c = solve(hi)
         n += 1
@@ -185,24 +188,45 @@ def within_length(  # noqa: PLR0913
         else:
             # x4 twice, then straight to the shortest path (an infeasible budget costs 4
             # searches, not a dozen)
-            lo, hi = hi, (hi * 4.0 if n < 3 else top)
+            lo, hi, c_long = hi, (hi * 4.0 if n < 3 else top), c
+    # the bracket: the last too-long path (price lo) and the last fitting one (price hi);
+    # the next price is where their two lines C + lam L cross, the best bound the two allow
+    # (Handler and Zang): a search there either finds a point below both lines, which
+    # narrows the bracket, or proves that the bound is the Lagrangian dual's optimum
+    long_c, short_c = c_long, best
     while n < max_searches and best.cost - bound > gap * bound and hi - lo > 1e-9 * hi:
-        # geometric steps while the bracket spans orders of magnitude
-        mid = math.sqrt(lo * hi) if lo > 0 and hi > 4 * lo else 0.5 * (lo + hi)
+        mid = (short_c.cost - long_c.cost) / (long_c.length_m - short_c.length_m)
+        if not lo < mid < hi:
+            mid = math.sqrt(lo * hi) if lo > 0 else 0.5 * (lo + hi)
         c = solve(mid)
         n += 1
         if c.cost + c.lam * (c.length_m - limit_m) > bound:
             bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
+        line = short_c.cost + mid * short_c.length_m
+        if c.cost + mid * c.length_m >= line * (1 - 1e-12):
+            break  # nothing below the crossing: the bound is the dual optimum
         if c.length_m <= limit_m:
-            hi = c.lam
+            hi, short_c = c.lam, c
             if c.cost < best.cost:
                 best = c
         else:
-            lo = c.lam
+            lo, long_c = c.lam, c
     labels = 0
-    if max_labels > 0 and best.cost - bound > 1e-9 * best.cost:
+    if max_labels > 0 and best.cost - bound > max(gap, 1e-9) * bound:
         t0 = time.perf_counter()
-        cl = close_gap(w, start, goal, gsd_m, limit_m, bound_lam, best.cost, landmarks, max_labels)
+        cl = close_gap(
+            w,
+            start,
+            goal,
+            gsd_m,
+            limit_m,
+            bound_lam,
+            best.cost,
+            landmarks,
+            max_labels,
+            solve.potential,
+            gap,
+        )
         labels = cl.labels
         bound = max(bound, cl.lower_bound)
         if cl.path is not None:
