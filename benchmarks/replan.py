@@ -3,8 +3,10 @@
 On the Helsinki sample map, 60 UAV positions along the static route; around each, 20 objects
 (cars and pedestrians, random speeds and headings) in the camera footprint. Each replan is
 timed in full (weights raised, landmark slice, A*, simplification) with saferoute's ALT
-replanner, with the same replanner without landmarks, and, for the A* alone on the same raised
-window, with skimage's MCP_Geometric. Run: ``python benchmarks/replan.py``.
+replanner, with the same replanner within a whole-flight detour budget that leaves 1 % of the
+rest of the route to spend (the budgeted replan: Lagrangian searches in the window), with the
+replanner without landmarks, and, for the A* alone on the same raised window, with skimage's
+MCP_Geometric. Run: ``python benchmarks/replan.py``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from skimage.graph import MCP_Geometric
 
 from saferoute import mapbuild
 from saferoute.dynamic import DynamicParams, place, raise_weights
+from saferoute.errors import NoRouteError
 from saferoute.geo import LatLon
 from saferoute.planner import Landmarks
 from saferoute.replan import Replanner
@@ -39,10 +42,16 @@ def main() -> None:
     without = Replanner(w, g.gsd_m, g.x0, g.y0, None, 200.0, params.gain)
     times: dict[str, list[float]] = {
         "saferoute ALT": [],
+        "saferoute ALT, 1 % budget left": [],
         "saferoute no landmarks": [],
         "MCP_Geometric (A* only)": [],
     }
-    expanded: dict[str, list[int]] = {"saferoute ALT": [], "saferoute no landmarks": []}
+    expanded: dict[str, list[int]] = {
+        "saferoute ALT": [],
+        "saferoute ALT, 1 % budget left": [],
+        "saferoute no landmarks": [],
+    }
+    ahead_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(glob, axis=0).T))]) * g.gsd_m
     with_lm.replan(
         (float(glob[10, 0]), float(glob[10, 1])),
         glob,
@@ -60,6 +69,7 @@ def main() -> None:
             params,
         ),
     )
+    refused = 0
     for k in np.linspace(20, len(glob) - 400, 60).astype(int):
         uav = (float(glob[k, 0]), float(glob[k, 1]))
         ux, uy = g.pixel_to_xy(np.array(uav[1]), np.array(uav[0]))
@@ -76,6 +86,17 @@ def main() -> None:
             res = rp.replan(uav, glob, k, blobs)
             times[name].append(res.seconds)
             expanded[name].append(res.expanded)
+        # within a whole-flight budget with 1 % of the rest of the route left to spend (a
+        # refused replan is timed too: the budget check is part of the replan)
+        name = "saferoute ALT, 1 % budget left"
+        left = 1.01 * float(ahead_m[-1] - ahead_m[k])
+        t = time.perf_counter()
+        try:
+            res = with_lm.replan(uav, glob, k, blobs, max_length_m=left)
+            expanded[name].append(res.expanded)
+        except NoRouteError:
+            refused += 1
+        times[name].append(time.perf_counter() - t)
         r0, r1, c0, c1 = with_lm.window(*uav)
         ww = raise_weights(w[r0:r1, c0:c1], blobs, c0, r0, (g.x0, g.y0, g.gsd_m), params.gain)
         j = min(k + 200, len(glob) - 1)
@@ -93,11 +114,13 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for name, ts in times.items():
         a = np.array(ts) * 1e3
-        ex = f"{int(np.median(expanded[name])):,}" if name in expanded else "-"
+        ex = f"{int(np.median(expanded[name])):,}" if expanded.get(name) else "-"
         print(
             f"| {name} | {np.median(a):.1f} | {np.percentile(a, 95):.1f} | {a.max():.1f} | "
             f"{ex} | {ref / np.median(ts):.1f}x |"
         )
+
+    print(f"(budgeted: {refused} of {len(times['saferoute ALT'])} replans refused)")
 
 
 if __name__ == "__main__":
