@@ -24,13 +24,14 @@ is nowhere lighter).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
+from saferoute.constrained import MAX_LABELS, close_gap
 from saferoute.errors import InputError, NoRouteError
 from saferoute.planner import SQRT2, Landmarks, PlanResult, path_cost, plan
 
@@ -38,7 +39,8 @@ FloatArray = npt.NDArray[np.float64]
 Pixel = tuple[int, int]
 
 BUDGET_GAP = 0.005
-""":func:`within_length` stops bisecting once the best path is within 0.5 % of the bound."""
+""":func:`within_length` stops bisecting once the best path is within 0.5 % of the bound, and
+the gap-closing search looks for paths at least that much cheaper."""
 MAX_SEARCHES = 24
 """At most this many exact searches for one budgeted path."""
 
@@ -63,14 +65,45 @@ class Candidate:
     length_m: float
 
 
-def _solver(
-    w: FloatArray, start: Pixel, goal: Pixel, gsd_m: float, landmarks: Landmarks | None
-) -> Callable[[float], Candidate]:
-    def solve(lam: float) -> Candidate:
-        r = plan(w if lam == 0 else w + lam, start, goal, gsd_m, landmarks)
-        return Candidate(r, lam, path_cost(w, r.path, gsd_m), path_length_m(r.path, gsd_m))
+class _Solver:
+    """Exact searches on ``w + lam`` between two pixels.
 
-    return solve
+    The first search at ``lam = 0`` keeps its potential (costs from the start, exact where it
+    settled them); every later search runs from the goal back to the start with that
+    potential plus ``lam`` x the distance as its heuristic, a far tighter bound than the
+    landmarks alone (the path is reversed; costs are symmetric)."""
+
+    def __init__(
+        self,
+        w: FloatArray,
+        start: Pixel,
+        goal: Pixel,
+        gsd_m: float,
+        landmarks: Landmarks | None,
+    ) -> None:
+        self.w, self.start, self.goal, self.gsd_m, self.landmarks = w, start, goal, gsd_m, landmarks
+        self.potential: FloatArray | None = None
+
+    def __call__(self, lam: float) -> Candidate:
+        w, gsd = self.w, self.gsd_m
+        if lam == 0:
+            r = plan(w, self.start, self.goal, gsd, self.landmarks, keep_potential=True)
+            self.potential = r.potential
+            r = replace(r, potential=None)
+        elif self.potential is None:
+            r = plan(w + lam, self.start, self.goal, gsd, self.landmarks, length_price=lam)
+        else:
+            back = plan(
+                w + lam,
+                self.goal,
+                self.start,
+                gsd,
+                self.landmarks,
+                length_price=lam,
+                potential=self.potential,
+            )
+            r = replace(back, path=back.path[::-1].copy())
+        return Candidate(r, lam, path_cost(w, r.path, gsd), path_length_m(r.path, gsd))
 
 
 def _length_price(w: FloatArray) -> float:
@@ -86,8 +119,11 @@ class Budgeted:
     best: Candidate
     limit_m: float
     lower_bound: float
-    """No path of length <= ``limit_m`` costs less than this (Lagrangian bound)."""
+    """No path of length <= ``limit_m`` costs less than this (Lagrangian bound, raised by the
+    gap-closing search)."""
     searches: int
+    labels: int = 0
+    """Labels the gap-closing search created (0: it did not run)."""
 
     @property
     def gap_pct(self) -> float:
@@ -101,15 +137,24 @@ class Budgeted:
         return self.best.lam > 0
 
 
-def within_length(
+def within_length(  # noqa: PLR0913
     w: FloatArray,
     start: Pixel,
     goal: Pixel,
     gsd_m: float,
     limit_m: float,
     landmarks: Landmarks | None = None,
+    *,
+    gap: float = BUDGET_GAP,
+    max_searches: int = MAX_SEARCHES,
+    max_labels: int = MAX_LABELS,
 ) -> Budgeted:
     """The least-risk path from ``start`` to ``goal`` whose length is at most ``limit_m``.
+
+    Lagrangian bisection until the best path is within ``gap`` of the bound (or after
+    ``max_searches`` searches), then, if more is left, the gap-closing search of
+    :mod:`saferoute.constrained` down to ``gap`` (0: exact) with up to ``max_labels`` labels
+    (0: none).
 
     Raises
     ------
@@ -118,19 +163,21 @@ def within_length(
     """
     if not (math.isfinite(limit_m) and limit_m > 0):
         raise InputError(f"the length limit must be a positive number of metres, got {limit_m}")
-    solve = _solver(w, start, goal, gsd_m, landmarks)
+    solve = _Solver(w, start, goal, gsd_m, landmarks)
     c0 = solve(0.0)
     if c0.length_m <= limit_m:
         return Budgeted(c0, limit_m, c0.cost, 1)
-    bound = c0.cost
+    bound, bound_lam = c0.cost, 0.0
     n = 1
     lo, hi = 0.0, max(c0.cost / c0.length_m, 1e-12)  # the min-risk path's mean weight
     top = _length_price(w)
     best: Candidate | None = None
+    c_long = c0
     while best is None:
-        c = solve(min(hi, top))
+        c = solve(hi)
         n += 1
-        bound = max(bound, c.cost + c.lam * (c.length_m - limit_m))
+        if c.cost + c.lam * (c.length_m - limit_m) > bound:
+            bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
         if c.length_m <= limit_m:
             best = c
         elif hi >= top:
@@ -139,18 +186,55 @@ def within_length(
                 f"the budget allows {limit_m:.0f} m"
             )
         else:
-            lo, hi = hi, hi * 4.0
-    while n < MAX_SEARCHES and best.cost - bound > BUDGET_GAP * bound and hi - lo > 1e-9 * hi:
-        c = solve(0.5 * (lo + hi))
+            # x4 twice, then straight to the shortest path (an infeasible budget costs 4
+            # searches, not a dozen)
+            lo, hi, c_long = hi, (hi * 4.0 if n < 3 else top), c
+    # the bracket: the last too-long path (price lo) and the last fitting one (price hi);
+    # the next price is where their two lines C + lam L cross, the best bound the two allow
+    # (Handler and Zang): a search there either finds a point below both lines, which
+    # narrows the bracket, or proves that the bound is the Lagrangian dual's optimum
+    long_c, short_c = c_long, best
+    while n < max_searches and best.cost - bound > gap * bound and hi - lo > 1e-9 * hi:
+        mid = (short_c.cost - long_c.cost) / (long_c.length_m - short_c.length_m)
+        if not lo < mid < hi:
+            mid = math.sqrt(lo * hi) if lo > 0 else 0.5 * (lo + hi)
+        c = solve(mid)
         n += 1
-        bound = max(bound, c.cost + c.lam * (c.length_m - limit_m))
+        if c.cost + c.lam * (c.length_m - limit_m) > bound:
+            bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
+        line = short_c.cost + mid * short_c.length_m
+        if c.cost + mid * c.length_m >= line * (1 - 1e-12):
+            break  # nothing below the crossing: the bound is the dual optimum
         if c.length_m <= limit_m:
-            hi = c.lam
+            hi, short_c = c.lam, c
             if c.cost < best.cost:
                 best = c
         else:
-            lo = c.lam
-    return Budgeted(best, limit_m, min(bound, best.cost), n)
+            lo, long_c = c.lam, c
+    labels = 0
+    if max_labels > 0 and best.cost - bound > max(gap, 1e-9) * bound:
+        t0 = time.perf_counter()
+        cl = close_gap(
+            w,
+            start,
+            goal,
+            gsd_m,
+            limit_m,
+            bound_lam,
+            best.cost,
+            landmarks,
+            max_labels,
+            solve.potential,
+            gap,
+        )
+        labels = cl.labels
+        bound = max(bound, cl.lower_bound)
+        if cl.path is not None:
+            r = PlanResult(cl.path, cl.cost, cl.labels, time.perf_counter() - t0)
+            best = Candidate(
+                r, best.lam, path_cost(w, cl.path, gsd_m), path_length_m(cl.path, gsd_m)
+            )
+    return Budgeted(best, limit_m, min(bound, best.cost), n, labels)
 
 
 def supported_front(
@@ -171,7 +255,7 @@ def supported_front(
     """
     if not (isinstance(k, int) and 1 <= k <= 10):
         raise InputError(f"alternatives must be a whole number from 1 to 10, got {k!r}")
-    solve = _solver(w, start, goal, gsd_m, landmarks)
+    solve = _Solver(w, start, goal, gsd_m, landmarks)
     with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
         if k == 1:
             return [solve(0.0)]
