@@ -71,7 +71,7 @@ def authenticate(
 
 def _rate_limit(conn: Redis, settings: Settings, principal: Principal) -> None:
     """A fixed one-minute window per key, counted in Redis (shared by every API process)."""
-    limit = settings.rate_limit_per_min
+    limit = settings.for_tenant(principal.tenant).rate_limit_per_min
     if not limit:
         return
     t = time.time()

@@ -237,10 +237,15 @@ class BatchAccepted(BaseModel):
 
 class BatchView(BaseModel):
     batch_id: str
+    status: Status
     total: int
-    counts: dict[str, int]
-    progress: float
-    missions: list[MissionSummary]
+    counts: dict[str, int] = Field(description="missions queued, running, finished, failed")
+    progress: float = Field(ge=0.0, le=1.0, description="share of the missions that ended")
+    created_at: float | None
+    started_at: float | None
+    finished_at: float | None
+    missions: list[MissionSummary] = Field(description="the page asked for with ?missions=N")
+    next_cursor: int | None
 
 
 class ReplayAccepted(BaseModel):

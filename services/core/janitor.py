@@ -128,9 +128,8 @@ def verdicts(conn: Redis, settings: Settings, limit: int = 5000) -> int:
                 reason = f"its map {map_id} failed: {why}"
         if reason is None:
             continue
-        tenant = text(raw, tenants.FIELD) or ""
         kind = rec.split(":")[1]
-        index = missions.index(tenant, job_id_of(rec)) if kind == "mission" else None
+        index = missions.index(job_id_of(rec)) if kind == "mission" else None
         failed += int(records.fail(conn, rec, reason, index))
     if gone:
         conn.zrem(keys.LIVE, *gone)

@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from redis import Redis
+from redis.client import Pipeline
 from rq import Callback, Queue, Retry
 from rq.exceptions import DuplicateJobError, NoSuchJobError
 from rq.job import Job
@@ -24,6 +25,8 @@ BUILD_MAP = "services.mapper.tasks.build_map"
 ON_MAP_FAILURE = "services.mapper.tasks.on_map_failure"
 PLAN_MISSION = "services.worker.tasks.plan_mission"
 ON_MISSION_FAILURE = "services.worker.tasks.on_mission_failure"
+PLAN_CHUNK = "services.worker.tasks.plan_chunk"
+ON_CHUNK_FAILURE = "services.worker.tasks.on_chunk_failure"
 RUN_REPLAY = "services.worker.tasks.run_replay"
 ON_REPLAY_FAILURE = "services.worker.tasks.on_replay_failure"
 RUN_CHECK = "services.worker.tasks.run_check"
@@ -33,7 +36,9 @@ ON_UPLOAD_FAILURE = "services.worker.uploads.on_upload_failure"
 
 TASKS_BY_QUEUE: dict[str, frozenset[str]] = {
     keys.QUEUE_MAPS: frozenset({BUILD_MAP, ON_MAP_FAILURE}),
-    keys.QUEUE_PLANS: frozenset({PLAN_MISSION, ON_MISSION_FAILURE, RUN_CHECK, ON_CHECK_FAILURE}),
+    keys.QUEUE_PLANS: frozenset(
+        {PLAN_MISSION, ON_MISSION_FAILURE, PLAN_CHUNK, ON_CHUNK_FAILURE, RUN_CHECK, ON_CHECK_FAILURE}
+    ),
     keys.QUEUE_REPLAYS: frozenset({RUN_REPLAY, ON_REPLAY_FAILURE}),
     keys.QUEUE_UPLOADS: frozenset({UPLOAD_MISSION, ON_UPLOAD_FAILURE}),
 }
@@ -132,6 +137,7 @@ def job_options(settings: Settings, name: str, timeout_s: int) -> dict[str, Any]
 _FAILURE_CALLBACKS = {
     BUILD_MAP: ON_MAP_FAILURE,
     PLAN_MISSION: ON_MISSION_FAILURE,
+    PLAN_CHUNK: ON_CHUNK_FAILURE,
     RUN_REPLAY: ON_REPLAY_FAILURE,
     RUN_CHECK: ON_CHECK_FAILURE,
     UPLOAD_MISSION: ON_UPLOAD_FAILURE,
@@ -152,20 +158,23 @@ def enqueue_unique(
     return True
 
 
-def enqueue_many(q: Queue, jobs: list[tuple[str, list[Any], str, dict[str, Any]]]) -> None:
-    """Enqueue ``(name, args, job_id, options)`` jobs in one pipeline round trip.
+def enqueue_many(
+    q: Queue, jobs: list[tuple[str, list[Any], str, dict[str, Any]]], pipe: Pipeline | None = None
+) -> None:
+    """Enqueue ``(name, args, job_id, options)`` jobs in one pipeline round trip (``pipe``'s,
+    executed here, with whatever the caller queued on it before).
 
     Only for jobs whose ids were claimed first (a HSETNX on their record): RQ's ``unique``
     check is a script per job and ignores pipelines.
     """
     if not jobs:
         return
-    with q.connection.pipeline() as pipe:
+    with pipe if pipe is not None else q.connection.pipeline() as p:
         q.enqueue_many(
             [
                 Queue.prepare_data(name, args=args, job_id=job_id, **options)
                 for name, args, job_id, options in jobs
             ],
-            pipeline=pipe,
+            pipeline=p,
         )
-        pipe.execute()
+        p.execute()

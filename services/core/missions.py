@@ -22,7 +22,7 @@ from typing import Any
 
 from redis import Redis
 
-from services.core import jobs, keys, maps, metrics, records, tenants, usage
+from services.core import batches, jobs, keys, maps, metrics, records, tenants, usage
 from services.core.records import HEAL_AFTER_S, Index
 from services.core.settings import Settings
 from services.core.sources import MapSpec
@@ -91,22 +91,56 @@ class MissionView:
     finished_at: float | None
 
 
-def index(tenant: str, mission_id: str) -> Index:
+def index(mission_id: str) -> Index:
     """Where a mission is listed by status (its tenant's per-status sorted sets)."""
-    k = tuple(keys.missions_by_status(tenant, s) for s in STATUSES)
-    return Index(mission_id, k)  # type: ignore[arg-type]
+    return Index(mission_id, keys.missions_by_status("{tenant}", ""))
 
 
-def plan_job(settings: Settings, mission_id: str, map_id: str) -> tuple[str, list[Any], str, Any]:
-    opts = jobs.job_options(settings, jobs.PLAN_MISSION, settings.plan_timeout_s)
-    return (jobs.PLAN_MISSION, [mission_id, map_id], mission_id, opts)
+Job = tuple[str, list[Any], str, dict[str, Any]]
+
+
+def plan_jobs(settings: Settings, map_id: str, mission_ids: list[str]) -> list[Job]:
+    """The plan jobs of missions on one map: one job per ``plan_chunk`` missions (one decoded
+    map, one job's bookkeeping for all of them); a mission alone is a job of its own, under
+    its own id. A chunk's job id is the content address of its missions."""
+    if len(mission_ids) == 1:
+        (mid,) = mission_ids
+        opts = jobs.job_options(settings, jobs.PLAN_MISSION, settings.plan_timeout_s)
+        return [(jobs.PLAN_MISSION, [mid, map_id], mid, opts)]
+    out: list[Job] = []
+    n = settings.plan_chunk
+    opts = jobs.job_options(settings, jobs.PLAN_CHUNK, settings.plan_timeout_s)
+    for i in range(0, len(mission_ids), n):
+        chunk = mission_ids[i : i + n]
+        out.append((jobs.PLAN_CHUNK, [chunk, map_id], keys.content_id("chk", chunk), opts))
+    return out
+
+
+def enqueue_plans(conn: Redis, settings: Settings, by_map: dict[str, list[str]]) -> None:
+    """Enqueue the plan jobs of these missions (map id -> mission ids), chunked, in one round
+    trip: each mission's record names its job (``job``, read by the janitor and readers)."""
+    planned = [j for map_id, mids in by_map.items() for j in plan_jobs(settings, map_id, mids)]
+    if not planned:
+        return
+    with conn.pipeline(transaction=True) as pipe:  # the jobs and the records naming them
+        for name, args, job_id, _ in planned:
+            if name == jobs.PLAN_CHUNK:
+                for mid in args[0]:
+                    pipe.hset(keys.mission_record(mid), "job", job_id)
+            else:
+                pipe.hdel(keys.mission_record(job_id), "job")
+        jobs.enqueue_many(jobs.queue(conn, keys.QUEUE_PLANS), planned, pipe)
 
 
 # ---------------------------------------------------------------------------- submission
 
 
-def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Submitted]:
-    """Create (or find) the missions of ``specs`` and start whatever they need.
+def submit(
+    conn: Redis, settings: Settings, specs: list[MissionSpec], batch_id: str = ""
+) -> list[Submitted]:
+    """Create (or find) the missions of ``specs`` and start whatever they need; with
+    ``batch_id``, file that batch (:mod:`services.core.batches`) first and every mission joins
+    it, so its counts move with each mission's end.
 
     Raises
     ------
@@ -127,7 +161,9 @@ def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Su
     for spec in specs:
         by_id.setdefault(spec.mission_id, spec)
     order = list(by_id)
-    created = file_records(conn, settings, [by_id[mid] for mid in order], now())
+    if batch_id:
+        batches.file(conn, settings, batch_id, specs[0].tenant, order)
+    created = file_records(conn, settings, [by_id[mid] for mid in order], now(), batch_id)
     new = [mid for mid, c in zip(order, created, strict=True) if c]
     old = [mid for mid, c in zip(order, created, strict=True) if not c]
     heal = _stale(conn, old)
@@ -143,10 +179,15 @@ def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Su
 
 
 def file_records(
-    conn: Redis, settings: Settings, specs: list[MissionSpec], created_at: float
+    conn: Redis,
+    settings: Settings,
+    specs: list[MissionSpec],
+    created_at: float,
+    batch_id: str = "",
 ) -> list[bool]:
-    """File each mission's record with its index entries, atomically per mission; whether
-    each was new. (Enqueueing is the next step: see :func:`submit`.)"""
+    """File each mission's record with its index entries, atomically per mission (each one
+    joining batch ``batch_id`` if given); whether each was new. (Enqueueing is the next step:
+    see :func:`submit`.)"""
     create = conn.register_script(_CREATE)
     with conn.pipeline(transaction=False) as pipe:
         for spec in specs:
@@ -168,6 +209,7 @@ def file_records(
                     spec.tenant,
                     settings.record_ttl_s,
                     mid,
+                    batch_id,
                 ],
                 client=pipe,
             )
@@ -177,11 +219,29 @@ def file_records(
 # The whole record and its index entries in one step, or nothing: a crash (of the API or of
 # Redis) never leaves half a record that no retry would complete. Returns the new sequence
 # number, or 0 when the mission exists already. (Its later moves: services.core.records.)
-_CREATE = """
-if redis.call('HSETNX', KEYS[1], 'request', ARGV[1]) == 0 then return 0 end
+# ARGV[8]: the batch filing it ('' none); a mission that exists joins that batch once (an
+# ended one is counted in it at once, a running one as running), so a batch filed again
+# after a crash mid-filing completes its count and never counts a mission twice.
+_CREATE = records.BATCH_COUNT + """
+local batch = ARGV[8]
+if redis.call('HSETNX', KEYS[1], 'request', ARGV[1]) == 0 then
+  if batch == '' then return 0 end
+  local bs = redis.call('HGET', KEYS[1], 'batches')
+  if bs then
+    for b in string.gmatch(bs, '[^,]+') do if b == batch then return 0 end end
+    bs = bs .. ',' .. batch
+  else bs = batch end
+  redis.call('HSET', KEYS[1], 'batches', bs)
+  local st = redis.call('HGET', KEYS[1], 'status')
+  local runs = tonumber(redis.call('HGET', KEYS[1], 'runs') or 0)
+  if st == 'finished' or st == 'failed' then count_end(batch, st, false)
+  elseif runs > 0 then batch_start(batch) end
+  return 0
+end
 local seq = redis.call('INCR', KEYS[2])
 redis.call('HSET', KEYS[1], 'map_id', ARGV[2], 'map_spec', ARGV[3], 'status', 'queued',
            'stage', 'queued', 'created_at', ARGV[4], 'seq', seq, 'tenant', ARGV[5])
+if batch ~= '' then redis.call('HSET', KEYS[1], 'batches', batch) end
 redis.call('EXPIRE', KEYS[1], ARGV[6])
 redis.call('ZADD', KEYS[3], seq, ARGV[7])
 redis.call('ZADD', KEYS[4], seq, ARGV[7])
@@ -206,10 +266,10 @@ def _stale(conn: Redis, old: list[str]) -> list[str]:
         return []
     with conn.pipeline(transaction=False) as pipe:
         for mid in old:
-            pipe.hmget(keys.mission_record(mid), ["status", "created_at", "map_id"])
+            pipe.hmget(keys.mission_record(mid), ["status", "created_at", "map_id", "job"])
         rows = pipe.execute()
     candidates = [
-        (mid, row[2].decode())
+        (mid, row[2].decode(), (row[3] or mid.encode()).decode())
         for mid, row in zip(old, rows, strict=True)
         if row[0] in (None, QUEUED.encode())
         and row[2] is not None
@@ -218,12 +278,12 @@ def _stale(conn: Redis, old: list[str]) -> list[str]:
     if not candidates:
         return []
     with conn.pipeline(transaction=False) as pipe:
-        for mid, map_id in candidates:
-            pipe.exists(jobs.AllowlistJob.key_for(mid))
+        for mid, map_id, job_id in candidates:
+            pipe.exists(jobs.AllowlistJob.key_for(job_id))
             pipe.sismember(keys.map_waiting(map_id), mid)
         flags = pipe.execute()
     return [
-        mid for i, (mid, _) in enumerate(candidates) if not flags[2 * i] and not flags[2 * i + 1]
+        mid for i, (mid, _, _) in enumerate(candidates) if not flags[2 * i] and not flags[2 * i + 1]
     ]
 
 
@@ -287,14 +347,16 @@ def _route(
     if parked:
         ready += _park(conn, parked, settings.record_ttl_s)
     healed = set(heal)
-    q = jobs.queue(conn, keys.QUEUE_PLANS)
-    jobs.enqueue_many(
-        q,
-        [plan_job(settings, mid, by_id[mid].map.map_id) for mid in ready if mid not in healed],
-    )
+    by_ready: dict[str, list[str]] = defaultdict(list)
     for mid in ready:
-        if mid in healed:
-            name, args, job_id, opts = plan_job(settings, mid, by_id[mid].map.map_id)
+        if mid not in healed:
+            by_ready[by_id[mid].map.map_id].append(mid)
+    enqueue_plans(conn, settings, by_ready)
+    q = jobs.queue(conn, keys.QUEUE_PLANS)
+    for mid in ready:
+        if mid in healed:  # one job each, unique: two janitors healing at once enqueue one
+            ((name, args, job_id, opts),) = plan_jobs(settings, by_id[mid].map.map_id, [mid])
+            conn.hdel(keys.mission_record(mid), "job")
             jobs.enqueue_unique(q, name, args, job_id, opts)
 
 
@@ -322,14 +384,13 @@ def _park(conn: Redis, parked: dict[str, list[str]], ttl_s: int) -> list[str]:
 
 
 def drain_waiting(conn: Redis, settings: Settings, map_id: str) -> None:
-    """Enqueue every mission waiting for ``map_id`` (once the map is stored)."""
-    q = jobs.queue(conn, keys.QUEUE_PLANS)
+    """Enqueue every mission waiting for ``map_id`` (once the map is stored), in chunks."""
     while True:
         popped: list[bytes] | None = conn.spop(keys.map_waiting(map_id), 1000)  # type: ignore[assignment]
-        mids = [m.decode() for m in popped or []]
+        mids = sorted(m.decode() for m in popped or [])
         if not mids:
             return
-        jobs.enqueue_many(q, [plan_job(settings, mid, map_id) for mid in mids])
+        enqueue_plans(conn, settings, {map_id: mids})
 
 
 def fail_waiting(conn: Redis, map_id: str, reason: str) -> None:
@@ -350,14 +411,9 @@ def mark_failed(conn: Redis, mission_ids: list[str], reason: str) -> None:
     """A verdict: fail these missions (those still live; ended ones stay as they are)."""
     if not mission_ids:
         return
-    with conn.pipeline(transaction=False) as pipe:
-        for mid in mission_ids:
-            pipe.hget(keys.mission_record(mid), tenants.FIELD)
-        owners = pipe.execute()
     with conn.pipeline(transaction=True) as pipe:
-        for mid, tenant in zip(mission_ids, owners, strict=True):
-            if tenant is not None:
-                records.fail(pipe, keys.mission_record(mid), reason, index(tenant.decode(), mid))
+        for mid in mission_ids:
+            records.fail(pipe, keys.mission_record(mid), reason, index(mid))
         moved = sum(int(m) for m in pipe.execute())
     if moved:
         with conn.pipeline(transaction=False) as pipe:

@@ -118,7 +118,7 @@ def admit(
     if not wanted:
         return
     spec = KINDS[kind]
-    limit = spec.limit(settings)
+    limit = spec.limit(settings.for_tenant(tenant))
     t = time.time()
     day = int(t // 86400)
     key, counter = open_set(tenant, kind), day_counter(tenant, kind, day)
@@ -178,4 +178,5 @@ def admit_map_builds(conn: Redis, settings: Settings, tenant: str, map_ids: Sequ
                 starts.append(map_id)
         elif status.decode() in TERMINAL and permanent != b"1":
             starts.append(map_id)
-    admit(conn, settings, tenant, "maps", starts, day_limit=settings.quota_map_builds_per_day)
+    per_day = settings.for_tenant(tenant).quota_map_builds_per_day
+    admit(conn, settings, tenant, "maps", starts, day_limit=per_day)

@@ -16,8 +16,9 @@ moves ``queued -> running -> finished | failed`` and nothing else:
 - terminal states are never overwritten (a failed check or ended upload is *filed again*,
   as a new record under the same id, not moved).
 
-Every transition is one script, with the per-status indexes of the record (missions) and the
-``sr:live`` set (the live records the janitor watches) updated in the same step. Reads are
+Every transition is one script (one round trip), with the per-status indexes of the record
+(missions), the ``sr:live`` set (the live records the janitor watches) and the counts of the
+batches a mission belongs to (:data:`BATCH_COUNT`) updated in the same step. Reads are
 pure: :func:`view` never writes; the janitor (:mod:`services.core.janitor`) is the only
 healer.
 
@@ -58,11 +59,12 @@ its job from the janitor, or the next identical submission, once it is this old 
 
 @dataclass(frozen=True)
 class Index:
-    """Per-status sorted sets a record is listed in (a tenant's missions): ``member`` is the
-    record's id there, ``keys`` the set of each of :data:`STATUSES` (in that order)."""
+    """Per-status sorted sets a record is listed in (its tenant's missions): ``member`` is the
+    record's id there, and the set of status ``s`` is ``prefix`` with ``{tenant}`` replaced by
+    the record's own tenant, then ``s`` appended -- so a transition needs no read first."""
 
     member: str
-    keys: tuple[str, str, str, str]
+    prefix: str
 
 
 def job_id_of(record: str) -> str:
@@ -70,11 +72,48 @@ def job_id_of(record: str) -> str:
     return record.split(":", 2)[2]
 
 
-# The transition script. KEYS: record, live set, metric counters, then 0 or 4 index keys
-# (one per status). ARGV: mode (start | end | fail), token, new status, ttl (0: keep), index
-# member, counter to increment ('' none), field/value pairs. Returns 1 when the transition
-# happened, 0 when it was refused.
-_MOVE = """
+# What a mission's moves do to the batches it belongs to (its ``batches`` field, ids comma-
+# separated): a batch runs from its first mission's start, counts its missions running (started
+# once, not ended), finished and failed, and ends when every mission has ended -- ``finished``,
+# or ``failed`` when none finished. Batch records (``sr:batch:<id>``, :mod:`services.core.batches`) are named here from
+# the ids, not passed as KEYS: one Redis, never a cluster. Also used when a mission that had
+# ended already joins a batch (:mod:`services.core.missions`).
+BATCH_COUNT = """
+local function batch_now()
+  local t = redis.call('TIME')
+  return string.format('%.3f', tonumber(t[1]) + tonumber(t[2]) / 1e6)
+end
+local function batch_start(batch)
+  local b = 'sr:batch:' .. batch
+  local st = redis.call('HGET', b, 'status')
+  if st ~= 'queued' and st ~= 'running' then return end
+  redis.call('HINCRBY', b, 'running', 1)
+  if st == 'queued' then redis.call('HSET', b, 'status', 'running', 'started_at', batch_now()) end
+end
+local function count_end(batch, status, had_started)
+  local b = 'sr:batch:' .. batch
+  local st = redis.call('HGET', b, 'status')
+  if st ~= 'queued' and st ~= 'running' then return end
+  redis.call('HINCRBY', b, status, 1)
+  if had_started then redis.call('HINCRBY', b, 'running', -1) end
+  local fin = tonumber(redis.call('HGET', b, 'finished') or 0)
+  local fai = tonumber(redis.call('HGET', b, 'failed') or 0)
+  if fin + fai >= tonumber(redis.call('HGET', b, 'total') or 0) then
+    local final = 'finished'
+    if fin == 0 then final = 'failed' end
+    redis.call('HSET', b, 'status', final, 'finished_at', batch_now())
+  elseif st == 'queued' then
+    redis.call('HSET', b, 'status', 'running', 'started_at', batch_now())
+  end
+end
+"""
+
+# The transition script. KEYS: record, live set, metric counters. ARGV: mode (start | end |
+# fail), token, new status, ttl (0: keep), index member ('' none), index key prefix (the
+# record's ``{tenant}`` filled in, then the status appended), counter to increment ('' none),
+# field/value pairs. Returns 0 when the transition was refused; 1 when it happened, and for
+# ``start`` the record's fields (so a run starts in one round trip).
+_MOVE = BATCH_COUNT + """
 local st = redis.call('HGET', KEYS[1], 'status')
 if not st or st == 'finished' or st == 'failed' then return 0 end
 local mode = ARGV[1]
@@ -83,23 +122,34 @@ if mode == 'start' then
   redis.call('HSET', KEYS[1], 'token', ARGV[2])
   redis.call('HINCRBY', KEYS[1], 'runs', 1)
 end
-redis.call('HSET', KEYS[1], 'status', ARGV[3])
-for i = 7, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
+local new = ARGV[3]
+redis.call('HSET', KEYS[1], 'status', new)
+for i = 8, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
 if tonumber(ARGV[4]) > 0 then redis.call('EXPIRE', KEYS[1], ARGV[4]) end
-if ARGV[3] == 'finished' or ARGV[3] == 'failed' then
-  redis.call('ZREM', KEYS[2], KEYS[1])
+local batches = redis.call('HGET', KEYS[1], 'batches')
+if batches then
+  local runs = tonumber(redis.call('HGET', KEYS[1], 'runs') or 0)
+  for b in string.gmatch(batches, '[^,]+') do
+    if new == 'finished' or new == 'failed' then count_end(b, new, runs > 0)
+    elseif mode == 'start' and runs == 1 then batch_start(b) end
+  end
 end
-if ARGV[6] ~= '' then redis.call('HINCRBY', KEYS[3], ARGV[6], 1) end
-if #KEYS == 7 then
+if new == 'finished' or new == 'failed' then redis.call('ZREM', KEYS[2], KEYS[1]) end
+if ARGV[7] ~= '' then redis.call('HINCRBY', KEYS[3], ARGV[7], 1) end
+if ARGV[5] ~= '' then
+  local tenant = redis.call('HGET', KEYS[1], 'tenant') or ''
+  local prefix = string.gsub(ARGV[6], '{tenant}', function() return tenant end)
   local seq = redis.call('HGET', KEYS[1], 'seq') or 0
-  local order = {queued = 4, running = 5, finished = 6, failed = 7}
-  for i = 4, 7 do redis.call('ZREM', KEYS[i], ARGV[5]) end
-  redis.call('ZADD', KEYS[order[ARGV[3]]], seq, ARGV[5])
+  for _, s in ipairs({'queued', 'running', 'finished', 'failed'}) do
+    redis.call('ZREM', prefix .. s, ARGV[5])
+  end
+  redis.call('ZADD', prefix .. new, seq, ARGV[5])
 end
+if mode == 'start' then return redis.call('HGETALL', KEYS[1]) end
 return 1
 """
 
-# Filing. KEYS: record, live set. ARGV: ttl (0: none), created_at, statuses to file again over
+# Filing. KEYS: record, live set ('': not watched). ARGV: ttl (0: none), created_at, statuses to file again over
 # (comma-separated), field/value pairs. Returns 1 when this call filed the record. Filed
 # again, a record keeps its ``runs`` (every run under its id).
 _FILE = """
@@ -116,7 +166,7 @@ redis.call('HSET', KEYS[1], 'status', 'queued', 'stage', 'queued', 'created_at',
 if runs then redis.call('HSET', KEYS[1], 'runs', runs) end
 for i = 4, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
 if tonumber(ARGV[1]) > 0 then redis.call('EXPIRE', KEYS[1], ARGV[1]) end
-redis.call('ZADD', KEYS[2], ARGV[2], KEYS[1])
+if KEYS[2] ~= '' then redis.call('ZADD', KEYS[2], ARGV[2], KEYS[1]) end
 return 1
 """
 
@@ -135,16 +185,19 @@ def file(
     ttl_s: int,
     *,
     again_when: frozenset[str] = frozenset(),
+    watched: bool = True,
 ) -> bool:
     """Create ``record`` queued with ``fields`` unless it exists; whether this call did.
 
     A record whose status is in ``again_when`` is filed afresh: a failed check (its map may
     be back), or any ended upload (asking again means doing again). A queued or running one
-    is never duplicated.
+    is never duplicated. ``watched=False``: not in the janitor's ``sr:live`` (a batch: it has
+    no job of its own, its missions' moves move it).
     """
     script = conn.register_script(_FILE)
     again = ",".join(sorted(again_when))
-    created = script(keys=[record, keys.LIVE], args=[ttl_s, now(), again, *_flat(fields)])
+    live = keys.LIVE if watched else ""
+    created = script(keys=[record, live], args=[ttl_s, now(), again, *_flat(fields)])
     return bool(created)
 
 
@@ -160,9 +213,9 @@ def _move(
     counter: str | None = None,
 ) -> Any:
     script = client.register_script(_MOVE) if isinstance(client, Redis) else None
-    keys_ = [record, keys.LIVE, keys.METRIC_COUNTERS, *(index.keys if index else ())]
-    member = index.member if index else ""
-    args = [mode, token, status, ttl_s, member, counter or "", *_flat(fields)]
+    keys_ = [record, keys.LIVE, keys.METRIC_COUNTERS]
+    member, prefix = (index.member, index.prefix) if index else ("", "")
+    args = [mode, token, status, ttl_s, member, prefix, counter or "", *_flat(fields)]
     if script is not None:
         return script(keys=keys_, args=args)
     return client.eval(_MOVE, len(keys_), *keys_, *args)
@@ -183,17 +236,16 @@ def start(
     conn: Redis, record: str, stage: str = "started", index: Index | None = None
 ) -> Run | None:
     """For a job: take the record over (queued or running -> running, a fresh token); None
-    when there is nothing to do (expired, or ended: a re-delivered job whose run ended)."""
+    when there is nothing to do (expired, or ended: a re-delivered job whose run ended).
+    One round trip: the script returns the record's fields as it started."""
     token = uuid.uuid4().hex
     moved = _move(
         conn, record, "start", token, RUNNING, {"stage": stage, "started_at": now()}, 0, index
     )
     if not moved:
         return None
-    raw: dict[bytes, bytes] = conn.hgetall(record)  # type: ignore[assignment]
-    if raw.get(b"token") != token.encode():
-        return None  # another run took it over between the two calls
-    return Run(token, raw)
+    flat: list[bytes] = moved
+    return Run(token, dict(zip(flat[::2], flat[1::2], strict=True)))
 
 
 def end(
@@ -272,7 +324,7 @@ def read(
 ) -> list[tuple[dict[bytes, bytes], Any | None]]:
     """Each record's ``fields`` (empty when missing or another tenant's; ``tenant=None``:
     any) and, while live, its RQ job: two round trips however many records."""
-    names = list(dict.fromkeys([*fields, "status", tenants.FIELD]))
+    names = list(dict.fromkeys([*fields, "status", tenants.FIELD, "job"]))
     with conn.pipeline(transaction=False) as pipe:
         for r in records:
             pipe.hmget(r, names)
@@ -282,13 +334,22 @@ def read(
     ]
     if tenant is not None:
         raws = [r if tenants.visible(r, tenant) else {} for r in raws]
-    live = [
-        job_id_of(rec)
-        for rec, raw in zip(records, raws, strict=True)
-        if raw and as_status(text(raw, "status")) not in TERMINAL
-    ]
+    job_ids = [job_of(rec, raw) for rec, raw in zip(records, raws, strict=True)]
+    live = sorted(
+        {
+            job_id
+            for job_id, raw in zip(job_ids, raws, strict=True)
+            if raw and as_status(text(raw, "status")) not in TERMINAL
+        }
+    )
     by_id = dict(zip(live, jobs.fetch_many(conn, live), strict=True))
-    return [(raw, by_id.get(job_id_of(rec))) for rec, raw in zip(records, raws, strict=True)]
+    return [(raw, by_id.get(job_id)) for job_id, raw in zip(job_ids, raws, strict=True)]
+
+
+def job_of(record: str, raw: dict[bytes, bytes]) -> str:
+    """The id of the job that runs a record: its ``job`` field (a chunk of missions), else
+    the record's own id."""
+    return text(raw, "job") or job_id_of(record)
 
 
 _FIELDS = ("request", "stage", "error", "result", "created_at", "finished_at")
@@ -318,8 +379,8 @@ def view(conn: Redis, record: str, tenant: str) -> RecordView | None:
 def stranded(conn: Redis, record: str) -> bool:
     """Whether a queued record has no job and is old enough that its submitter must have died
     between filing it and enqueueing its job (resubmitting, or the janitor, enqueues it)."""
-    row: list[bytes | None] = conn.hmget(record, ["status", "created_at"])  # type: ignore[assignment]
-    status, created_at = row
+    row: list[bytes | None] = conn.hmget(record, ["status", "created_at", "job"])  # type: ignore[assignment]
+    status, created_at, job = row
     if status != QUEUED.encode() or now() - float(created_at or 0) < HEAL_AFTER_S:
         return False
-    return jobs.fetch(conn, job_id_of(record)) is None
+    return jobs.fetch(conn, job.decode() if job else job_id_of(record)) is None

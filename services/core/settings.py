@@ -31,6 +31,21 @@ VEHICLE_NAME = re.compile(r"[a-z0-9][a-z0-9_-]{0,31}")
 VEHICLE_SCHEMES = ("udpout", "udpin", "tcp")
 LOOPBACK = frozenset({"127.0.0.1", "::1", "localhost"})
 
+TENANT_LIMITS = frozenset(
+    {
+        "rate_limit_per_min",
+        "max_batch",
+        "quota_map_builds",
+        "quota_map_builds_per_day",
+        "quota_missions",
+        "quota_replays",
+        "quota_checks",
+        "quota_uploads",
+        "max_stored_bytes",
+    }
+)
+"""The settings a tenant may have its own value of (:attr:`Settings.tenant_limits`)."""
+
 PLACEHOLDER_SECRETS = frozenset(
     {"changeme", "change-me", "changethis", "password", "secret", "xxx"}
 )
@@ -122,6 +137,9 @@ class Settings(BaseSettings):
     landmarks_max_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
     """Maps whose landmark table would be larger are planned without one (slower A*)."""
     max_batch: int = Field(default=5000, ge=1)
+    plan_chunk: int = Field(default=25, ge=1, le=1000)
+    """Missions of a batch (or of a map that just finished) planned by one job: one job's
+    bookkeeping for all of them, and each keeps its own result or failure."""
 
     # quotas per tenant (services.core.quotas): sized for one operator
     quota_map_builds: int = Field(default=4, ge=1)
@@ -133,6 +151,10 @@ class Settings(BaseSettings):
     quota_replays: int = Field(default=20, ge=1)
     quota_checks: int = Field(default=50, ge=1)
     quota_uploads: int = Field(default=10, ge=1)
+    tenant_limits: Annotated[dict[str, dict[str, int]], NoDecode] = {}
+    """Limits of one tenant that differ from everyone's, as JSON: tenant -> {setting: value}
+    for the settings of :data:`TENANT_LIMITS` (``SAFEROUTE_TENANT_LIMITS='{"bench":
+    {"rate_limit_per_min": 100000}}'``); :meth:`for_tenant` applies them."""
     max_tracks_bytes: int = Field(default=16 * 1024 * 1024, ge=1)
     max_tracks_rows: int = Field(default=500_000, ge=1)
 
@@ -196,7 +218,7 @@ class Settings(BaseSettings):
         # docker-compose passes `VAR: ${VAR:-}` as an empty string: that means "not set"
         return None if value == "" else value
 
-    @field_validator("vehicles", "vehicle_tenants", mode="before")
+    @field_validator("vehicles", "vehicle_tenants", "tenant_limits", mode="before")
     @classmethod
     def _json_object(cls, value: object, info: ValidationInfo) -> object:
         # docker-compose passes an unset variable as "": none
@@ -204,9 +226,10 @@ class Settings(BaseSettings):
             try:
                 return json.loads(value) if value.strip() else {}
             except json.JSONDecodeError as exc:
-                example = {"vehicles": '{"name": "udpout:HOST:PORT"}'}.get(
-                    str(info.field_name), '{"vehicle": ["tenant", ...]}'
-                )
+                example = {
+                    "vehicles": '{"name": "udpout:HOST:PORT"}',
+                    "tenant_limits": '{"tenant": {"rate_limit_per_min": 6000}}',
+                }.get(str(info.field_name), '{"vehicle": ["tenant", ...]}')
                 raise ValueError(
                     f"SAFEROUTE_{str(info.field_name).upper()} must be a JSON object {example} "
                     f"(not JSON: {exc.msg} at character {exc.pos})"
@@ -245,6 +268,30 @@ class Settings(BaseSettings):
                         "is not 1-32 of a-z 0-9 _ - starting with a letter or digit"
                     )
         return self
+
+    @field_validator("tenant_limits")
+    @classmethod
+    def _tenant_limits(cls, value: dict[str, dict[str, int]]) -> dict[str, dict[str, int]]:
+        for tenant, limits in value.items():
+            if not tenants.TENANT_PATTERN.match(tenant):
+                raise ValueError(
+                    "SAFEROUTE_TENANT_LIMITS names a tenant that is not 1-32 of a-z 0-9 _ - "
+                    "starting with a letter or digit"
+                )
+            unknown = sorted(set(limits) - TENANT_LIMITS)
+            if unknown:
+                raise ValueError(
+                    f"SAFEROUTE_TENANT_LIMITS for tenant {tenant!r}: {', '.join(unknown)} "
+                    f"cannot be set per tenant; accepted: {', '.join(sorted(TENANT_LIMITS))}"
+                )
+            if any(not isinstance(v, int) or v < 0 for v in limits.values()):
+                raise ValueError(f"SAFEROUTE_TENANT_LIMITS for tenant {tenant!r}: whole numbers >= 0")
+        return value
+
+    def for_tenant(self, tenant: str) -> Settings:
+        """These settings with ``tenant``'s own limits (:attr:`tenant_limits`) in place."""
+        limits = self.tenant_limits.get(tenant)
+        return self.model_copy(update=limits) if limits else self
 
     @field_validator("overpass_url")
     @classmethod

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 from redis import Redis
+from redis.client import Pipeline
 
 from services.core import keys, maps
 from services.core.settings import Settings
@@ -89,7 +90,7 @@ def charge(
     StorageFullError
         With ``enforce``, when the charge would take the tenant over ``max_stored_bytes``.
     """
-    limit = settings.max_stored_bytes if enforce else 0
+    limit = settings.for_tenant(tenant).max_stored_bytes if enforce else 0
     t = now()
     script = conn.register_script(_CHARGE)
     ok, total, added = script(keys=_keys(tenant), args=[t, obj, int(nbytes), t + ttl_s, limit])
@@ -103,6 +104,15 @@ def charge(
     return int(added)
 
 
+def charge_on(pipe: Pipeline, tenant: str, obj: str, nbytes: int, ttl_s: int) -> None:
+    """Queue on ``pipe`` the charge for a result already accepted (never refused): the
+    worker sends it in the same round trip as the record's end. Charging an object again
+    keeps the larger size, so a run whose end was refused charges nothing twice."""
+    t = now()
+    script = pipe.register_script(_CHARGE)
+    script(keys=_keys(tenant), args=[t, obj, int(nbytes), t + ttl_s, 0], client=pipe)
+
+
 def release(conn: Redis, tenant: str, obj: str) -> None:
     """Drop the charge for ``obj`` (a request that was refused after charging)."""
     script = conn.register_script(_RELEASE)
@@ -111,7 +121,7 @@ def release(conn: Redis, tenant: str, obj: str) -> None:
 
 def check(conn: Redis, settings: Settings, tenant: str) -> None:
     """Refuse new work while the tenant is at or over its quota (:class:`StorageFullError`)."""
-    limit = settings.max_stored_bytes
+    limit = settings.for_tenant(tenant).max_stored_bytes
     if limit and stored(conn, tenant) >= limit:
         charge(conn, settings, tenant, "", 0, 0)  # drops ended charges first
         if stored(conn, tenant) >= limit:

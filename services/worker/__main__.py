@@ -16,7 +16,7 @@ from saferoute.route import plan_route
 from services.core import jobs, keys, runner
 from services.core.connection import connect
 from services.core.settings import get_settings
-from services.worker.mapcache import CACHE
+from services.core.mapcache import CACHE
 from services.worker.tasks import render_files
 
 

@@ -36,7 +36,7 @@ from services.core.records import Index, Run
 from services.core.settings import Settings, get_settings
 from services.core.sources import MapSpec
 from services.core.status import FAILED, FINISHED, Reporter, now
-from services.worker.mapcache import CACHE, LoadedMap
+from services.core.mapcache import CACHE, LoadedMap
 
 log = logging.getLogger(__name__)
 

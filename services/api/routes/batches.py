@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import json
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, status
+from fastapi import APIRouter, HTTPException, Path, Query, status
 
 from services.api import convert
 from services.api.deps import RedisDep, SettingsDep, TenantDep
 from services.api.errors import invalid
 from services.api.routes.missions import summary
-from services.api.schemas import BatchAccepted, BatchRequest, BatchView
-from services.core import keys, missions, tenants
-from services.core.status import STATUSES, TERMINAL
+from services.api.schemas import BatchAccepted, BatchRequest, BatchView, MissionSummary
+from services.core import batches, missions, tenants
 
 router = APIRouter(prefix="/batches", tags=["batches"])
 
@@ -25,11 +23,13 @@ def create_batch(
     req: BatchRequest, conn: RedisDep, settings: SettingsDep, tenant: TenantDep
 ) -> BatchAccepted:
     """Submit missions together. Each is idempotent like ``POST /v1/missions``; the batch id
-    is the content address of its mission ids. Missions over one map share one build."""
-    if len(req.missions) > settings.max_batch:
+    is the content address of its mission ids. Missions over one map share one build, and
+    are planned in chunks (one job per ``plan_chunk`` missions)."""
+    limit = settings.for_tenant(tenant).max_batch
+    if len(req.missions) > limit:
         raise invalid(
             ["body", "missions"],
-            f"a batch holds at most {settings.max_batch} missions, got {len(req.missions)}",
+            f"a batch holds at most {limit} missions, got {len(req.missions)}",
         )
     extracts = convert.catalogue(conn, settings, req.missions)
     specs = [
@@ -37,11 +37,9 @@ def create_batch(
         for i, m in enumerate(req.missions)
     ]
     convert.admit(conn, settings, tenant, specs)
-    submitted = missions.submit(conn, settings, specs)
-    ids = [s.mission_id for s in submitted]
+    ids = [s.mission_id for s in specs]
     batch_id = tenants.scoped_id("bat", tenant, ids)
-    record = {tenants.FIELD: tenant, "mission_ids": ids}
-    conn.set(keys.batch_record(batch_id), json.dumps(record), ex=settings.record_ttl_s)
+    submitted = missions.submit(conn, settings, specs, batch_id)
     return BatchAccepted(
         batch_id=batch_id,
         mission_ids=ids,
@@ -50,25 +48,36 @@ def create_batch(
 
 
 @router.get("/{batch_id}", response_model=BatchView)
-def get_batch(batch_id: BatchId, conn: RedisDep, tenant: TenantDep) -> BatchView:
-    """Per-mission status, counts per status, and the aggregate progress (mean of the
-    missions' progress; finished and failed missions count as done)."""
-    raw = conn.get(keys.batch_record(batch_id))
-    record = json.loads(raw) if raw is not None else {}  # type: ignore[arg-type]
-    if record.get(tenants.FIELD) != tenant:
+def get_batch(
+    batch_id: BatchId,
+    conn: RedisDep,
+    tenant: TenantDep,
+    missions_: Annotated[int, Query(alias="missions", ge=0, le=1000)] = 0,
+    cursor: Annotated[int, Query(ge=0)] = 0,
+) -> BatchView:
+    """The batch's status (``queued``, ``running``, ``finished`` once every mission has ended,
+    ``failed`` when none finished), counts per status and progress (share of missions ended):
+    one Redis read, cheap to poll whatever the batch's size. With ``missions=N``, also the
+    states of N of its missions from position ``cursor`` (``next_cursor`` continues)."""
+    state = batches.read(conn, batch_id, tenant)
+    if state is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no batch {batch_id}")
-    ids: list[str] = record["mission_ids"]
-    found = missions.views(conn, ids, tenant, full=False)
-    views = [v for v in found if v is not None]
-    counts: dict[str, int] = {s: 0 for s in STATUSES}
-    for v in views:
-        counts[v.status] += 1
-    counts["expired"] = len(ids) - len(views)
-    done = sum(1.0 if v.status in TERMINAL else v.progress for v in views) + counts["expired"]
+    page: list[MissionSummary] = []
+    next_cursor = None
+    if missions_:
+        ids = batches.mission_ids(conn, batch_id)
+        chosen = ids[cursor : cursor + missions_]
+        page = [summary(v) for v in missions.views(conn, chosen, tenant, full=False) if v]
+        next_cursor = cursor + missions_ if cursor + missions_ < len(ids) else None
     return BatchView(
         batch_id=batch_id,
-        total=len(ids),
-        counts=counts,
-        progress=round(done / len(ids), 4) if ids else 1.0,
-        missions=[summary(v) for v in views],
+        status=state.status,
+        total=state.total,
+        counts=state.counts,
+        progress=state.progress,
+        created_at=state.created_at,
+        started_at=state.started_at,
+        finished_at=state.finished_at,
+        missions=page,
+        next_cursor=next_cursor,
     )

@@ -1,12 +1,12 @@
-"""Decoded maps (class map + landmarks) kept in a worker's memory, least recently used first out.
+"""Decoded maps (class map + landmarks) kept in a process's memory, least recently used first out.
 
 Maps are content addressed and never change under their id, so a cached copy is never stale.
-The worker process fills this cache *before* forking the work horse for a job (see
-:class:`services.core.runner.SafeRouteWorker`), so every horse inherits the decoded map
-copy-on-write instead of fetching and decoding it per mission. The landmark table -- 32 bytes
+Workers run their jobs in their own process (:mod:`services.core.runner`), so a map is decoded
+once per worker and every later job on it finds it here; the API keeps one too, for the files
+it renders on first request (:mod:`services.core.routefiles`). The landmark table -- 32 bytes
 a pixel, the bulk of a map -- is not even read: it is memory-mapped from the blob's local file
-(:func:`services.core.blobs.landmarks_from_file`), so every worker and horse on a host shares
-the page cache's one copy.
+(:func:`services.core.blobs.landmarks_from_file`), so every process on a host shares the page
+cache's one copy.
 """
 
 from __future__ import annotations
