@@ -39,7 +39,7 @@ from rq.job import JobStatus
 from rq.registry import StartedJobRegistry
 from rq.serializers import JSONSerializer
 
-from services.core import jobs, keys, maps, missions, records, tenants
+from services.core import jobs, keys, maps, missions, records
 from services.core.connection import connect
 from services.core.keys import QUEUES
 from services.core.records import HEAL_AFTER_S, job_id_of

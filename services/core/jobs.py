@@ -37,7 +37,14 @@ ON_UPLOAD_FAILURE = "services.worker.uploads.on_upload_failure"
 TASKS_BY_QUEUE: dict[str, frozenset[str]] = {
     keys.QUEUE_MAPS: frozenset({BUILD_MAP, ON_MAP_FAILURE}),
     keys.QUEUE_PLANS: frozenset(
-        {PLAN_MISSION, ON_MISSION_FAILURE, PLAN_CHUNK, ON_CHUNK_FAILURE, RUN_CHECK, ON_CHECK_FAILURE}
+        {
+            PLAN_MISSION,
+            ON_MISSION_FAILURE,
+            PLAN_CHUNK,
+            ON_CHUNK_FAILURE,
+            RUN_CHECK,
+            ON_CHECK_FAILURE,
+        }
     ),
     keys.QUEUE_REPLAYS: frozenset({RUN_REPLAY, ON_REPLAY_FAILURE}),
     keys.QUEUE_UPLOADS: frozenset({UPLOAD_MISSION, ON_UPLOAD_FAILURE}),

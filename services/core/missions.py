@@ -222,7 +222,9 @@ def file_records(
 # ARGV[8]: the batch filing it ('' none); a mission that exists joins that batch once (an
 # ended one is counted in it at once, a running one as running), so a batch filed again
 # after a crash mid-filing completes its count and never counts a mission twice.
-_CREATE = records.BATCH_COUNT + """
+_CREATE = (
+    records.BATCH_COUNT
+    + """
 local batch = ARGV[8]
 if redis.call('HSETNX', KEYS[1], 'request', ARGV[1]) == 0 then
   if batch == '' then return 0 end
@@ -249,6 +251,7 @@ redis.call('SADD', KEYS[5], ARGV[5])
 redis.call('ZADD', KEYS[6], ARGV[4], KEYS[1])
 return seq
 """
+)
 
 
 def _pending(conn: Redis, map_ids: set[str]) -> int:

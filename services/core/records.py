@@ -75,9 +75,9 @@ def job_id_of(record: str) -> str:
 # What a mission's moves do to the batches it belongs to (its ``batches`` field, ids comma-
 # separated): a batch runs from its first mission's start, counts its missions running (started
 # once, not ended), finished and failed, and ends when every mission has ended -- ``finished``,
-# or ``failed`` when none finished. Batch records (``sr:batch:<id>``, :mod:`services.core.batches`) are named here from
-# the ids, not passed as KEYS: one Redis, never a cluster. Also used when a mission that had
-# ended already joins a batch (:mod:`services.core.missions`).
+# or ``failed`` when none finished. Batch records (``sr:batch:<id>``, services.core.batches)
+# are named here from the ids, not passed as KEYS: one Redis, never a cluster. Also used when
+# a mission that had ended already joins a batch (services.core.missions).
 BATCH_COUNT = """
 local function batch_now()
   local t = redis.call('TIME')
@@ -113,7 +113,9 @@ end
 # record's ``{tenant}`` filled in, then the status appended), counter to increment ('' none),
 # field/value pairs. Returns 0 when the transition was refused; 1 when it happened, and for
 # ``start`` the record's fields (so a run starts in one round trip).
-_MOVE = BATCH_COUNT + """
+_MOVE = (
+    BATCH_COUNT
+    + """
 local st = redis.call('HGET', KEYS[1], 'status')
 if not st or st == 'finished' or st == 'failed' then return 0 end
 local mode = ARGV[1]
@@ -148,10 +150,11 @@ end
 if mode == 'start' then return redis.call('HGETALL', KEYS[1]) end
 return 1
 """
+)
 
-# Filing. KEYS: record, live set ('': not watched). ARGV: ttl (0: none), created_at, statuses to file again over
-# (comma-separated), field/value pairs. Returns 1 when this call filed the record. Filed
-# again, a record keeps its ``runs`` (every run under its id).
+# Filing. KEYS: record, live set ('': not watched). ARGV: ttl (0: none), created_at, statuses
+# to file again over (comma-separated), field/value pairs. Returns 1 when this call filed the
+# record. Filed again, a record keeps its ``runs`` (every run under its id).
 _FILE = """
 local st = redis.call('HGET', KEYS[1], 'status')
 local runs = false
@@ -249,7 +252,7 @@ def start(
 
 
 def end(
-    conn: Redis,
+    client: Redis | Pipeline,
     record: str,
     token: str,
     status: Status,
@@ -257,18 +260,18 @@ def end(
     ttl_s: int = 0,
     index: Index | None = None,
     counter: str | None = None,
-) -> bool:
+) -> Any:
     """The run holding ``token`` ends the record (finished with its result fields, or failed
-    with ``error``) and increments metric ``counter`` in the same step; False when it is
+    with ``error``) and increments metric ``counter`` in the same step; false when it is
     fenced off (another run took over, or a verdict came first): the caller then writes
-    nothing more."""
+    nothing more. On a pipeline, queued (the answer comes with ``execute``)."""
     assert status in TERMINAL
     assert counter is None or counter in metrics.COUNTERS, counter
     base = {"stage": "done" if status == FINISHED else "failed", "finished_at": now()}
     if status == FINISHED:
         base["error"] = ""
     fields = {**base, **fields}
-    return bool(_move(conn, record, "end", token, status, fields, ttl_s, index, counter))
+    return _move(client, record, "end", token, status, fields, ttl_s, index, counter)
 
 
 def fail(

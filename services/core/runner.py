@@ -1,14 +1,24 @@
 """Running an RQ worker the way every saferoute worker must run.
 
+- jobs run **in the worker's own process** (:class:`SafeRouteWorker`, RQ's ``SimpleWorker``):
+  no fork per job, so a job costs what its work costs, and what a job loads (a decoded map in
+  :mod:`services.core.mapcache`, numba's compiled planner) serves every later job. A crash
+  of one job is still contained: a job that raises is failed (or retried) by RQ and its
+  record failed through the state machine by its failure callback; a job that hangs gets
+  RQ's timeout (an alarm in this process) -- and if it is stuck where the alarm cannot reach
+  it (native code), the heartbeat thread ends the process once the job is a minute past its
+  timeout; a process that dies (killed, out of memory, that last resort) stops renewing its
+  job's heartbeat, the janitor (:mod:`services.core.janitor`) finds the job abandoned and
+  retries or fails it, and the supervisor (``saferoute up``, compose's restart) starts a new
+  worker. Records' per-run tokens fence off a run that outlived its verdict;
 - exactly one queue per process: only then does RQ dequeue with BLMOVE into an intermediate
   list (a worker dying between pop and start loses nothing);
 - the JSON serializer and :class:`~services.core.jobs.AllowlistJob`: a job naming any
   function outside the allowlist fails without anything being imported;
-- a short worker TTL, maintenance and job-monitoring interval, so a killed worker's job is
-  found abandoned (by the janitor, :mod:`services.core.janitor`) within
-  ``settings.abandoned_bound_s()`` instead of up to 18 minutes (RQ's defaults);
-- an optional ``before_fork`` hook that runs in the worker process before each work horse is
-  forked: plans workers decode the job's map there once, and every horse inherits it.
+- a short worker TTL, maintenance and job-monitoring interval, and a running job's heartbeat
+  renewed every ``job_monitoring_interval_s`` by a thread (with a TTL of that + 60 s, like a
+  forking worker's, not the job's whole timeout), so a killed worker's job is found abandoned
+  within ``settings.abandoned_bound_s()`` instead of up to 18 minutes (RQ's defaults).
 """
 
 from __future__ import annotations
@@ -16,13 +26,17 @@ from __future__ import annotations
 import logging
 import os
 import socket
-from collections.abc import Callable
+import threading
+import time
 
 from redis import Redis
-from rq import Worker
+from redis.exceptions import RedisError
+from rq import SimpleWorker
+from rq.executions import Execution
 from rq.job import Job
 from rq.queue import Queue
 from rq.serializers import JSONSerializer
+from rq.worker import BaseWorker, WorkerStatus
 
 from services.core import jobs
 from services.core.connection import connect
@@ -31,31 +45,49 @@ from services.core.settings import Settings
 
 log = logging.getLogger(__name__)
 
-BeforeFork = Callable[[Job], None]
+STUCK_EXIT_CODE = 70
+"""The exit code of a worker whose job was stuck past its timeout + 60 s (EX_SOFTWARE)."""
 
 
-class SafeRouteWorker(Worker):
-    before_fork: BeforeFork | None = None
+class SafeRouteWorker(SimpleWorker):
+    def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
+        # a forking worker's (monitoring interval + 60 s), not SimpleWorker's (the job's
+        # whole timeout + 60 s): our thread renews it while the job runs
+        return BaseWorker.get_heartbeat_ttl(self, job, working_time)
 
     def execute_job(self, job: Job, queue: Queue) -> None:
-        if self.before_fork is not None and job.func_name in jobs.ALLOWED:
+        execution = self.prepare_execution(job)
+        done = threading.Event()
+        beat = threading.Thread(
+            target=self._heartbeats, args=(job, execution, done), name="heartbeat", daemon=True
+        )
+        beat.start()
+        try:
+            self.perform_job(job, queue, execution)
+        finally:
+            done.set()
+            beat.join()
+        self.set_state(WorkerStatus.IDLE)
+
+    def _heartbeats(self, job: Job, execution: Execution, done: threading.Event) -> None:
+        t0 = time.monotonic()
+        while not done.wait(self.job_monitoring_interval):
+            if job.timeout and job.timeout > 0 and time.monotonic() - t0 > job.timeout + 60:
+                log.error("job %s is stuck past its timeout: ending this worker", job.id)
+                os._exit(STUCK_EXIT_CODE)  # the janitor retries or fails the job
             try:
-                self.before_fork(job)
-            except Exception:  # the horse retries and reports it properly
-                log.exception("preparing job %s failed", job.id)
-        super().execute_job(job, queue)
+                self.maintain_heartbeats(job, execution)
+            except RedisError as exc:  # Redis restarting: the next beat tries again
+                log.warning("heartbeat of job %s failed: %s", job.id, exc)
 
 
 def make_worker(
-    settings: Settings,
-    queue_name: str,
-    before_fork: BeforeFork | None = None,
-    connection: Redis | None = None,
+    settings: Settings, queue_name: str, connection: Redis | None = None
 ) -> SafeRouteWorker:
     if queue_name not in QUEUES:
         raise ValueError(f"unknown queue {queue_name!r}; accepted: {', '.join(QUEUES)}")
     conn = connection if connection is not None else connect(settings, for_worker=True)
-    worker = SafeRouteWorker(
+    return SafeRouteWorker(
         [jobs.queue(conn, queue_name)],
         name=f"{queue_name}.{socket.gethostname()}.{os.getpid()}",
         connection=conn,
@@ -65,8 +97,6 @@ def make_worker(
         maintenance_interval=settings.maintenance_interval_s,
         job_monitoring_interval=settings.job_monitoring_interval_s,
     )
-    worker.before_fork = before_fork
-    return worker
 
 
 def run(worker: SafeRouteWorker, burst: bool = False) -> None:

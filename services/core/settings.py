@@ -285,7 +285,9 @@ class Settings(BaseSettings):
                     f"cannot be set per tenant; accepted: {', '.join(sorted(TENANT_LIMITS))}"
                 )
             if any(not isinstance(v, int) or v < 0 for v in limits.values()):
-                raise ValueError(f"SAFEROUTE_TENANT_LIMITS for tenant {tenant!r}: whole numbers >= 0")
+                raise ValueError(
+                    f"SAFEROUTE_TENANT_LIMITS for tenant {tenant!r}: whole numbers >= 0"
+                )
         return value
 
     def for_tenant(self, tenant: str) -> Settings:

@@ -14,6 +14,7 @@ import json
 import logging
 import tempfile
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -22,21 +23,32 @@ import numpy as np
 from redis import Redis
 from rq import get_current_job
 from rq.job import Job
+from rq.timeouts import BaseTimeoutException
 
-from saferoute import export, missionfile
+from saferoute import missionfile
 from saferoute.check import check_mission
 from saferoute.errors import SafeRouteError
-from saferoute.fence import DEFAULT_BUFFER_M, corridor
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.route import Route, plan_route
-from services.core import blobs, jobs, keys, maps, metrics, records, replays, tenants, usage
+from services.core import (
+    blobs,
+    jobs,
+    keys,
+    maps,
+    metrics,
+    records,
+    replays,
+    routefiles,
+    tenants,
+    usage,
+)
+from services.core.mapcache import CACHE, LoadedMap
 from services.core.missions import index, mark_failed
 from services.core.records import Index, Run
 from services.core.settings import Settings, get_settings
 from services.core.sources import MapSpec
 from services.core.status import FAILED, FINISHED, Reporter, now
-from services.core.mapcache import CACHE, LoadedMap
 
 log = logging.getLogger(__name__)
 
@@ -67,49 +79,86 @@ def _store(settings: Settings, data: dict[str, bytes]) -> tuple[dict[str, str], 
 
 def plan_mission(mission_id: str, map_id: str) -> None:
     """Plan a mission on its (cached) map and store the route and its files."""
+    plan_chunk([mission_id], map_id)
+
+
+def plan_chunk(mission_ids: list[str], map_id: str) -> None:
+    """Plan missions on one map, one after the other, each with its own result or failure.
+
+    A mission whose request cannot be planned fails alone (its answer). One that raises
+    unexpectedly does not stop the others; the job raises at the end, so RQ retries it and
+    the retry plans only the missions left (an ended record refuses a new run), and once no
+    retry is left the failure callback fails exactly those. A timeout ends the job at once.
+    """
     job, conn = _current()
     settings = get_settings()
+    loaded: LoadedMap | None = None
+    raised: list[str] = []
+    for mission_id in mission_ids:
+        try:
+            loaded = _plan_one(job, conn, settings, mission_id, map_id, loaded)
+        except BaseTimeoutException:
+            raise
+        except Exception as exc:
+            if len(mission_ids) == 1:
+                raise
+            log.exception("mission %s raised", mission_id)
+            raised.append(f"{type(exc).__name__}: {exc}")
+    if raised:
+        raise ChunkError(f"{len(raised)} of {len(mission_ids)} missions raised; {raised[0]}")
+
+
+class ChunkError(RuntimeError):
+    """Missions of a chunk raised (the others ended): the job is retried for those."""
+
+
+def plan(loaded: LoadedMap, request: dict[str, Any]) -> Route:
+    """The planning step of one mission: its request (as filed) on its map -> the route with
+    its risk receipt. No Redis, no blobs: what every runner of plans calls."""
+    return plan_route(
+        loaded.cmap,
+        LatLon(request["start"]["lat"], request["start"]["lon"]),
+        LatLon(request["goal"]["lat"], request["goal"]["lon"]),
+        request["altitude_m"],
+        request["speed_mps"],
+        landmarks=loaded.landmarks,
+    )
+
+
+def _plan_one(
+    job: Job,
+    conn: Redis,
+    settings: Settings,
+    mission_id: str,
+    map_id: str,
+    loaded: LoadedMap | None,
+) -> LoadedMap | None:
+    """One mission of a job: start its record (one round trip: the script hands back its
+    fields), plan, store the route and its cheap files, end it with the usage charge and the
+    metrics (one round trip). Returns the map, loaded for the job's next mission."""
     t0 = time.perf_counter()
     record = keys.mission_record(mission_id)
-    owner: bytes | None = conn.hget(record, tenants.FIELD)  # type: ignore[assignment]
-    if owner is None:
-        log.warning("mission %s has no record (expired?): nothing to do", mission_id)
-        return
-    tenant = owner.decode()
-    idx = index(tenant, mission_id)
-    run = records.start(conn, record, "load map", idx)
+    idx = index(mission_id)
+    run = records.start(conn, record, "plan", idx)
     if run is None:
-        return  # a re-delivered job whose first run ended
-    report = Reporter(job)
-    report(0.05, "load map", force=True)
-    spec = MapSpec.from_json(run.field("map_spec") or "{}")
+        return loaded  # expired, or a re-delivered job whose run of this mission ended
+    if loaded is None:
+        spec = MapSpec.from_json(run.field("map_spec") or "{}")
+        try:
+            loaded = CACHE.get(conn, settings, map_id) or _wait_for_map(
+                conn, settings, spec, Reporter(job)
+            )
+        except MapFailedError as exc:
+            _failed(conn, record, run, str(exc), idx, "missions_failed")
+            return None
     try:
-        loaded = CACHE.get(conn, settings, map_id) or _wait_for_map(conn, settings, spec, report)
-    except MapFailedError as exc:
-        _failed(conn, record, run, str(exc), idx, "missions_failed")
-        return
-    req = json.loads(run.field("request") or "{}")
-    start = LatLon(req["start"]["lat"], req["start"]["lon"])
-    goal = LatLon(req["goal"]["lat"], req["goal"]["lon"])
-    report(0.2, "plan", force=True)
-    try:
-        route = plan_route(
-            loaded.cmap,
-            start,
-            goal,
-            req["altitude_m"],
-            req["speed_mps"],
-            landmarks=loaded.landmarks,
-        )
+        route = plan(loaded, json.loads(run.field("request") or "{}"))
     except SafeRouteError as exc:
         # the request cannot be planned (start off the map, no passable path...): a
         # retry would fail the same way, so this is the mission's answer
         _failed(conn, record, run, str(exc), idx, "missions_failed")
-        _observe(conn, "job_duration_plans", time.perf_counter() - t0)
-        return
-    report(0.8, "render files", force=True)
+        return loaded
     files = render_files(route, loaded.cmap)
-    report(0.95, "store", force=True)
     route_json = keys.canonical_json(route_document(route, map_id)).encode()
     digests, nbytes = _store(settings, {"route": route_json, **files})
     route_digest = digests.pop("route")
@@ -121,16 +170,17 @@ def plan_mission(mission_id: str, map_id: str) -> None:
         "files": keys.canonical_json(digests),
         "bytes": nbytes,
     }
-    if not records.end(conn, record, run.token, FINISHED, fields, ttl, idx, "missions_finished"):
-        log.info("mission %s: this run was fenced off; its result is not recorded", mission_id)
-        return
-    usage.charge(conn, settings, tenant, record, nbytes, ttl, enforce=False)
     with conn.pipeline(transaction=False) as pipe:
+        records.end(pipe, record, run.token, FINISHED, fields, ttl, idx, "missions_finished")
+        usage.charge_on(pipe, run.field(tenants.FIELD) or "", record, nbytes, ttl)
         metrics.observe(pipe, "job_duration_plans", time.perf_counter() - t0)
         created = run.field("created_at")
         if created is not None:
             metrics.observe(pipe, "mission_latency", finished_at - float(created))
-        pipe.execute()
+        ended = pipe.execute()[0]
+    if not ended:
+        log.info("mission %s: this run was fenced off; its result is not recorded", mission_id)
+    return loaded
 
 
 class MapFailedError(RuntimeError):
@@ -174,13 +224,12 @@ def route_document(route: Route, map_id: str) -> dict[str, Any]:
     }
 
 
-def render_files(route: Route, cmap: ClassMap) -> dict[str, bytes]:
-    """Every format of :data:`saferoute.export.FORMATS` (the ``.plan`` with the corridor)."""
-    m = route.mission
-    fence = corridor(m.waypoints, DEFAULT_BUFFER_M)
-    return {
-        ext: export.to_bytes(m, ext, cmap, route.pixel_path, fence=fence) for ext in export.FORMATS
-    }
+def render_files(
+    route: Route, cmap: ClassMap, formats: Iterable[str] = routefiles.EAGER
+) -> dict[str, bytes]:
+    """The route's files stored with it (the others are rendered on first request:
+    :mod:`services.core.routefiles`)."""
+    return routefiles.render(route.mission, route.pixel_path, cmap, formats)
 
 
 def on_mission_failure(
@@ -193,6 +242,19 @@ def on_mission_failure(
     """RQ failure callback: record the failure once no retry is left."""
     if failed := jobs.final_failure(job, exc_type, exc):
         mark_failed(connection, [failed[0]], failed[1])
+
+
+def on_chunk_failure(
+    job: Job,
+    connection: Redis,
+    exc_type: type[BaseException] | None,
+    exc: BaseException | None,
+    tb: TracebackType | None,
+) -> None:
+    """RQ failure callback of a chunk: once no retry is left, fail the missions it left
+    (a verdict moves only live records; the ended ones keep their results)."""
+    if failed := jobs.final_failure(job, exc_type, exc):
+        mark_failed(connection, [str(m) for m in job.args[0]], failed[1])
 
 
 def _observe(conn: Redis, name: str, seconds: float) -> None:

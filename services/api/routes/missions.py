@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import re
 from typing import Annotated
 
@@ -19,7 +18,7 @@ from services.api.schemas import (
     MissionSummary,
     MissionView,
 )
-from services.core import keys, missions
+from services.core import keys, missions, routefiles
 from services.core.missions import MissionView as CoreView
 from services.core.status import FINISHED, Status
 
@@ -131,7 +130,12 @@ def get_mission(mission_id: MissionId, conn: RedisDep, tenant: TenantDep) -> Mis
     responses={200: {"content": {media_type(f).split(";")[0]: {} for f in ROUTE_FORMATS}}},
 )
 def get_route(
-    mission_id: MissionId, fmt: RouteFormat, conn: RedisDep, tenant: TenantDep, store: BlobsDep
+    mission_id: MissionId,
+    fmt: RouteFormat,
+    conn: RedisDep,
+    settings: SettingsDep,
+    tenant: TenantDep,
+    store: BlobsDep,
 ) -> Response:
     """The route as GeoJSON, KML, Mission Planner ``.waypoints``, QGroundControl ``.plan``,
     a PNG preview over the class map, an ASTM F3548-21 operational intent (``oi.json``), a
@@ -142,11 +146,14 @@ def get_route(
     if v.status != FINISHED:
         detail = f"mission {mission_id} is {v.status}" + (f": {v.error}" if v.error else "")
         raise HTTPException(status.HTTP_409_CONFLICT, detail)
-    field = "blob_route" if fmt == "json" else "files"
-    stored: bytes | None = conn.hget(keys.mission_record(mission_id), field)  # type: ignore[assignment]
-    digest = stored.decode() if stored else None
-    if digest is not None and fmt != "json":
-        digest = json.loads(digest).get(f".{fmt}")
+    if fmt == "json":
+        stored: bytes | None = conn.hget(keys.mission_record(mission_id), "blob_route")  # type: ignore[assignment]
+        digest = stored.decode() if stored else None
+    else:
+        try:  # the PNG is rendered on its first request (services.core.routefiles)
+            digest = routefiles.digest(conn, settings, mission_id, f".{fmt}")
+        except routefiles.FilesGoneError as exc:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
     if digest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"the files of {mission_id} are gone")
     return Response(
