@@ -1,7 +1,8 @@
 """The service in this process, for fast tests: the API as FastAPI's TestClient on
-``create_app``, jobs run by RQ's ``SimpleWorker`` in burst mode (no fork, the real task
-functions, the real allowlist), a real redis-server of its own and a blob folder of its own.
-Nothing is mocked; only the process boundaries are gone.
+``create_app``, jobs run by the workers' own runner (:mod:`services.core.runner`: RQ's
+``SimpleWorker``, no fork) in burst mode (the real task functions, the real allowlist), a real
+redis-server of its own and a blob folder of its own. Nothing is mocked; only the process
+boundaries are gone.
 """
 
 from __future__ import annotations
@@ -13,12 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from redis import Redis
-from rq import SimpleWorker
-from rq.serializers import JSONSerializer
 
 from service_helpers import QUOTAS_FOR_THE_SUITE
 from services.api.app import create_app
-from services.core import jobs, sources, tenants
+from services.core import jobs, runner, sources, tenants
 from services.core.keys import QUEUES
 from services.core.redis_server import RedisServer, free_port
 from services.core.settings import Settings, get_settings
@@ -33,12 +32,7 @@ class InProcess:
         """Run every queued job (and the jobs they enqueue) to the end, in this process."""
         for _ in range(rounds):
             for name in [n for n in QUEUES if jobs.queue(self.conn, n).count]:
-                worker = SimpleWorker(
-                    [jobs.queue(self.conn, name)],
-                    connection=self.conn,
-                    serializer=JSONSerializer,
-                    job_class=jobs.AllowlistJob,
-                )
+                worker = runner.make_worker(self.settings, name, connection=self.conn)
                 worker.work(burst=True, logging_level="WARNING")
             if not any(jobs.queue(self.conn, n).count for n in QUEUES):
                 return

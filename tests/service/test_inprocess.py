@@ -106,7 +106,7 @@ def test_reads_are_pure_and_the_janitor_is_the_only_healer(svc: InProcess) -> No
     )
     svc.conn.zadd(keys.LIVE, {rec: 1.0})
     svc.conn.zadd(keys.missions_by_status("alpha", "queued"), {mid: 1})
-    run = records.start(svc.conn, rec, index=missions.index("alpha", mid))
+    run = records.start(svc.conn, rec, index=missions.index(mid))
     assert run is not None
     job = jobs.AllowlistJob.create(
         jobs.PLAN_MISSION,
