@@ -44,13 +44,19 @@ def up(sub: Subparsers[argparse.ArgumentParser]) -> Run:
         action="store_true",
         help="without SAFEROUTE_API_KEYS: no keys, one tenant 'dev', loopback only",
     )
+    u.add_argument(
+        "--plans-workers",
+        type=int,
+        default=None,
+        help="plans worker processes (default: one per core)",
+    )
     return _run_up
 
 
 def _run_up(args: argparse.Namespace) -> int:
     with _service_imports():
         from services.up import run
-    return run(args.host, args.port, dev=args.dev)
+    return run(args.host, args.port, args.plans_workers, dev=args.dev)
 
 
 def keys(sub: Subparsers[argparse.ArgumentParser]) -> Run:

@@ -1,7 +1,9 @@
 """``saferoute up``: the whole service on one machine, as child processes of this one.
 
-API (uvicorn) + mapper + plans worker(s) + replays worker + the janitor. When ``REDIS_URL``
-is unset a private real ``redis-server`` is started on a unix socket in a temporary folder
+API (uvicorn) + mapper + one plans worker per core (:func:`cores`; each runs its jobs in its
+own process, :mod:`services.core.runner`) + replays and uploads workers + the janitor. When
+``REDIS_URL`` is unset a private real ``redis-server`` is started on a unix socket in a
+temporary folder
 (only this user can connect; a random password; AOF, ``noeviction``) and removed on exit.
 Without ``SAFEROUTE_API_KEYS`` it refuses to start unless ``--dev`` (one tenant, ``dev``, no
 keys, loopback only). Crashed workers are restarted (RQ ends a worker on a
@@ -40,6 +42,14 @@ class Child:
     restart: bool
     proc: subprocess.Popen[bytes] | None = None
     restarts: list[float] = field(default_factory=list)
+
+
+def cores() -> int:
+    """The cores this process may run on (its CPU affinity, else the machine's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def children(host: str, port: int, plans_workers: int = 1) -> list[Child]:
@@ -138,9 +148,10 @@ def wait_ready(url: str, sup: Supervisor, timeout_s: float = READY_TIMEOUT_S) ->
 
 
 def run(
-    host: str = "127.0.0.1", port: int = 8000, plans_workers: int = 1, dev: bool = False
+    host: str = "127.0.0.1", port: int = 8000, plans_workers: int | None = None, dev: bool = False
 ) -> int:
-    """Run until Ctrl-C / SIGTERM; returns the exit code (2: refused to start)."""
+    """Run until Ctrl-C / SIGTERM; returns the exit code (2: refused to start).
+    ``plans_workers``: default one per core."""
     env = dict(os.environ)
     if dev:
         env["SAFEROUTE_DEV"] = "1"
@@ -163,7 +174,7 @@ def run(
         where = f"private redis-server at {redis.url.split('?')[0]} (removed on exit)"
     else:
         where = "REDIS_URL from the environment"
-    sup = Supervisor(children(host, port, plans_workers), env)
+    sup = Supervisor(children(host, port, plans_workers or cores()), env)
     code = 0
     try:
         sup.start_all()
@@ -196,7 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.up")
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--plans-workers", type=int, default=1)
+    p.add_argument(
+        "--plans-workers", type=int, default=None, help=f"default: one per core ({cores()} here)"
+    )
     p.add_argument("--dev", action="store_true", help="no API keys: one tenant, loopback only")
     args = p.parse_args(argv)
     return run(args.host, args.port, args.plans_workers, args.dev)

@@ -1,12 +1,17 @@
-"""A finished mission's files: the cheap ones stored with the route, the dear ones on first ask.
+"""A finished mission's files, each rendered when it is first asked for.
 
-The worker renders :data:`EAGER` (every format of :data:`saferoute.export.FORMATS` but the
-PNG preview, a few milliseconds together) with the route and stores them in the blob store.
-:data:`LAZY` (the PNG: ~70 ms, more than the A* itself) is rendered by :func:`digest` when it
-is first asked for, from the stored route document and the map, then stored like the others
-and named in the record's ``files`` (one script, only while the mission is finished), so a
-later request -- on any API process -- serves the stored bytes. Rendering is deterministic and
-blobs are content addressed: two first requests at once store the same blob.
+The worker stores the route document only (``services.worker.tasks.route_document``: the
+mission, its receipt and the optimal pixel path -- one blob, one write). Every file format of
+:data:`saferoute.export.FORMATS` is rendered from it by :func:`digest` on its first request,
+then stored in the blob store and named in the record's ``files`` (one script, only while
+the mission is finished), so later requests -- on any API process -- serve the stored bytes.
+
+Why (measured on the benchmark's 0.9 Mpx map, one mission): rendering every format took
+~90 ms and storing them ~40 ms (a write and fsync per file) against ~10-20 ms for the A*; the
+PNG preview alone is ~70 ms, the F3548 operational intent and the Flight Blender declaration
+~40 and ~25 ms. Most clients fetch one or two formats of a mission, many none. Rendering is
+deterministic and blobs are content addressed: two first requests at once store one blob.
+Only the PNG needs the map (:mod:`services.core.mapcache`).
 """
 
 from __future__ import annotations
@@ -27,17 +32,17 @@ from services.core import blobs, keys, tenants, usage
 from services.core.mapcache import CACHE
 from services.core.settings import Settings
 
-LAZY: frozenset[str] = frozenset({".png"})
-EAGER: tuple[str, ...] = tuple(f for f in export.FORMATS if f not in LAZY)
+NEEDS_MAP = frozenset({".png"})
 
 
 def render(
     mission: Mission,
     pixel_path: Sequence[Any] | np.ndarray[Any, Any],
-    cmap: ClassMap,
+    cmap: ClassMap | None,
     formats: Iterable[str],
 ) -> dict[str, bytes]:
-    """The mission in each of ``formats`` (the ``.plan`` with the corridor as its fence)."""
+    """The mission in each of ``formats`` (the ``.plan`` with the corridor as its fence;
+    ``cmap`` only for :data:`NEEDS_MAP`)."""
     fence = corridor(mission.waypoints, DEFAULT_BUFFER_M)
     path = np.asarray(pixel_path)
     return {ext: export.to_bytes(mission, ext, cmap, path, fence=fence) for ext in formats}
@@ -72,7 +77,7 @@ class FilesGoneError(LookupError):
 
 def digest(conn: Redis, settings: Settings, mission_id: str, ext: str) -> str | None:
     """The digest of a finished mission's file ``ext`` (``".kml"``), rendering and storing it
-    first when it is lazy and not yet rendered; None when the mission has no such file.
+    first when this is its first request; None when the mission has no route (yet).
 
     Raises
     ------
@@ -87,19 +92,22 @@ def digest(conn: Redis, settings: Settings, mission_id: str, ext: str) -> str | 
     )
     files_raw, route_digest, map_id, tenant = row
     files: dict[str, str] = json.loads(files_raw) if files_raw else {}
-    if ext in files or ext not in LAZY:
+    if ext in files or ext not in export.FORMATS:
         return files.get(ext)
     if route_digest is None or map_id is None:
         return None
     store = blobs.store(settings)
-    loaded = CACHE.get(conn, settings, map_id.decode())
     try:
         doc = json.loads(store.get(route_digest.decode()))
     except blobs.BlobMissingError:
         raise FilesGoneError(f"the route of {mission_id} is gone") from None
-    if loaded is None:
-        raise FilesGoneError(f"the map of {mission_id} is gone; submit the mission again")
-    (data,) = render(mission_of(doc), doc["pixel_path"], loaded.cmap, [ext]).values()
+    cmap = None
+    if ext in NEEDS_MAP:
+        loaded = CACHE.get(conn, settings, map_id.decode())
+        if loaded is None:
+            raise FilesGoneError(f"the map of {mission_id} is gone; submit the mission again")
+        cmap = loaded.cmap
+    (data,) = render(mission_of(doc), doc["pixel_path"], cmap, [ext]).values()
     found = store.put(data)
     conn.register_script(_ADD_FILE)(keys=[record], args=[ext, found])
     if tenant is not None:  # the record holds these bytes too (a larger charge, same object)

@@ -8,7 +8,6 @@ import logging
 
 import numpy as np
 
-from saferoute import export
 from saferoute.classes import NEUTRAL, SAFE
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap
@@ -18,13 +17,12 @@ from services.core import keys, runner
 from services.core.connection import connect
 from services.core.mapcache import CACHE
 from services.core.settings import get_settings
-from services.worker.tasks import render_files
 
 
 def warm_up() -> None:
-    """Plan and render one mission on a tiny map before the first job: numba loads the
-    compiled planner (~25 ms per function) and PIL its fonts, once per worker process (every
-    job runs in it: :mod:`services.core.runner`)."""
+    """Plan one mission on a tiny map before the first job: numba loads the compiled planner
+    (~25 ms per function) once per worker process (every job runs in it:
+    :mod:`services.core.runner`)."""
     bbox = BBox(60.0, 25.0, 60.0004, 25.0008)
     grid = Grid.for_bbox(bbox, 2.0)
     classes = np.full(grid.shape, NEUTRAL, dtype=np.uint8)
@@ -32,8 +30,8 @@ def warm_up() -> None:
     cmap = ClassMap(classes, grid)
     landmarks = Landmarks.build(cmap.weight_array(), grid.gsd_m)
     start, goal = LatLon(60.0001, 25.0001), LatLon(60.0003, 25.0007)
-    render_files(plan_route(cmap, start, goal, landmarks=landmarks), cmap, export.FORMATS)
-    render_files(plan_route(cmap, start, goal), cmap)
+    plan_route(cmap, start, goal, landmarks=landmarks)
+    plan_route(cmap, start, goal)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,7 +14,6 @@ import json
 import logging
 import tempfile
 import time
-from collections.abc import Iterable
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -29,7 +28,6 @@ from saferoute import missionfile
 from saferoute.check import check_mission
 from saferoute.errors import SafeRouteError
 from saferoute.geo import LatLon
-from saferoute.mapfile import ClassMap
 from saferoute.route import Route, plan_route
 from services.core import (
     blobs,
@@ -39,7 +37,6 @@ from services.core import (
     metrics,
     records,
     replays,
-    routefiles,
     tenants,
     usage,
 )
@@ -134,8 +131,8 @@ def _plan_one(
     loaded: LoadedMap | None,
 ) -> LoadedMap | None:
     """One mission of a job: start its record (one round trip: the script hands back its
-    fields), plan, store the route and its cheap files, end it with the usage charge and the
-    metrics (one round trip). Returns the map, loaded for the job's next mission."""
+    fields), plan, store the route document, end it with the usage charge and the metrics
+    (one round trip). Returns the map, loaded for the job's next mission."""
     t0 = time.perf_counter()
     record = keys.mission_record(mission_id)
     idx = index(mission_id)
@@ -158,16 +155,15 @@ def _plan_one(
         # retry would fail the same way, so this is the mission's answer
         _failed(conn, record, run, str(exc), idx, "missions_failed")
         return loaded
-    files = render_files(route, loaded.cmap)
+    # the route document only: its files are rendered on first request (core.routefiles)
     route_json = keys.canonical_json(route_document(route, map_id)).encode()
-    digests, nbytes = _store(settings, {"route": route_json, **files})
-    route_digest = digests.pop("route")
+    digests, nbytes = _store(settings, {"route": route_json})
     finished_at = now()
     ttl = settings.record_ttl_s
     fields = {
         "receipt": keys.canonical_json(route.receipt.to_dict()),
-        "blob_route": route_digest,
-        "files": keys.canonical_json(digests),
+        "blob_route": digests["route"],
+        "files": "{}",
         "bytes": nbytes,
     }
     with conn.pipeline(transaction=False) as pipe:
@@ -222,14 +218,6 @@ def route_document(route: Route, map_id: str) -> dict[str, Any]:
         "receipt": route.receipt.to_dict(),
         "pixel_path": np.asarray(route.pixel_path).tolist(),
     }
-
-
-def render_files(
-    route: Route, cmap: ClassMap, formats: Iterable[str] = routefiles.EAGER
-) -> dict[str, bytes]:
-    """The route's files stored with it (the others are rendered on first request:
-    :mod:`services.core.routefiles`)."""
-    return routefiles.render(route.mission, route.pixel_path, cmap, formats)
 
 
 def on_mission_failure(

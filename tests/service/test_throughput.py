@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import geojson_validator
 import numpy as np
 import pytest
 from PIL import Image
@@ -25,6 +26,7 @@ from rq.registry import StartedJobRegistry
 from rq.serializers import JSONSerializer
 
 from inprocess import InProcess, in_process
+from readers import MavsdkImporter, kml_errors
 from saferoute import export
 from saferoute.export import preview
 from service_helpers import GOAL, REPO, START, mission_body
@@ -203,29 +205,45 @@ def test_a_worker_killed_mid_chunk_loses_nothing(svc: InProcess, tmp_path: Path)
     print(f"\nworker killed with {len(left)} of {n} missions left; all {n} finished once")
 
 
-def test_the_png_is_rendered_on_its_first_request(svc: InProcess) -> None:
-    r = svc.client.post("/v1/missions", json=mission_body("lazy-png"), headers=svc.headers["alpha"])
+def test_files_are_rendered_on_their_first_request(svc: InProcess) -> None:
+    """The worker stores the route document only; each format is rendered on its first GET,
+    stored and named in the record, and served from the store after. The files are the real
+    thing: the library's own rendering of the route, and (PNG) the route drawn on the map."""
+    r = svc.client.post("/v1/missions", json=mission_body("lazy"), headers=svc.headers["alpha"])
     mid = r.json()["mission_id"]
     svc.run_jobs()
     record = keys.mission_record(mid)
-    files = json.loads(svc.conn.hget(record, "files") or b"{}")
-    assert set(files) == set(routefiles.EAGER) and ".png" not in files, "cheap ones eagerly"
-    assert set(routefiles.EAGER) | routefiles.LAZY == set(export.FORMATS)
-    png = svc.client.get(f"/v1/missions/{mid}/route.png", headers=svc.headers["alpha"])
-    assert png.status_code == 200 and png.headers["content-type"] == "image/png"
-    files = json.loads(svc.conn.hget(record, "files") or b"{}")
-    assert ".png" in files, "stored and named in the record once rendered"
-    again = svc.client.get(f"/v1/missions/{mid}/route.png", headers=svc.headers["alpha"])
-    assert again.content == png.content
-    # the real thing: the library's own preview of this route on this map, byte for byte
+    assert json.loads(svc.conn.hget(record, "files") or b"") == {}, "nothing rendered yet"
     doc = json.loads(
         svc.client.get(f"/v1/missions/{mid}/route.json", headers=svc.headers["alpha"]).content
     )
     loaded = CACHE.get(svc.conn, svc.settings, doc["map_id"])
     assert loaded is not None
     path = np.asarray(doc["pixel_path"])
-    expected = preview.to_bytes(routefiles.mission_of(doc), loaded.cmap, path)
-    assert png.content == expected
+    mission = routefiles.mission_of(doc)
+    got: dict[str, bytes] = {}
+    for ext in export.FORMATS:
+        first = svc.client.get(f"/v1/missions/{mid}/route{ext}", headers=svc.headers["alpha"])
+        assert first.status_code == 200, (ext, first.text)
+        files = json.loads(svc.conn.hget(record, "files") or b"{}")
+        assert ext in files, f"{ext} stored and named in the record once rendered"
+        again = svc.client.get(f"/v1/missions/{mid}/route{ext}", headers=svc.headers["alpha"])
+        assert again.content == first.content
+        expected = routefiles.render(mission, path, loaded.cmap, [ext])[ext]
+        if ext not in (".oi.json", ".fb.json", ".kmz"):  # these carry a creation time / uuid
+            assert first.content == expected, ext
+        got[ext] = first.content
+    assert set(json.loads(svc.conn.hget(record, "files") or b"{}")) == set(export.FORMATS)
+    # and the readers the pilots' tools use load them (as everywhere in the suite)
+    with MavsdkImporter() as importer:
+        assert len(importer.import_text(got[".plan"].decode(), "plan").mission) >= 3
+        assert len(importer.import_text(got[".waypoints"].decode(), "waypoints").mission) >= 4
+    assert kml_errors(got[".kml"]) == []
+    geo = json.loads(got[".geojson"])
+    assert geojson_validator.validate_structure(geo, check_crs=True) == {}
+    png = svc.client.get(f"/v1/missions/{mid}/route.png", headers=svc.headers["alpha"])
+    assert png.headers["content-type"] == "image/png"
+    assert png.content == preview.to_bytes(mission, loaded.cmap, path)
     img = np.asarray(Image.open(io.BytesIO(png.content)).convert("RGB"))
     h, w = loaded.cmap.grid.shape
     s = preview.scale_for(h, w)
