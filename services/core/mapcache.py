@@ -14,7 +14,10 @@ from __future__ import annotations
 import logging
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import cached_property
 
+import numpy as np
+import numpy.typing as npt
 from redis import Redis
 
 from saferoute import mapfile
@@ -30,6 +33,14 @@ log = logging.getLogger(__name__)
 class LoadedMap:
     cmap: ClassMap
     landmarks: Landmarks | None
+
+    @cached_property
+    def weights(self) -> npt.NDArray[np.float64]:
+        """The map's per-pixel weights, computed once (``plan_route`` would build them per
+        mission: 8 bytes and a lookup per pixel, ~5 ms on a 1 Mpx map)."""
+        w = self.cmap.weight_array()
+        w.setflags(write=False)  # shared by every job: nobody writes into it
+        return w
 
 
 class MapCache:

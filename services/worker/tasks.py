@@ -119,6 +119,7 @@ def plan(loaded: LoadedMap, request: dict[str, Any]) -> Route:
         request["altitude_m"],
         request["speed_mps"],
         landmarks=loaded.landmarks,
+        weights=loaded.weights,
     )
 
 
