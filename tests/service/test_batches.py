@@ -1,4 +1,5 @@
-"""Batches: 100 missions finishing over one shared map build; 1 000 accepted in one POST."""
+"""Batches: 100 missions finishing over one shared map build (planned in chunks, counted by
+the batch's own record); 1 000 accepted in one POST."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 from service_helpers import GOAL, START, Service, mission_body
 from services.core import jobs, keys
 from services.core import missions as core_missions
+from services.core.settings import Settings
 
 
 def _missions(name: str, n: int) -> list[dict[str, Any]]:
@@ -39,7 +41,16 @@ def test_batch_of_100_finishes_with_one_map_build(service: Service) -> None:
         time.sleep(0.2)
     assert state["counts"]["finished"] == 100, state["counts"]
     assert state["progress"] == 1.0 and state["total"] == 100
+    assert state["status"] == "finished" and state["finished_at"] >= state["created_at"]
     assert any(0.0 < p < 1.0 for p in progress), progress
+    page = service.http.get(batch, params={"missions": 60}).json()
+    assert len(page["missions"]) == 60 and page["next_cursor"] == 60
+    rest = service.http.get(batch, params={"missions": 60, "cursor": 60}).json()
+    assert len(rest["missions"]) == 40 and rest["next_cursor"] is None
+    seen = [m["mission_id"] for m in page["missions"] + rest["missions"]]
+    assert seen == accepted["mission_ids"] and {m["status"] for m in rest["missions"]} == {
+        "finished"
+    }
     (map_id,) = {
         service.http.get(f"/v1/missions/{m}").json()["map_id"] for m in accepted["mission_ids"][:5]
     }
@@ -72,8 +83,10 @@ def test_batch_of_1000_is_accepted_in_one_post(service: Service) -> None:
     assert len(set(ids)) == 1000 and r.json()["created"] == 1000
     q = jobs.queue(service.redis, keys.QUEUE_PLANS)
     running = q.started_job_registry.count
-    assert q.count + running >= 1000 - 50, "the jobs were enqueued"
-    state = service.http.get(f"/v1/batches/{r.json()['batch_id']}").json()
+    chunk = Settings().plan_chunk  # the service runs with the default
+    assert q.count + running >= 1000 // chunk - 2, "the jobs were enqueued, in chunks"
+    state = service.http.get(f"/v1/batches/{r.json()['batch_id']}", params={"missions": 1000})
+    state = state.json()
     assert state["total"] == 1000 and sum(state["counts"].values()) == 1000
     # keep the suite short: drop the rest of this batch's queued jobs, and end their missions
     # (left queued without a job, the janitor would rightly give them their jobs back)

@@ -1,9 +1,9 @@
 """Fault injection: nothing accepted is lost while workers die and Redis restarts.
 
 The whole service runs for real (API, mapper, two plans workers, the janitor) on its own
-redis-server with AOF. While 240 missions are submitted, worker processes -- the RQ parent
-and its work horse -- are SIGKILLed at random, and redis-server is SIGKILLed and restarted
-from its AOF twice. Invariants:
+redis-server with AOF. While 240 missions are submitted, worker processes (each runs its jobs
+in its own process: services.core.runner) are SIGKILLed at random, mid-job or between jobs,
+and redis-server is SIGKILLed and restarted from its AOF twice. Invariants:
 
 - lost == 0: every accepted mission reaches exactly one final state (finished or failed with
   its reason) within BOUND_S of its acceptance;
@@ -46,7 +46,7 @@ BOUND_S = 300.0
 """Acceptance -> final state, for every mission: queueing behind up to 240 missions on two
 workers that keep dying (~2 min) plus the janitor's abandonment bound (120 s)."""
 MIN_KILLS = 20
-"""SIGKILLs of workers (parents, horses, the mapper) a run makes at the least."""
+"""SIGKILLs of workers (plans workers, the mapper) a run makes at the least."""
 TERMINAL = ("finished", "failed")
 PASSWORD = "fault-harness-redis-password"
 
@@ -59,23 +59,25 @@ def _goal(i: int) -> dict[str, float]:
     }
 
 
-def _horses(pid: int) -> list[int]:
-    """The work horses (forked children) of an RQ worker process."""
-    try:
-        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
-    except OSError:
-        return []
-    return [int(p) for p in text.split()]
-
-
 class Chaos(threading.Thread):
-    """SIGKILLs a plans worker's parent or work horse (or the mapper) every 0.7-2 s."""
+    """SIGKILLs a plans worker (or the mapper) every 0.7-2 s; said "busy" when the plans
+    worker was running a job (its RQ state) at the time."""
 
-    def __init__(self, sup: Supervisor, rng: random.Random) -> None:
+    def __init__(self, sup: Supervisor, rng: random.Random, redis_url: str) -> None:
         super().__init__(daemon=True)
-        self.sup, self.rng = sup, rng
+        self.sup, self.rng, self.redis_url = sup, rng, redis_url
         self.stop = threading.Event()
         self.kills: Counter[str] = Counter()
+
+    def _busy(self, pid: int) -> bool:
+        try:
+            conn = Redis.from_url(self.redis_url, socket_timeout=1)
+            for key in conn.scan_iter("rq:worker:plans.*", count=100):
+                if key.decode().endswith(f".{pid}"):
+                    return conn.hget(key, "state") == b"busy"
+        except Exception:  # noqa: BLE001 (Redis may be the one killed just now)
+            return False
+        return False
 
     def run(self) -> None:
         while not self.stop.wait(self.rng.uniform(0.7, 2.0)):
@@ -85,12 +87,12 @@ class Chaos(threading.Thread):
             )
             if kid.proc is None or kid.proc.poll() is not None:
                 continue
-            horses = _horses(kid.proc.pid)
-            target = "horse" if horses and self.rng.random() < 0.5 else "parent"
-            pid = self.rng.choice(horses) if target == "horse" else kid.proc.pid
+            what = kid.name.split("-")[0]
+            if what == "plans":
+                what += " busy" if self._busy(kid.proc.pid) else " idle"
             try:
-                os.kill(pid, signal.SIGKILL)
-                self.kills[f"{kid.name.split('-')[0]} {target}"] += 1
+                os.kill(kid.proc.pid, signal.SIGKILL)
+                self.kills[what] += 1
             except ProcessLookupError:
                 pass
 
@@ -127,7 +129,7 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
     sup = Supervisor(kids, env, max_restarts=10_000, log_dir=logs)
     url = f"http://127.0.0.1:{port}"
     http = httpx.Client(base_url=url, timeout=10, headers={"X-API-Key": KEY_A})
-    chaos = Chaos(sup, rng)
+    chaos = Chaos(sup, rng, redis.url)
     accepted: dict[str, float] = {}
     final_at: dict[str, float] = {}
     restarts: list[float] = []
@@ -307,8 +309,8 @@ def _check_and_report(
 
 
 # ---------------------------------------------------------------------------- fencing, the
-# janitor against a live horse, and the object store dying: one small deployment of its own
-# (API, mapper, one plans worker; blobs on a real SeaweedFS; no janitor process: the tests
+# janitor against a slow live job, and the object store dying: one small deployment of its own
+# (API, mapper, two plans workers; blobs on a real SeaweedFS; no janitor process: the tests
 # sweep when they mean to)
 
 
@@ -341,6 +343,7 @@ class Deployment:
             Child("api", api, False),
             Child("mapper", [py, "-m", "services.mapper"], True),
             Child("plans-1", [py, "-m", "services.worker", "plans"], True),
+            Child("plans-2", [py, "-m", "services.worker", "plans"], True),
         ]
         self.logs = tmp_path / "logs"
         self.logs.mkdir()
@@ -354,7 +357,7 @@ class Deployment:
             assert self.sup.check() is None
             try:
                 r = self.http.get("/readyz")
-                if r.status_code == 200 and r.json()["workers"]["plans"] == 1:
+                if r.status_code == 200 and r.json()["workers"]["plans"] == 2:
                     break
             except httpx.HTTPError:
                 pass
@@ -362,8 +365,8 @@ class Deployment:
         else:
             raise AssertionError("the deployment did not become ready")
 
-    def plans(self) -> Child:
-        return next(k for k in self.kids if k.name == "plans-1")
+    def plans(self) -> list[Child]:
+        return [k for k in self.kids if k.name.startswith("plans")]
 
     def wait_final(self, mission_id: str, timeout_s: float = 180) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s
@@ -400,43 +403,48 @@ def _body(name: str, i: int) -> dict[str, Any]:
     return {"start": START, "goal": _goal(i), "bbox": BBOX, "weights": weights_for(name)}
 
 
-def _stopped_horse(d: Deployment, name: str, first: int) -> tuple[str, int]:
-    """Submit missions until one's work horse is caught running; SIGSTOP it there."""
+def _stopped_worker(d: Deployment, name: str, first: int) -> tuple[str, Child]:
+    """Submit missions until one is caught running; SIGSTOP the worker process running it
+    (jobs run in the worker's own process) and SIGCONT the other."""
+    from rq import Worker
+
+    from services.core import jobs
+
     for i in range(first, first + 40):
         mid = d.http.post("/v1/missions", json=_body(name, i)).json()["mission_id"]
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
-            parent = d.plans().proc
-            assert parent is not None
-            for pid in _horses(parent.pid):
-                os.kill(pid, signal.SIGSTOP)
-                if d.conn.hget(keys.mission_record(mid), "status") == b"running":
-                    return mid, pid
-                os.kill(pid, signal.SIGCONT)  # another job's horse, or not started yet
+            kids = d.plans()
+            for kid in kids:
+                assert kid.proc is not None
+                os.kill(kid.proc.pid, signal.SIGSTOP)
+            if d.conn.hget(keys.mission_record(mid), "status") == b"running":
+                q = jobs.queue(d.conn, keys.QUEUE_PLANS)
+                for w in Worker.all(connection=d.conn, queue=q):
+                    if w.get_current_job_id() == mid:
+                        pid = int(w.name.rsplit(".", 1)[1])
+                        frozen = next(k for k in kids if k.proc is not None and k.proc.pid == pid)
+                        for kid in kids:
+                            if kid is not frozen and kid.proc is not None:
+                                os.kill(kid.proc.pid, signal.SIGCONT)
+                        return mid, frozen
+            for kid in kids:
+                assert kid.proc is not None
+                os.kill(kid.proc.pid, signal.SIGCONT)  # not started yet, or between steps
             if d.conn.hget(keys.mission_record(mid), "status") in (b"finished", b"failed"):
                 break  # too fast to catch: the next one
             time.sleep(0.002)
-    raise AssertionError("no work horse was caught running")
-
-
-def _wait_gone(pid: int, timeout_s: float = 60) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            os.kill(pid, 0)
-            if Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z":
-                return
-        except (ProcessLookupError, FileNotFoundError):
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"process {pid} did not end")
+    raise AssertionError("no worker was caught running a mission")
 
 
 @pytest.mark.slow
-def test_a_horse_whose_parent_died_is_fenced_off_by_the_token(deployment: Deployment) -> None:
-    """Kill a plans worker's parent while its horse runs (the horse frozen, alive); the
-    janitor's sweep sees the job abandoned and retries it; the new run finishes; then the old
-    horse resumes and tries to write its result: refused. One terminal state, one result."""
+def test_a_frozen_worker_whose_job_was_retried_is_fenced_off_by_the_token(
+    deployment: Deployment,
+) -> None:
+    """Freeze (SIGSTOP) the worker process running a mission: its heartbeat stops, the
+    janitor's sweep finds the job abandoned and retries it, the other worker's retry
+    finishes; then the frozen worker wakes and tries to write its result: refused by the
+    token. One terminal state, one result."""
     from rq.registry import StartedJobRegistry
     from rq.serializers import JSONSerializer
 
@@ -447,56 +455,54 @@ def test_a_horse_whose_parent_died_is_fenced_off_by_the_token(deployment: Deploy
     assert d.wait_final(warm)["status"] == "finished"
     counter = keys.METRIC_COUNTERS
     finished_before = int(d.conn.hget(counter, "missions_finished") or 0)
-    mid, horse = _stopped_horse(d, "fence", 1)
-    old_token = d.conn.hget(keys.mission_record(mid), "token")
-    parent = d.plans().proc
-    assert parent is not None
-    # a stopped horse whose parent dies gets SIGHUP from the kernel (its process group is
-    # orphaned): it runs for the instant of the parent's death, and is frozen again after
-    os.kill(horse, signal.SIGCONT)
-    os.kill(parent.pid, signal.SIGKILL)  # the supervisor starts a new plans worker
-    parent.wait()
-    os.kill(horse, signal.SIGSTOP)
-    assert d.conn.hget(keys.mission_record(mid), "status") == b"running"
-    # the dead parent's heartbeat "expires" (planted: RQ waits ~70 s for it)
-    registry = StartedJobRegistry(
-        keys.QUEUE_PLANS,
-        connection=d.conn,
-        job_class=jobs.AllowlistJob,
-        serializer=JSONSerializer,
-    )
-    for member in d.conn.zrange(registry.key, 0, -1):
-        if member.decode().startswith(f"{mid}:"):
-            d.conn.zadd(registry.key, {member: time.time() - 1})
-    swept = janitor.sweep(d.conn, d.settings)
-    assert swept.abandoned >= 1
-    done = d.wait_final(mid)
-    assert done["status"] == "finished", done
-    record = d.conn.hgetall(keys.mission_record(mid))
-    assert record[b"runs"] == b"2" and record[b"token"] != old_token, "the retry took over"
-    os.kill(horse, signal.SIGCONT)  # the old horse wakes up and finishes its plan
-    _wait_gone(horse)
+    mid, frozen = _stopped_worker(d, "fence", 1)
+    assert frozen.proc is not None
+    try:
+        old_token = d.conn.hget(keys.mission_record(mid), "token")
+        # its heartbeat "expires" (planted: RQ waits interval + 60 s for it)
+        registry = StartedJobRegistry(
+            keys.QUEUE_PLANS,
+            connection=d.conn,
+            job_class=jobs.AllowlistJob,
+            serializer=JSONSerializer,
+        )
+        for member in d.conn.zrange(registry.key, 0, -1):
+            if member.decode().startswith(f"{mid}:"):
+                d.conn.zadd(registry.key, {member: time.time() - 1})
+        swept = janitor.sweep(d.conn, d.settings)
+        assert swept.abandoned >= 1
+        done = d.wait_final(mid)
+        assert done["status"] == "finished", done
+        record = d.conn.hgetall(keys.mission_record(mid))
+        assert record[b"runs"] == b"2" and record[b"token"] != old_token, "the retry took over"
+    finally:
+        os.kill(frozen.proc.pid, signal.SIGCONT)  # the frozen worker finishes its plan
+    log = d.logs / f"{frozen.name}.log"
+    deadline = time.monotonic() + 60
+    while f"mission {mid}: this run was fenced off" not in log.read_text(errors="replace"):
+        assert time.monotonic() < deadline, "the woken worker tried, and was refused"
+        time.sleep(0.2)
     after = d.conn.hgetall(keys.mission_record(mid))
     assert after[b"token"] == record[b"token"] and after[b"files"] == record[b"files"]
     assert after[b"finished_at"] == record[b"finished_at"], "the late write was refused"
     finished = int(d.conn.hget(counter, "missions_finished") or 0) - finished_before
     assert finished == 1, "one result for the record"
     assert d.http.get(f"/v1/missions/{mid}/route.plan").status_code == 200
-    log = (d.logs / "plans-1.log").read_text(errors="replace")
-    assert f"mission {mid}: this run was fenced off" in log, "the old horse tried, and was refused"
-    print(f"\nfenced: runs 2, one result; the old horse {horse} was refused its write")
+    assert frozen.proc.poll() is None, "the woken worker goes on serving"
+    print(f"\nfenced: runs 2, one result; the woken worker {frozen.name} was refused its write")
 
 
 @pytest.mark.slow
-def test_a_slow_live_horse_is_left_alone_by_the_janitor(deployment: Deployment) -> None:
-    """A horse that takes long (frozen 15 s, longer than a heartbeat interval) while its
-    parent lives: the parent renews its heartbeat, sweeps leave it alone, it finishes once."""
+def test_a_slow_live_job_is_left_alone_by_the_janitor(deployment: Deployment) -> None:
+    """A job that takes long (its worker frozen 15 s, longer than a heartbeat interval, less
+    than the heartbeat's TTL): sweeps leave it alone, it finishes once."""
     from services.core import janitor
 
     d = deployment
     warm = d.http.post("/v1/missions", json=_body("slow", 0)).json()["mission_id"]
     assert d.wait_final(warm)["status"] == "finished"
-    mid, horse = _stopped_horse(d, "slow", 1)
+    mid, frozen = _stopped_worker(d, "slow", 1)
+    assert frozen.proc is not None
     try:
         t_end = time.monotonic() + 15
         while time.monotonic() < t_end:
@@ -505,7 +511,7 @@ def test_a_slow_live_horse_is_left_alone_by_the_janitor(deployment: Deployment) 
             assert d.conn.hget(keys.mission_record(mid), "status") == b"running"
             time.sleep(1.0)
     finally:
-        os.kill(horse, signal.SIGCONT)
+        os.kill(frozen.proc.pid, signal.SIGCONT)
     done = d.wait_final(mid)
     assert done["status"] == "finished", done
     assert d.conn.hget(keys.mission_record(mid), "runs") == b"1"
