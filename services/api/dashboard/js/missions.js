@@ -280,7 +280,7 @@ function batchRow(b) {
 function updateBatch(tr, b) {
   tr.querySelector(".total").textContent = b.total;
   tr.querySelector("progress").value = b.progress;
-  tr.querySelector(".counts").textContent = [...STATUSES, "expired"]
+  tr.querySelector(".counts").textContent = STATUSES
     .filter((s) => b.counts[s]).map((s) => `${b.counts[s]} ${s}`).join(", ");
 }
 
@@ -289,10 +289,12 @@ function refreshList() { if (listStep) listStep(); }
 
 async function step() {
   const wanted = $("filter-status").value, batch = $("filter-batch").value;
-  let items;
+  let items, total = null;
   if (batch) {
-    const b = await getJson(`/v1/batches/${batch}`);
+    // the batch's own counts are one read; its missions come a page at a time
+    const b = await getJson(`/v1/batches/${batch}?missions=${MAX_ROWS}`);
     items = b.missions.filter((m) => !wanted || m.status === wanted);
+    if (!wanted && b.total > items.length) total = b.total;
   } else {
     const q = new URLSearchParams({ limit: 50 });
     if (wanted) q.set("status", wanted);
@@ -301,8 +303,9 @@ async function step() {
   const shown = items.slice(0, MAX_ROWS);
   syncRows($("missions-table").tBodies[0], shown, "mission_id", missionRow, updateMission);
   $("missions-empty").hidden = items.length > 0;
-  $("list-status").textContent = items.length > MAX_ROWS
-    ? `Showing ${MAX_ROWS} of ${items.length} missions.` : "";
+  total = total ?? items.length;
+  $("list-status").textContent = total > shown.length
+    ? `Showing ${shown.length} of ${total} missions.` : "";
   const batches = await Promise.all(sessionBatches().map(
     (id) => getJson(`/v1/batches/${id}`).catch(() => null)));
   syncRows($("batches-table").tBodies[0], batches.filter(Boolean), "batch_id", batchRow,
