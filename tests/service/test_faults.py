@@ -60,8 +60,9 @@ def _goal(i: int) -> dict[str, float]:
 
 
 class Chaos(threading.Thread):
-    """SIGKILLs a plans worker (or the mapper) every 0.7-2 s; said "busy" when the plans
-    worker was running a job (its RQ state) at the time."""
+    """Every 0.7-2 s SIGKILLs the mapper (15 %) or a plans worker: one running a job when
+    there is one (its RQ state ``busy``: a kill mid-job), else an idle one that is serving;
+    never one still starting (killing those would only test restarts)."""
 
     def __init__(self, sup: Supervisor, rng: random.Random, redis_url: str) -> None:
         super().__init__(daemon=True)
@@ -69,27 +70,41 @@ class Chaos(threading.Thread):
         self.stop = threading.Event()
         self.kills: Counter[str] = Counter()
 
-    def _busy(self, pid: int) -> bool:
+    def _states(self) -> dict[int, str]:
+        """pid -> RQ state of the plans workers that are serving."""
         try:
             conn = Redis.from_url(self.redis_url, socket_timeout=1)
+            out = {}
             for key in conn.scan_iter("rq:worker:plans.*", count=100):
-                if key.decode().endswith(f".{pid}"):
-                    return conn.hget(key, "state") == b"busy"
+                state = conn.hget(key, "state")
+                if state is not None:
+                    out[int(key.decode().rsplit(".", 1)[1])] = state.decode()
+            conn.close()
+            return out
         except Exception:  # noqa: BLE001 (Redis may be the one killed just now)
-            return False
-        return False
+            return {}
 
     def run(self) -> None:
         while not self.stop.wait(self.rng.uniform(0.7, 2.0)):
-            kid = self.rng.choice(
-                [k for k in self.sup.kids if k.name.startswith("plans")]
-                + [k for k in self.sup.kids if k.name == "mapper"] * (self.rng.random() < 0.15)
-            )
+            if self.rng.random() < 0.15:
+                kid, what = next(k for k in self.sup.kids if k.name == "mapper"), "mapper"
+            else:
+                states = self._states()
+                live = [
+                    k
+                    for k in self.sup.kids
+                    if k.name.startswith("plans")
+                    and k.proc is not None
+                    and k.proc.poll() is None
+                    and k.proc.pid in states
+                ]
+                busy = [k for k in live if states[k.proc.pid] == "busy"]  # type: ignore[union-attr]
+                if not live:
+                    continue
+                kid = self.rng.choice(busy or live)
+                what = "plans busy" if busy else "plans idle"
             if kid.proc is None or kid.proc.poll() is not None:
                 continue
-            what = kid.name.split("-")[0]
-            if what == "plans":
-                what += " busy" if self._busy(kid.proc.pid) else " idle"
             try:
                 os.kill(kid.proc.pid, signal.SIGKILL)
                 self.kills[what] += 1
