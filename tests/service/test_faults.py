@@ -66,43 +66,53 @@ class Chaos(threading.Thread):
 
     def __init__(self, sup: Supervisor, rng: random.Random, redis_url: str) -> None:
         super().__init__(daemon=True)
-        self.sup, self.rng, self.redis_url = sup, rng, redis_url
+        self.sup, self.rng = sup, rng
+        self.conn = Redis.from_url(redis_url, socket_timeout=1)  # reconnects by itself
         self.stop = threading.Event()
         self.kills: Counter[str] = Counter()
 
     def _states(self) -> dict[int, str]:
         """pid -> RQ state of the plans workers that are serving."""
         try:
-            conn = Redis.from_url(self.redis_url, socket_timeout=1)
             out = {}
-            for key in conn.scan_iter("rq:worker:plans.*", count=100):
-                state = conn.hget(key, "state")
+            for key in self.conn.scan_iter("rq:worker:plans.*", count=100):
+                state = self.conn.hget(key, "state")
                 if state is not None:
                     out[int(key.decode().rsplit(".", 1)[1])] = state.decode()
-            conn.close()
             return out
         except Exception:  # noqa: BLE001 (Redis may be the one killed just now)
             return {}
+
+    def _pick(self) -> tuple[Child, str] | None:
+        """A plans worker running a job, looked for during up to a second (jobs are short),
+        else a serving idle one; None while every one is still starting."""
+        deadline = time.monotonic() + 1.0
+        while True:
+            states = self._states()
+            live = [
+                k
+                for k in self.sup.kids
+                if k.name.startswith("plans")
+                and k.proc is not None
+                and k.proc.poll() is None
+                and k.proc.pid in states
+            ]
+            busy = [k for k in live if k.proc is not None and states[k.proc.pid] == "busy"]
+            if busy:
+                return self.rng.choice(busy), "plans busy"
+            if time.monotonic() > deadline or self.stop.is_set():
+                return (self.rng.choice(live), "plans idle") if live else None
+            time.sleep(0.005)
 
     def run(self) -> None:
         while not self.stop.wait(self.rng.uniform(0.7, 2.0)):
             if self.rng.random() < 0.15:
                 kid, what = next(k for k in self.sup.kids if k.name == "mapper"), "mapper"
             else:
-                states = self._states()
-                live = [
-                    k
-                    for k in self.sup.kids
-                    if k.name.startswith("plans")
-                    and k.proc is not None
-                    and k.proc.poll() is None
-                    and k.proc.pid in states
-                ]
-                busy = [k for k in live if states[k.proc.pid] == "busy"]  # type: ignore[union-attr]
-                if not live:
+                picked = self._pick()
+                if picked is None:
                     continue
-                kid = self.rng.choice(busy or live)
-                what = "plans busy" if busy else "plans idle"
+                kid, what = picked
             if kid.proc is None or kid.proc.poll() is not None:
                 continue
             try:
