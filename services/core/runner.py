@@ -1,6 +1,7 @@
 """Running an RQ worker the way every saferoute worker must run.
 
-- jobs run **in the worker's own process** (:class:`SafeRouteWorker`, RQ's ``SimpleWorker``):
+- jobs of the short kinds (plans, replays, uploads) run **in the worker's own process**
+  (:class:`SafeRouteWorker`, RQ's ``SimpleWorker``):
   no fork per job, so a job costs what its work costs, and what a job loads (a decoded map in
   :mod:`services.core.mapcache`, numba's compiled planner) serves every later job. A crash
   of one job is still contained: a job that raises is failed (or retried) by RQ and its
@@ -10,7 +11,10 @@
   timeout; a process that dies (killed, out of memory, that last resort) stops renewing its
   job's heartbeat, the janitor (:mod:`services.core.janitor`) finds the job abandoned and
   retries or fails it, and the supervisor (``saferoute up``, compose's restart) starts a new
-  worker. Records' per-run tokens fence off a run that outlived its verdict;
+  worker. Records' per-run tokens fence off a run that outlived its verdict. Map builds keep
+  RQ's forking worker: a fork is nothing against a build of seconds to minutes, and a build
+  whose worker parent is killed goes on in its work horse and releases the map's build lock,
+  instead of leaving it held (and the retry waiting) until the lock's TTL;
 - exactly one queue per process: only then does RQ dequeue with BLMOVE into an intermediate
   list (a worker dying between pop and start loses nothing);
 - the JSON serializer and :class:`~services.core.jobs.AllowlistJob`: a job naming any
@@ -31,7 +35,7 @@ import time
 
 from redis import Redis
 from redis.exceptions import RedisError
-from rq import SimpleWorker
+from rq import SimpleWorker, Worker
 from rq.executions import Execution
 from rq.job import Job
 from rq.queue import Queue
@@ -40,7 +44,7 @@ from rq.worker import BaseWorker, WorkerStatus
 
 from services.core import jobs
 from services.core.connection import connect
-from services.core.keys import QUEUES
+from services.core.keys import QUEUE_MAPS, QUEUES
 from services.core.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -81,13 +85,12 @@ class SafeRouteWorker(SimpleWorker):
                 log.warning("heartbeat of job %s failed: %s", job.id, exc)
 
 
-def make_worker(
-    settings: Settings, queue_name: str, connection: Redis | None = None
-) -> SafeRouteWorker:
+def make_worker(settings: Settings, queue_name: str, connection: Redis | None = None) -> BaseWorker:
     if queue_name not in QUEUES:
         raise ValueError(f"unknown queue {queue_name!r}; accepted: {', '.join(QUEUES)}")
     conn = connection if connection is not None else connect(settings, for_worker=True)
-    return SafeRouteWorker(
+    cls: type[BaseWorker] = Worker if queue_name == QUEUE_MAPS else SafeRouteWorker
+    return cls(
         [jobs.queue(conn, queue_name)],
         name=f"{queue_name}.{socket.gethostname()}.{os.getpid()}",
         connection=conn,
@@ -99,5 +102,5 @@ def make_worker(
     )
 
 
-def run(worker: SafeRouteWorker, burst: bool = False) -> None:
+def run(worker: BaseWorker, burst: bool = False) -> None:
     worker.work(burst=burst, logging_level=os.environ.get("SAFEROUTE_LOG_LEVEL", "INFO"))

@@ -1,6 +1,7 @@
 """The service in this process, for fast tests: the API as FastAPI's TestClient on
 ``create_app``, jobs run by the workers' own runner (:mod:`services.core.runner`: RQ's
-``SimpleWorker``, no fork) in burst mode (the real task functions, the real allowlist), a real
+``SimpleWorker``, no fork; map builds, which fork in production, in a plain ``SimpleWorker``)
+in burst mode (the real task functions, the real allowlist), a real
 redis-server of its own and a blob folder of its own. Nothing is mocked; only the process
 boundaries are gone.
 """
@@ -14,11 +15,13 @@ from pathlib import Path
 from typing import Any
 
 from redis import Redis
+from rq import SimpleWorker
+from rq.serializers import JSONSerializer
 
 from service_helpers import QUOTAS_FOR_THE_SUITE
 from services.api.app import create_app
 from services.core import jobs, runner, sources, tenants
-from services.core.keys import QUEUES
+from services.core.keys import QUEUE_MAPS, QUEUES
 from services.core.redis_server import RedisServer, free_port
 from services.core.settings import Settings, get_settings
 
@@ -32,7 +35,15 @@ class InProcess:
         """Run every queued job (and the jobs they enqueue) to the end, in this process."""
         for _ in range(rounds):
             for name in [n for n in QUEUES if jobs.queue(self.conn, n).count]:
-                worker = runner.make_worker(self.settings, name, connection=self.conn)
+                if name == QUEUE_MAPS:  # production forks per build; not in this process
+                    worker: Any = SimpleWorker(
+                        [jobs.queue(self.conn, name)],
+                        connection=self.conn,
+                        serializer=JSONSerializer,
+                        job_class=jobs.AllowlistJob,
+                    )
+                else:
+                    worker = runner.make_worker(self.settings, name, connection=self.conn)
                 worker.work(burst=True, logging_level="WARNING")
             if not any(jobs.queue(self.conn, n).count for n in QUEUES):
                 return

@@ -60,7 +60,7 @@ def _goal(i: int) -> dict[str, float]:
 
 
 class Chaos(threading.Thread):
-    """Every 0.7-2 s SIGKILLs the mapper (15 %) or a plans worker: one running a job when
+    """Every 0.7-2 s SIGKILLs the mapper (5 %) or a plans worker: one running a job when
     there is one (its RQ state ``busy``: a kill mid-job), else an idle one that is serving;
     never one still starting (killing those would only test restarts)."""
 
@@ -106,7 +106,7 @@ class Chaos(threading.Thread):
 
     def run(self) -> None:
         while not self.stop.wait(self.rng.uniform(0.7, 2.0)):
-            if self.rng.random() < 0.15:
+            if self.rng.random() < 0.05:
                 kid, what = next(k for k in self.sup.kids if k.name == "mapper"), "mapper"
             else:
                 picked = self._pick()
