@@ -78,7 +78,9 @@ TENANTS = f"{PREFIX}:tenants"
 
 
 def batch_record(batch_id: str) -> str:
-    """String: JSON {tenant, mission_ids}."""
+    """Hash: the batch's record (:mod:`services.core.batches`): tenant, status, total,
+    running, finished, failed, times, mission_ids (JSON). Its name is also built inside the
+    transition script (:data:`services.core.records.BATCH_COUNT`)."""
     return f"{PREFIX}:batch:{batch_id}"
 
 

@@ -84,14 +84,14 @@ local function batch_now()
   return string.format('%.3f', tonumber(t[1]) + tonumber(t[2]) / 1e6)
 end
 local function batch_start(batch)
-  local b = 'sr:batch:' .. batch
+  local b = '$BATCH' .. batch
   local st = redis.call('HGET', b, 'status')
   if st ~= 'queued' and st ~= 'running' then return end
   redis.call('HINCRBY', b, 'running', 1)
   if st == 'queued' then redis.call('HSET', b, 'status', 'running', 'started_at', batch_now()) end
 end
 local function count_end(batch, status, had_started)
-  local b = 'sr:batch:' .. batch
+  local b = '$BATCH' .. batch
   local st = redis.call('HGET', b, 'status')
   if st ~= 'queued' and st ~= 'running' then return end
   redis.call('HINCRBY', b, status, 1)
@@ -106,7 +106,7 @@ local function count_end(batch, status, had_started)
     redis.call('HSET', b, 'status', 'running', 'started_at', batch_now())
   end
 end
-"""
+""".replace("$BATCH", keys.batch_record(""))
 
 # The transition script. KEYS: record, live set, metric counters. ARGV: mode (start | end |
 # fail), token, new status, ttl (0: keep), index member ('' none), index key prefix (the
