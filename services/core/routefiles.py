@@ -1,51 +1,36 @@
-"""A finished mission's files, each rendered when it is first asked for.
+"""A finished mission's files: the ones that carry the plan's context stored with the route,
+the others rendered when they are first asked for.
 
-The worker stores the route document only (``services.worker.tasks.route_document``: the
-mission, its receipt and the optimal pixel path -- one blob, one write). Every file format of
-:data:`saferoute.export.FORMATS` is rendered from it by :func:`digest` on its first request,
-then stored in the blob store and named in the record's ``files`` (one script, only while
-the mission is finished), so later requests -- on any API process -- serve the stored bytes.
+The worker stores each route's document (``services.worker.tasks.route_document``) and the
+formats of :data:`EAGER` -- the ones drawn from more than the mission: GeoJSON and KML (the
+alternatives and the zones), the ``.plan`` (the corridor and the zones' exclusion fences),
+the PNG (the map and the zones). The formats of :data:`LAZY` depend on the mission alone, so
+:func:`digest` renders them from the stored route document on their first request, stores
+them in the blob store and names them in the record (field ``file:<route>:<ext>``, only while
+the mission is finished), and later requests -- on any API process -- serve the stored bytes.
 
-Why (measured on the benchmark's 0.9 Mpx map, one mission): rendering every format took
-~90 ms and storing them ~40 ms (a write and fsync per file) against ~10-20 ms for the A*; the
-PNG preview alone is ~70 ms, the F3548 operational intent and the Flight Blender declaration
-~40 and ~25 ms. Most clients fetch one or two formats of a mission, many none. Rendering is
-deterministic and blobs are content addressed: two first requests at once store one blob.
-Only the PNG needs the map (:mod:`services.core.mapcache`).
+Why (measured on the benchmark's 0.9 Mpx map, one mission): rendering every format took ~90
+ms and storing them ~40 ms (a write and fsync per file) against ~10-20 ms for the A*; the
+F3548 operational intent and the Flight Blender declaration alone ~40 and ~25 ms, the DJI
+KMZ ~10 ms. Most clients fetch one or two formats of a mission. Blobs are content
+addressed: two first requests at once store one blob.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
 from typing import Any
 
-import numpy as np
 from redis import Redis
 
 from saferoute import export
-from saferoute.fence import DEFAULT_BUFFER_M, corridor
 from saferoute.geo import LatLon
-from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
 from services.core import blobs, keys, tenants, usage
-from services.core.mapcache import CACHE
 from services.core.settings import Settings
 
-NEEDS_MAP = frozenset({".png"})
-
-
-def render(
-    mission: Mission,
-    pixel_path: Sequence[Any] | np.ndarray[Any, Any],
-    cmap: ClassMap | None,
-    formats: Iterable[str],
-) -> dict[str, bytes]:
-    """The mission in each of ``formats`` (the ``.plan`` with the corridor as its fence;
-    ``cmap`` only for :data:`NEEDS_MAP`)."""
-    fence = corridor(mission.waypoints, DEFAULT_BUFFER_M)
-    path = np.asarray(pixel_path)
-    return {ext: export.to_bytes(mission, ext, cmap, path, fence=fence) for ext in formats}
+LAZY: frozenset[str] = frozenset({".waypoints", ".oi.json", ".fb.json", ".kmz"})
+EAGER: tuple[str, ...] = tuple(f for f in export.FORMATS if f not in LAZY)
 
 
 def mission_of(doc: dict[str, Any]) -> Mission:
@@ -60,63 +45,58 @@ def mission_of(doc: dict[str, Any]) -> Mission:
     )
 
 
-# KEYS: mission record. ARGV: extension, digest. Adds the file to ``files`` while the mission
-# is finished (never to a record that is gone or failed); 1 when it did.
+def field(route: int, ext: str) -> str:
+    """The record's field naming route ``route``'s lazily rendered file ``ext``."""
+    return f"file:{route}:{ext}"
+
+
+# KEYS: mission record. ARGV: field, digest. Names the file while the mission is finished
+# (never on a record that is gone or failed); 1 when it did.
 _ADD_FILE = """
 if redis.call('HGET', KEYS[1], 'status') ~= 'finished' then return 0 end
-local files = cjson.decode(redis.call('HGET', KEYS[1], 'files') or '{}')
-files[ARGV[1]] = ARGV[2]
-redis.call('HSET', KEYS[1], 'files', cjson.encode(files))
+redis.call('HSET', KEYS[1], ARGV[1], ARGV[2])
 return 1
 """
 
 
 class FilesGoneError(LookupError):
-    """The route document or the map a lazy file is rendered from is no longer stored."""
+    """The route document a file is rendered from is no longer stored."""
 
 
-def digest(conn: Redis, settings: Settings, mission_id: str, ext: str) -> str | None:
-    """The digest of a finished mission's file ``ext`` (``".kml"``), rendering and storing it
-    first when this is its first request; None when the mission has no route (yet).
+def digest(
+    conn: Redis, settings: Settings, mission_id: str, route: int, ext: str, route_doc: str
+) -> str:
+    """The digest of file ``ext`` (one of :data:`LAZY`) of route ``route`` (0: the primary)
+    of a finished mission whose route document is blob ``route_doc``; rendered and stored on
+    its first request.
 
     Raises
     ------
     FilesGoneError
-        The route document or the map needed to render it has gone.
+        The route document has gone.
     blobs.BlobStoreUnavailableError
         The object store is away (the API's 503).
     """
     record = keys.mission_record(mission_id)
-    row: list[bytes | None] = conn.hmget(  # type: ignore[assignment]
-        record, ["files", "blob_route", "map_id", tenants.FIELD]
-    )
-    files_raw, route_digest, map_id, tenant = row
-    files: dict[str, str] = json.loads(files_raw) if files_raw else {}
-    if ext in files or ext not in export.FORMATS:
-        return files.get(ext)
-    if route_digest is None or map_id is None:
-        return None
+    name = field(route, ext)
+    row: list[bytes | None] = conn.hmget(record, [name, tenants.FIELD])  # type: ignore[assignment]
+    found, tenant = row
+    if found is not None:
+        return found.decode()
     store = blobs.store(settings)
     try:
-        doc = json.loads(store.get(route_digest.decode()))
+        doc = json.loads(store.get(route_doc))
     except blobs.BlobMissingError:
         raise FilesGoneError(f"the route of {mission_id} is gone") from None
-    cmap = None
-    if ext in NEEDS_MAP:
-        loaded = CACHE.get(conn, settings, map_id.decode())
-        if loaded is None:
-            raise FilesGoneError(f"the map of {mission_id} is gone; submit the mission again")
-        cmap = loaded.cmap
-    (data,) = render(mission_of(doc), doc["pixel_path"], cmap, [ext]).values()
-    found = store.put(data)
-    conn.register_script(_ADD_FILE)(keys=[record], args=[ext, found])
+    data = export.to_bytes(mission_of(doc), ext)
+    put = store.put(data)
+    conn.register_script(_ADD_FILE)(keys=[record], args=[name, put])
     if tenant is not None:  # the record holds these bytes too (a larger charge, same object)
         with conn.pipeline(transaction=False) as pipe:
             pipe.ttl(record)
             pipe.hget(record, "bytes")
             ttl, stored = pipe.execute()
         nbytes = int(stored or 0) + len(data)
-        usage.charge(
-            conn, settings, tenant.decode(), record, nbytes, max(int(ttl), 1), enforce=False
-        )
-    return found
+        ttl_s = max(int(ttl), 1)
+        usage.charge(conn, settings, tenant.decode(), record, nbytes, ttl_s, enforce=False)
+    return put

@@ -14,6 +14,7 @@ import json
 import logging
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -24,12 +25,17 @@ from rq import get_current_job
 from rq.job import Job
 from rq.timeouts import BaseTimeoutException
 
-from saferoute import missionfile
+from saferoute import export, missionfile
 from saferoute.check import check_mission
 from saferoute.errors import SafeRouteError
+from saferoute.fence import DEFAULT_BUFFER_M, FencePolygon, corridor
 from saferoute.geo import LatLon
-from saferoute.route import Route, plan_route
+from saferoute.mapfile import ClassMap
+from saferoute.mission import Mission
+from saferoute.route import Route
+from saferoute.zones import ZoneShape
 from services.core import (
+    alternatives,
     blobs,
     jobs,
     keys,
@@ -37,6 +43,7 @@ from services.core import (
     metrics,
     records,
     replays,
+    routefiles,
     tenants,
     usage,
 )
@@ -46,6 +53,7 @@ from services.core.records import Index, Run
 from services.core.settings import Settings, get_settings
 from services.core.sources import MapSpec
 from services.core.status import FAILED, FINISHED, Reporter, now
+from services.worker import planning
 
 log = logging.getLogger(__name__)
 
@@ -109,20 +117,6 @@ class ChunkError(RuntimeError):
     """Missions of a chunk raised (the others ended): the job is retried for those."""
 
 
-def plan(loaded: LoadedMap, request: dict[str, Any]) -> Route:
-    """The planning step of one mission: its request (as filed) on its map -> the route with
-    its risk receipt. No Redis, no blobs: what every runner of plans calls."""
-    return plan_route(
-        loaded.cmap,
-        LatLon(request["start"]["lat"], request["start"]["lon"]),
-        LatLon(request["goal"]["lat"], request["goal"]["lon"]),
-        request["altitude_m"],
-        request["speed_mps"],
-        landmarks=loaded.landmarks,
-        weights=loaded.weights,
-    )
-
-
 def _plan_one(
     job: Job,
     conn: Redis,
@@ -132,8 +126,11 @@ def _plan_one(
     loaded: LoadedMap | None,
 ) -> LoadedMap | None:
     """One mission of a job: start its record (one round trip: the script hands back its
-    fields), plan, store the route document, end it with the usage charge and the metrics
-    (one round trip). Returns the map, loaded for the job's next mission."""
+    fields), plan (:func:`services.worker.planning.plan`: the request in, the routes with
+    their receipts out), store the route documents and the files that carry the plan's
+    context (the others are rendered on first request: :mod:`services.core.routefiles`), end
+    it with the usage charge and the metrics (one round trip). Returns the map, loaded for
+    the job's next mission."""
     t0 = time.perf_counter()
     record = keys.mission_record(mission_id)
     idx = index(mission_id)
@@ -150,22 +147,34 @@ def _plan_one(
             _failed(conn, record, run, str(exc), idx, "missions_failed")
             return None
     try:
-        route = plan(loaded, json.loads(run.field("request") or "{}"))
+        planned = planning.plan(
+            settings, loaded.cmap, loaded.landmarks, json.loads(run.field("request") or "{}")
+        )
     except SafeRouteError as exc:
-        # the request cannot be planned (start off the map, no passable path...): a
-        # retry would fail the same way, so this is the mission's answer
+        # the request cannot be planned (start off the map, in a prohibited zone, no
+        # passable path...): a retry would fail the same way, so this is the mission's answer
         _failed(conn, record, run, str(exc), idx, "missions_failed")
         return loaded
-    # the route document only: its files are rendered on first request (core.routefiles)
-    route_json = keys.canonical_json(route_document(route, map_id)).encode()
-    digests, nbytes = _store(settings, {"route": route_json})
+    stored, nbytes = [], 0
+    for i, route in enumerate(planned.routes):
+        shapes, exclusions = planned.for_files(loaded.cmap, i)
+        # the primary's GeoJSON/KML carry the alternatives as features of their own
+        others = [r.mission for r in planned.routes[1:]] if i == 0 else []
+        files = render_files(route, loaded.cmap, exclusions, others, shapes)
+        doc = route_document(route, map_id, exclusions)
+        digests, n = _store(settings, {"route": keys.canonical_json(doc).encode(), **files})
+        stored.append(digests)
+        nbytes += n
+    route = planned.routes[0]
+    route_digest = stored[0].pop("route")
     finished_at = now()
     ttl = settings.record_ttl_s
     fields = {
         "receipt": keys.canonical_json(route.receipt.to_dict()),
-        "blob_route": digests["route"],
-        "files": "{}",
+        "blob_route": route_digest,
+        "files": keys.canonical_json(stored[0]),
         "bytes": nbytes,
+        alternatives.FIELD: alternatives.encode(planned.routes[1:], stored[1:]),
     }
     with conn.pipeline(transaction=False) as pipe:
         records.end(pipe, record, run.token, FINISHED, fields, ttl, idx, "missions_finished")
@@ -204,8 +213,11 @@ def _wait_for_map(conn: Redis, settings: Settings, spec: MapSpec, report: Report
     raise TimeoutError(f"map {spec.map_id} was not rebuilt within the mission's timeout")
 
 
-def route_document(route: Route, map_id: str) -> dict[str, Any]:
-    """The route as JSON: the mission, its risk receipt and the optimal pixel path."""
+def route_document(
+    route: Route, map_id: str, exclusions: Sequence[FencePolygon] = ()
+) -> dict[str, Any]:
+    """The route as JSON: the mission, its risk receipt, the optimal pixel path and the
+    exclusion fences of the blocking zones near it (uploads with a fence carry them)."""
     m = route.mission
     return {
         "map_id": map_id,
@@ -218,6 +230,27 @@ def route_document(route: Route, map_id: str) -> dict[str, Any]:
         },
         "receipt": route.receipt.to_dict(),
         "pixel_path": np.asarray(route.pixel_path).tolist(),
+        "exclusions": [[[p.lat, p.lon] for p in f.vertices] for f in exclusions],
+    }
+
+
+def render_files(
+    route: Route,
+    cmap: ClassMap,
+    exclusions: Sequence[FencePolygon] = (),
+    others: Sequence[Mission] = (),
+    shapes: Sequence[ZoneShape] = (),
+) -> dict[str, bytes]:
+    """The formats that carry the plan's context (:data:`services.core.routefiles.EAGER`):
+    the ``.plan`` with the corridor and the ``exclusions``, GeoJSON/KML with the ``others``
+    (alternatives) and the zones, the PNG with the zones."""
+    m = route.mission
+    fence = [*corridor(m.waypoints, DEFAULT_BUFFER_M), *exclusions]
+    return {
+        ext: export.to_bytes(
+            m, ext, cmap, route.pixel_path, fence=fence, alternatives=others, zones=shapes
+        )
+        for ext in routefiles.EAGER
     }
 
 

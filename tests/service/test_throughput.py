@@ -8,7 +8,6 @@ state, and the batch's counts -- kept by the missions' own transitions -- right.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import signal
@@ -19,19 +18,15 @@ from pathlib import Path
 from typing import Any
 
 import geojson_validator
-import numpy as np
 import pytest
-from PIL import Image
 from rq.registry import StartedJobRegistry
 from rq.serializers import JSONSerializer
 
 from inprocess import InProcess, in_process
 from readers import MavsdkImporter, kml_errors
 from saferoute import export
-from saferoute.export import preview
 from service_helpers import GOAL, REPO, START, mission_body
 from services.core import janitor, jobs, keys, routefiles
-from services.core.mapcache import CACHE
 
 pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
 
@@ -206,48 +201,43 @@ def test_a_worker_killed_mid_chunk_loses_nothing(svc: InProcess, tmp_path: Path)
 
 
 def test_files_are_rendered_on_their_first_request(svc: InProcess) -> None:
-    """The worker stores the route document only; each format is rendered on its first GET,
-    stored and named in the record, and served from the store after. The files are the real
-    thing: the library's own rendering of the route, and (PNG) the route drawn on the map."""
+    """The worker stores the route document and the files that carry the plan's context;
+    each of the others is rendered on its first GET, stored and named in the record, and
+    served from the store after -- the library's own rendering of the route."""
     r = svc.client.post("/v1/missions", json=mission_body("lazy"), headers=svc.headers["alpha"])
     mid = r.json()["mission_id"]
     svc.run_jobs()
     record = keys.mission_record(mid)
-    assert json.loads(svc.conn.hget(record, "files") or b"") == {}, "nothing rendered yet"
+    files = json.loads(svc.conn.hget(record, "files") or b"")
+    assert set(files) == set(routefiles.EAGER), "the context's files with the route"
+    assert set(routefiles.EAGER) | routefiles.LAZY == set(export.FORMATS)
     doc = json.loads(
         svc.client.get(f"/v1/missions/{mid}/route.json", headers=svc.headers["alpha"]).content
     )
-    loaded = CACHE.get(svc.conn, svc.settings, doc["map_id"])
-    assert loaded is not None
-    path = np.asarray(doc["pixel_path"])
     mission = routefiles.mission_of(doc)
     got: dict[str, bytes] = {}
-    for ext in export.FORMATS:
+    for ext in sorted(routefiles.LAZY):
+        assert svc.conn.hget(record, routefiles.field(0, ext)) is None, "not rendered yet"
         first = svc.client.get(f"/v1/missions/{mid}/route{ext}", headers=svc.headers["alpha"])
         assert first.status_code == 200, (ext, first.text)
-        files = json.loads(svc.conn.hget(record, "files") or b"{}")
-        assert ext in files, f"{ext} stored and named in the record once rendered"
+        assert first.headers["content-type"].startswith(export.media_type(ext).split(";")[0])
+        assert svc.conn.hget(record, routefiles.field(0, ext)) is not None, "stored, named"
         again = svc.client.get(f"/v1/missions/{mid}/route{ext}", headers=svc.headers["alpha"])
-        assert again.content == first.content
-        expected = routefiles.render(mission, path, loaded.cmap, [ext])[ext]
-        if ext not in (".oi.json", ".fb.json", ".kmz"):  # these carry a creation time / uuid
-            assert first.content == expected, ext
+        assert again.content == first.content, "served from the store"
         got[ext] = first.content
-    assert set(json.loads(svc.conn.hget(record, "files") or b"{}")) == set(export.FORMATS)
-    # and the readers the pilots' tools use load them (as everywhere in the suite)
+    assert got[".waypoints"] == export.to_bytes(mission, ".waypoints")
+    for ext in (".oi.json", ".fb.json"):  # the same document as the library's (keys)
+        assert set(json.loads(got[ext])) == set(json.loads(export.to_bytes(mission, ext)))
+    assert got[".kmz"].startswith(b"PK"), "a zip"
     with MavsdkImporter() as importer:
-        assert len(importer.import_text(got[".plan"].decode(), "plan").mission) >= 3
         assert len(importer.import_text(got[".waypoints"].decode(), "waypoints").mission) >= 4
-    assert kml_errors(got[".kml"]) == []
-    geo = json.loads(got[".geojson"])
+    # the context's files are the stored ones, loaded by the pilots' tools' readers
+    plan = svc.client.get(f"/v1/missions/{mid}/route.plan", headers=svc.headers["alpha"])
+    with MavsdkImporter() as importer:
+        assert len(importer.import_text(plan.text, "plan").mission) >= 3
+    kml = svc.client.get(f"/v1/missions/{mid}/route.kml", headers=svc.headers["alpha"])
+    assert kml_errors(kml.content) == []
+    geo = json.loads(
+        svc.client.get(f"/v1/missions/{mid}/route.geojson", headers=svc.headers["alpha"]).content
+    )
     assert geojson_validator.validate_structure(geo, check_crs=True) == {}
-    png = svc.client.get(f"/v1/missions/{mid}/route.png", headers=svc.headers["alpha"])
-    assert png.headers["content-type"] == "image/png"
-    assert png.content == preview.to_bytes(mission, loaded.cmap, path)
-    img = np.asarray(Image.open(io.BytesIO(png.content)).convert("RGB"))
-    h, w = loaded.cmap.grid.shape
-    s = preview.scale_for(h, w)
-    assert img.shape[1] == round(w * s)
-    row, col = path[len(path) // 2]
-    r_, g_, b_ = (int(v) for v in img[round(row * s), round(col * s)])
-    assert b_ > 200 and r_ < 100, "the route is drawn in blue"

@@ -28,6 +28,7 @@ def links(map_id: str, source: str | None = None) -> dict[str, str]:
     out = {
         "self": base,
         "classes_tif": f"{base}/classes.tif",
+        "layers_tif": f"{base}/layers.tif",
         "preview_png": f"{base}/preview.png",
         "weights_png": f"{base}/weights.png",
         "georef": f"{base}/georef",
@@ -108,7 +109,10 @@ def _class_map(conn: RedisDep, store: BlobStore, map_id: str) -> ClassMap:
 def _blob(
     conn: RedisDep, store: BlobStore, map_id: str, name: str, media_type: str, filename: str
 ) -> Response:
-    data = _stored(conn, store, map_id, name)
+    return _file(_stored(conn, store, map_id, name), media_type, filename)
+
+
+def _file(data: bytes, media_type: str, filename: str) -> Response:
     return Response(
         data,
         media_type=media_type,
@@ -124,7 +128,25 @@ def _blob(
 def get_classes(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
     """The class raster as a Cloud-Optimized GeoTIFF (uint8 codes, see docs/classes.md)."""
     media = "image/tiff; application=geotiff; profile=cloud-optimized"
-    return _blob(conn, store, map_id, "classes", media, f"{map_id}.tif")
+    # a map with companion layers (obstacles, population) is stored as a bundle: its COG
+    cog, _ = mapfile.split_bytes(_stored(conn, store, map_id, "classes"))
+    return _file(cog, media, f"{map_id}.tif")
+
+
+@router.get(
+    "/{map_id}/layers.tif",
+    response_class=Response,
+    responses={200: {"content": {"image/tiff": {}}}},
+)
+def get_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
+    """The map's companion layers (obstacle heights [m], population components
+    [people/km^2]; float32 bands named by their descriptions), the file ``saferoute map``
+    writes beside the class map: save it as ``<name>.layers.tif`` next to ``<name>.tif``.
+    404 for a map without layers."""
+    _, layers = mapfile.split_bytes(_stored(conn, store, map_id, "classes"))
+    if layers is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"map {map_id} has no companion layers")
+    return _file(layers, "image/tiff; application=geotiff", f"{map_id}.layers.tif")
 
 
 @router.get(
