@@ -19,8 +19,8 @@ from inprocess import InProcess, in_process
 from readers import kml_errors, mavsdk_import
 from saferoute.geo import LatLon
 from service_helpers import BBOX, GOAL, START, weights_for
+from services.core.mapcache import CACHE
 from services.core.settings import Settings
-from services.worker.mapcache import CACHE
 
 pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
 
