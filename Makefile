@@ -43,6 +43,7 @@ test: lint
 bench: setup
 	$(PY) benchmarks/planner.py --out benchmarks/planner-results.md
 
-# N concurrent clients against the service (started here on loopback, 2 plans workers)
+# N concurrent clients against the service (started here on loopback with keys on: its own
+# tenant and key, that tenant's limits raised; a plans worker per core), then a 5 000-mission batch
 bench-load: setup
 	$(PY) benchmarks/load.py
