@@ -21,9 +21,10 @@ from services.api.schemas import (
     MissionSummary,
     MissionView,
 )
-from services.core import alternatives, missions
+from services.core import alternatives, missions, routefiles
 from services.core.blobs import BlobStore
 from services.core.missions import MissionView as CoreView
+from services.core.settings import Settings
 from services.core.status import FINISHED, Status
 
 router = APIRouter(prefix="/missions", tags=["missions"])
@@ -173,14 +174,19 @@ def choose_route(
     responses={200: {"content": {media_type(f).split(";")[0]: {} for f in ROUTE_FORMATS}}},
 )
 def get_route(
-    mission_id: MissionId, fmt: RouteFormat, conn: RedisDep, tenant: TenantDep, store: BlobsDep
+    mission_id: MissionId,
+    fmt: RouteFormat,
+    conn: RedisDep,
+    settings: SettingsDep,
+    tenant: TenantDep,
+    store: BlobsDep,
 ) -> Response:
     """The route as GeoJSON, KML, Mission Planner ``.waypoints``, QGroundControl ``.plan``,
     a PNG preview over the class map, an ASTM F3548-21 operational intent (``oi.json``), a
     Flight Blender flight declaration (``fb.json``), a DJI WPML mission (``kmz``), or JSON
     (mission, receipt and optimal pixel path). Altitudes are metres above home (MAVLink frame
     3), except in the UTM files: metres above the WGS84 ellipsoid, take-off assumed at 0."""
-    return _route_file(conn, store, mission_id, tenant, fmt, None)
+    return _route_file(conn, settings, store, mission_id, tenant, fmt, None)
 
 
 @router.get(
@@ -193,15 +199,22 @@ def get_alternative_route(
     index: Annotated[int, Path(ge=0, le=99)],
     fmt: RouteFormat,
     conn: RedisDep,
+    settings: SettingsDep,
     tenant: TenantDep,
     store: BlobsDep,
 ) -> Response:
     """Route ``index`` of ``alternatives`` (0: the primary) in any format of ``route.<fmt>``."""
-    return _route_file(conn, store, mission_id, tenant, fmt, index)
+    return _route_file(conn, settings, store, mission_id, tenant, fmt, index)
 
 
 def _route_file(
-    conn: Redis, store: BlobStore, mission_id: str, tenant: str, fmt: str, index: int | None
+    conn: Redis,
+    settings: Settings,
+    store: BlobStore,
+    mission_id: str,
+    tenant: str,
+    fmt: str,
+    index: int | None,
 ) -> Response:
     """Route ``index`` (None: the chosen one) of a finished mission, as a file."""
     v = _view(conn, mission_id, tenant)
@@ -217,6 +230,12 @@ def _route_file(
             status.HTTP_404_NOT_FOUND, f"mission {mission_id} has routes 0..{len(routes) - 1}"
         )
     digest = routes.files[i].get(alternatives.ROUTE if fmt == "json" else f".{fmt}")
+    if digest is None and f".{fmt}" in routefiles.LAZY:
+        try:  # rendered on its first request (services.core.routefiles)
+            route_doc = routes.files[i][alternatives.ROUTE]
+            digest = routefiles.digest(conn, settings, mission_id, i, f".{fmt}", route_doc)
+        except routefiles.FilesGoneError as exc:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
     if digest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"the files of {mission_id} are gone")
     name = mission_id if index is None else f"{mission_id}-{i}"
