@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 import shapely
 
-from saferoute import population, sora
+from saferoute import memo, population, sora
 from saferoute.classes import NODATA
 from saferoute.constraints import Flight
 from saferoute.errors import InputError, NoRouteError
@@ -54,6 +54,12 @@ class Assessment:
 
     @classmethod
     def of(cls, cmap: ClassMap, cell_m: float) -> Assessment:
+        """The map's assessment grid, kept per map (:func:`saferoute.memo.derived`)."""
+        sources = (cmap.classes, *population.layer_parts(cmap).values())
+        return memo.derived(sources, ("assessment", cell_m), lambda: cls._of(cmap, cell_m))
+
+    @classmethod
+    def _of(cls, cmap: ClassMap, cell_m: float) -> Assessment:
         k = max(1, int(round(cell_m / cmap.grid.gsd_m)))
         mapped = _block_sum((cmap.classes != NODATA).astype(np.float64), k)
         parts = {

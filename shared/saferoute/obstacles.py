@@ -37,6 +37,7 @@ from affine import Affine
 from rasterio.errors import RasterioError
 from rasterio.warp import Resampling, reproject
 
+from saferoute import memo
 from saferoute.classes import NODATA
 from saferoute.constraints import Flight
 from saferoute.errors import DataError, InputError
@@ -435,11 +436,24 @@ class ObstacleConstraint:
     def envelope_at(
         self, cmap: ClassMap, altitude_m: float, start: tuple[int, int] | None
     ) -> npt.NDArray[np.bool_] | None:
-        """:meth:`envelope` at ``altitude_m`` above ``start`` (see :meth:`too_tall_at`)."""
-        tall = self.too_tall_at(cmap, altitude_m, start)
-        if tall is None or not tall.any():
-            return tall
-        return _disc_distance(tall) * cmap.grid.gsd_m <= self.lateral_m
+        """:meth:`envelope` at ``altitude_m`` above ``start`` (see :meth:`too_tall_at`);
+        read-only, kept per map and parameters (:func:`saferoute.memo.derived`)."""
+        layer = cmap.layers.get("obstacles")
+        if layer is None:
+            return None
+        terrain = cmap.layers.get("terrain")
+        # without terrain the envelope is the same from every take-off pixel
+        sources = (layer.values,) if terrain is None else (layer.values, terrain.values)
+        origin = None if terrain is None else start
+        key = ("obstacle envelope", altitude_m, self.clearance_m, self.lateral_m, origin)
+
+        def compute() -> npt.NDArray[np.bool_] | None:
+            tall = self.too_tall_at(cmap, altitude_m, start)
+            if tall is None or not tall.any():
+                return tall
+            return _disc_distance(tall) * cmap.grid.gsd_m <= self.lateral_m
+
+        return memo.derived(sources, key, compute)
 
     def apply(
         self, cmap: ClassMap, weights: npt.NDArray[np.float64], flight: Flight

@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image, ImageDraw, ImageFont
 
+from saferoute import memo
 from saferoute.classes import DANGER, NEUTRAL, NODATA, SAFE
 from saferoute.constraints import Flight
 from saferoute.errors import InputError
@@ -387,8 +388,24 @@ def obstacle_envelope(cmap: ClassMap, mission: Mission) -> npt.NDArray[np.bool_]
     return rule.envelope(cmap, flight)
 
 
-def _shade_obstacles(img: Image8, cmap: ClassMap, mission: Mission) -> None:
+def _base(cmap: ClassMap, mission: Mission) -> tuple[Image8, float, float]:
+    """The coloured map with the obstacles too tall for the mission shaded: the same for
+    every mission at one altitude on one map, so kept (:func:`saferoute.memo.derived`); a
+    copy to draw on."""
     env = obstacle_envelope(cmap, mission)
+    sources = (cmap.classes,) if env is None else (cmap.classes, env)
+
+    def compute() -> tuple[Image8, float, float]:
+        img, sx, sy = map_image(cmap.classes)
+        _shade_obstacles(img, env)
+        img.setflags(write=False)
+        return img, sx, sy
+
+    img, sx, sy = memo.derived(sources, ("preview base",), compute)
+    return img.copy(), sx, sy
+
+
+def _shade_obstacles(img: Image8, env: npt.NDArray[np.bool_] | None) -> None:
     if env is None or not env.any():
         return
     shade = cv2.resize(
@@ -419,8 +436,7 @@ def render(
     zones
         UAS zones to draw under the route, coloured by restriction and labelled.
     """
-    img, sx, sy = map_image(cmap.classes)
-    _shade_obstacles(img, cmap, mission)
+    img, sx, sy = _base(cmap, mission)
     img = _draw_zones(img, cmap, zones, sx, sy)
     _draw_route(img, cmap, mission, pixel_path, sx, sy)
     return np.vstack([img, _caption(img.shape[1], mission, zones)])
