@@ -155,10 +155,14 @@ def local_transformer(center: LatLon) -> Transformer:
 
 
 def transformer_around(points: Sequence[LatLon]) -> Transformer:
-    """:func:`local_transformer` centred on the bounding box of ``points``."""
+    """:func:`local_transformer` centred near the bounding box of ``points``: its centre
+    rounded to 0.01 deg, so the routes over one area share one (building one costs ~10 ms a
+    route). For metres around a route (corridors), not a map's grid: a centre up to ~0.6 km
+    off changes lengths within 10 km of it by less than 1e-6 (the scale grows as x^2/2R^2)."""
     lats = [p.lat for p in points]
     lons = [p.lon for p in points]
-    return local_transformer(LatLon((min(lats) + max(lats)) / 2, (min(lons) + max(lons)) / 2))
+    lat0, lon0 = (min(lats) + max(lats)) / 2, (min(lons) + max(lons)) / 2
+    return local_transformer(LatLon(round(lat0, 2), round(lon0, 2)))
 
 
 MIN_GSD_M = 0.05
