@@ -18,8 +18,9 @@ Two backends behind one interface (:class:`BlobStore`):
   While the store is away, calls retry for ``blobs_retry_s``, then raise
   :class:`BlobStoreUnavailableError` (a job is retried; the API answers 503).
 
-Blobs are never deleted by the service (garbage is unreferenced, content-addressed bytes);
-how much each tenant's records hold is accounted in :mod:`services.core.usage`.
+The service writes blobs with :func:`put` (marked *fresh* in Redis first) and deletes the ones
+no record names any more with :mod:`services.core.blobgc` (the janitor, on an interval); how
+much each tenant's records hold is accounted in :mod:`services.core.usage`.
 
 Landmark tables are uncompressed ``.npz`` files (float32 distances do not compress), loaded
 with ``allow_pickle=False`` so a blob can never carry code, and memory-mapped from the file.
@@ -39,14 +40,17 @@ import tempfile
 import time
 import zipfile
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from datetime import datetime
 from pathlib import Path
 from typing import Any, TypeVar
 from urllib.parse import urlsplit
 
 import numpy as np
+from redis import Redis
 
 from saferoute.planner import LANDMARK_COUNT, Landmarks
+from services.core import keys
 from services.core.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -92,6 +96,15 @@ class BlobStore(ABC):
     @abstractmethod
     def exists(self, digest: str) -> bool: ...
 
+    @abstractmethod
+    def listing(self) -> Iterator[tuple[str, float, int]]:
+        """Every stored blob: ``(digest, when it was stored [epoch s], size [bytes])``."""
+
+    @abstractmethod
+    def delete(self, digest: str) -> None:
+        """Remove the blob (no error when it is not stored). Only :mod:`services.core.blobgc`
+        deletes, under its protocol with :func:`put`."""
+
 
 def _write_atomic(target: Path, data: bytes) -> None:
     """``data`` at ``target``, whole or not at all (temp file, fsync, rename)."""
@@ -135,6 +148,21 @@ class LocalBlobs(BlobStore):
 
     def exists(self, digest: str) -> bool:
         return self.file(digest).is_file()
+
+    def listing(self) -> Iterator[tuple[str, float, int]]:
+        for path in self.root.glob("??/*"):
+            name = path.name
+            try:
+                st = path.stat()
+            except FileNotFoundError:
+                continue
+            if DIGEST.fullmatch(name):
+                yield name, st.st_mtime, st.st_size
+            elif name.startswith(".tmp-") and time.time() - st.st_mtime > 24 * 3600:
+                path.unlink(missing_ok=True)  # left by a writer killed mid-write
+
+    def delete(self, digest: str) -> None:
+        self.file(digest).unlink(missing_ok=True)
 
 
 class S3Blobs(BlobStore):
@@ -213,6 +241,22 @@ class S3Blobs(BlobStore):
             return True
         return self._call("stat", lambda: self._stat(digest))
 
+    def listing(self) -> Iterator[tuple[str, float, int]]:
+        def page() -> list[tuple[str, float, int]]:
+            found = []
+            for obj in self.client.list_objects(self.bucket, prefix="sha256/", recursive=True):
+                name = (obj.object_name or "").removeprefix("sha256/")
+                modified = obj.last_modified
+                if DIGEST.fullmatch(name) and isinstance(modified, datetime):
+                    found.append((name, modified.timestamp(), int(obj.size or 0)))
+            return found
+
+        yield from self._call("list", page)
+
+    def delete(self, digest: str) -> None:
+        self._call("delete", lambda: self.client.remove_object(self.bucket, self.key(digest)))
+        self.cache.delete(digest)
+
     def put(self, data: bytes) -> str:
         digest = digest_of(data)
 
@@ -278,6 +322,48 @@ def store(settings: Settings) -> BlobStore:
         else:
             _STORES[cache_key] = LocalBlobs(folder)
     return _STORES[cache_key]
+
+
+# ---------------------------------------------------------------------------- writing
+
+# KEYS: fresh, doomed. ARGV: now, how long a deletion may take [s], digests. Marks each digest
+# fresh (written now); returns the digests a collection is deleting at this moment.
+_MARK = """
+local busy = {}
+for i = 3, #ARGV do
+  redis.call('ZADD', KEYS[1], ARGV[1], ARGV[i])
+  local d = redis.call('ZSCORE', KEYS[2], ARGV[i])
+  if d and tonumber(d) > tonumber(ARGV[1]) - tonumber(ARGV[2]) then busy[#busy + 1] = ARGV[i] end
+end
+return busy
+"""
+
+DELETE_TIMEOUT_S = 60.0
+"""How long a collection's deletion of one blob may take before a writer stops waiting."""
+
+
+def put(conn: Redis, settings: Settings, data: dict[str, bytes]) -> dict[str, str]:
+    """Store the blobs of a record about to be filed; ``name -> digest``. The one way the
+    service writes blobs.
+
+    Each digest is marked *fresh* in Redis before its bytes are written, so a collection
+    (:mod:`services.core.blobgc`) keeps it for ``blobs_gc_grace_s`` while its record is not
+    filed yet -- also when the bytes were stored already (a re-used blob that no record named
+    for a while). A blob a collection is deleting at this very moment is waited for, then
+    written again.
+    """
+    named = {name: digest_of(b) for name, b in data.items()}
+    mark = conn.register_script(_MARK)
+    args: list[str | float] = [time.time(), DELETE_TIMEOUT_S, *sorted(set(named.values()))]
+    busy = {d.decode() for d in mark(keys=[keys.BLOBS_FRESH, keys.BLOBS_DOOMED], args=args)}
+    deadline = time.monotonic() + DELETE_TIMEOUT_S
+    while busy and time.monotonic() < deadline:
+        time.sleep(0.05)
+        busy = {d for d in busy if conn.zscore(keys.BLOBS_DOOMED, d) is not None}
+    target = store(settings)
+    for b in data.values():
+        target.put(b)
+    return named
 
 
 # ---------------------------------------------------------------------------- landmarks

@@ -32,7 +32,7 @@ def submit(
     record = keys.check_record(check_id)
     usage.check(conn, settings, tenant)
     usage.charge(conn, settings, tenant, record, len(data), settings.record_ttl_s)
-    blobs.store(settings).put(data)  # before the record that names it
+    blobs.put(conn, settings, {"file": data})  # before the record that names it
     fields = {"request": keys.canonical_json(request), tenants.FIELD: tenant}
     # a failed check is checked again (its map or file may be back); a finished one stands
     again = frozenset({FAILED})

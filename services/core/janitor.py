@@ -16,7 +16,9 @@ and only between jobs), so with every worker of a queue dead -- or busy -- a job
   did not run (or did not reach Redis) is failed with the job's reason; one running with no
   job for longer than any job may run is failed; a mission waiting for a map that failed is
   failed (:func:`verdicts`). Readers never do this: the janitor is the only healer;
-- the ids of expired missions leave their tenant's indexes.
+- the ids of expired missions leave their tenant's indexes;
+- every ``blobs_gc_interval_s``, the blobs no record names any more are deleted and the
+  tenants' stored bytes settled (:mod:`services.core.blobgc`).
 
 So a job abandoned at time t is final by ``t + settings.abandoned_bound_s()`` (<=
 ``abandoned_final_s``, 120 s by default). ``python -m services.core.janitor`` runs it; one or
@@ -39,7 +41,8 @@ from rq.job import JobStatus
 from rq.registry import StartedJobRegistry
 from rq.serializers import JSONSerializer
 
-from services.core import jobs, keys, maps, missions, records, tenants
+from services.core import blobgc, jobs, keys, maps, missions, records, tenants
+from services.core.blobs import BlobStoreUnavailableError
 from services.core.connection import connect
 from services.core.keys import QUEUES
 from services.core.records import HEAL_AFTER_S, job_id_of
@@ -171,12 +174,16 @@ def run(settings: Settings, once: bool = False) -> None:
         settings.janitor_interval_s,
         settings.abandoned_bound_s(),
     )
+    next_gc = time.monotonic()  # a first collection at start, then every interval
     while not stop["now"]:
         try:
             done = sweep(conn, settings)
             if done.abandoned or done.stuck or done.healed or done.failed:
                 log.info("janitor: %s", done)
-        except RedisError as exc:  # Redis restarting: try again next round
+            if settings.blobs_gc_interval_s and time.monotonic() >= next_gc:
+                next_gc = time.monotonic() + settings.blobs_gc_interval_s
+                log.info("janitor: blobs %s", blobgc.collect(conn, settings))
+        except (RedisError, BlobStoreUnavailableError) as exc:  # try again next round
             log.warning("janitor: sweep failed: %s", exc)
         if once:
             return

@@ -86,8 +86,8 @@ def batch_record(batch_id: str) -> str:
 
 
 def replay_record(replay_id: str) -> str:
-    """Hash: request, mission_id, map_id, status, ..., and once finished ``metrics`` (JSON)
-    and ``blob_frames`` (digest of the frames document)."""
+    """Hash: request, mission_id, map_id, status, ..., and once finished ``blob_metrics`` and
+    ``blob_frames`` (digests of the metrics and frames documents)."""
     return f"{PREFIX}:replay:{replay_id}"
 
 
@@ -129,6 +129,16 @@ def stored_until(tenant: str) -> str:
 def stored_total(tenant: str) -> str:
     """Counter: the sum of :func:`stored_by` (bytes)."""
     return f"{PREFIX}:t:{tenant}:stored:total"
+
+
+# ---------------------------------------------------------------------------- blobs
+
+BLOBS_FRESH = f"{PREFIX}:blobs:fresh"
+"""Sorted set: digest -> when a writer last stored it for a record
+(:func:`services.core.blobs.put`); a collection keeps it for the grace period."""
+
+BLOBS_DOOMED = f"{PREFIX}:blobs:doomed"
+"""Sorted set: digest -> when a collection began deleting it (a writer waits for the end)."""
 
 
 # ---------------------------------------------------------------------------- limits

@@ -11,16 +11,35 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from redis import Redis
 
+from saferoute.errors import DataError
 from services.core import blobs, jobs, keys, quotas, records, tenants, usage
 from services.core.settings import Settings
 from services.core.status import Status, number, text
 
+if TYPE_CHECKING:
+    from saferoute.tracks import Tracks
+
 DATASET_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 """A server-side track dataset is ``<tracks_dir>/<name>.csv`` with such a name, never a path."""
+
+
+def read_tracks(settings: Settings, path: Path, name: str) -> Tracks:
+    """Tracks as the service reads them, uploaded or a server-side dataset alike: at most
+    ``max_tracks_rows`` rows as the reader parses them (not lines: one line of FCD XML can
+    hold thousands). An error (:class:`saferoute.errors.DataError`) names ``name``, never a
+    path on the server."""
+    from saferoute.tracks import read_tracks as library_read
+
+    try:
+        return library_read(path, max_rows=settings.max_tracks_rows)
+    except DataError as exc:
+        why = str(exc).replace(str(path), name)
+        raise DataError(why.replace("raise max_rows", "this server's max_tracks_rows")) from None
 
 
 @dataclass(frozen=True)
@@ -32,7 +51,8 @@ class ReplayView:
     progress: float
     error: str | None
     request: dict[str, Any]
-    metrics: dict[str, Any] | None
+    metrics: str | None
+    """Digest of the metrics document (a blob), once finished."""
     frames: str | None
     """Digest of the frames document (a blob), once finished."""
     created_at: float | None
@@ -78,7 +98,7 @@ def submit(
     usage.check(conn, settings, tenant)
     if tracks_csv is not None:
         usage.charge(conn, settings, tenant, f"{record}:tracks", len(tracks_csv), ttl)
-        blobs.store(settings).put(tracks_csv)  # before the record that names it
+        blobs.put(conn, settings, {"tracks": tracks_csv})  # before the record that names it
     fields = {
         "request": keys.canonical_json(request),
         "mission_id": mission_id,
@@ -100,7 +120,7 @@ _FIELDS = (
     "mission_id",
     "stage",
     "error",
-    "metrics",
+    "blob_metrics",
     "blob_frames",
     "created_at",
     "finished_at",
@@ -113,7 +133,6 @@ def view(conn: Redis, replay_id: str, tenant: str) -> ReplayView | None:
     if not raw:
         return None
     status, stage, progress, error = records.live_state(raw, job)
-    metrics_text = text(raw, "metrics")
     return ReplayView(
         replay_id=replay_id,
         mission_id=text(raw, "mission_id") or "",
@@ -122,7 +141,7 @@ def view(conn: Redis, replay_id: str, tenant: str) -> ReplayView | None:
         progress=progress,
         error=error,
         request=json.loads(text(raw, "request") or "{}"),
-        metrics=json.loads(metrics_text) if metrics_text else None,
+        metrics=text(raw, "blob_metrics"),
         frames=text(raw, "blob_frames"),
         created_at=number(raw, "created_at"),
         finished_at=number(raw, "finished_at"),

@@ -172,6 +172,12 @@ class Settings(BaseSettings):
     blobs_s3_secret_key: SecretStr | None = None
     blobs_retry_s: float = Field(default=30.0, ge=0)
     """How long a blob read or write retries while the object store is away [s]."""
+    blobs_gc_interval_s: int = Field(default=3600, ge=0)
+    """How often the janitor deletes the blobs no record names (:mod:`services.core.blobgc`)
+    [s]; 0: never."""
+    blobs_gc_grace_s: int = Field(default=900, ge=1)
+    """A blob written less than this ago is kept even if no record names it yet: its record
+    is about to be filed [s]. Longer than writing a record's blobs can take."""
     max_stored_bytes: int = Field(default=4 * 1024**3, ge=0)
     """Stored-bytes quota per tenant: the blobs its live records hold (maps counted at their
     size before they are built); 0 = no quota. Over it, new work gets 429 with Retry-After."""

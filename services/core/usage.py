@@ -109,17 +109,31 @@ def release(conn: Redis, tenant: str, obj: str) -> None:
     script(keys=_keys(tenant), args=[obj])
 
 
+def settle(conn: Redis, tenant: str) -> int:
+    """End the tenant's charges whose records have expired; its stored bytes after."""
+    t = now()
+    script = conn.register_script(_CHARGE)
+    _, total, _ = script(keys=_keys(tenant), args=[t, "", 0, t, 0])
+    return int(total)
+
+
+def tenants(conn: Redis) -> list[str]:
+    """Every tenant charged for stored bytes."""
+    head, tail = keys.stored_total("\0").split("\0")
+    found = conn.scan_iter(match=keys.stored_total("*"), count=1000)
+    return sorted(k.decode().removeprefix(head).removesuffix(tail) for k in found)
+
+
 def check(conn: Redis, settings: Settings, tenant: str) -> None:
     """Refuse new work while the tenant is at or over its quota (:class:`StorageFullError`)."""
     limit = settings.max_stored_bytes
-    if limit and stored(conn, tenant) >= limit:
-        charge(conn, settings, tenant, "", 0, 0)  # drops ended charges first
-        if stored(conn, tenant) >= limit:
-            raise StorageFullError(
-                f"tenant {tenant!r} stores {stored(conn, tenant):,} bytes, its quota is "
-                f"{limit:,} (max_stored_bytes): retry once older work has expired",
-                retry_after(conn, tenant),
-            )
+    # ended charges are dropped only when the total says "full" (the usual path is one GET)
+    if limit and stored(conn, tenant) >= limit and settle(conn, tenant) >= limit:
+        raise StorageFullError(
+            f"tenant {tenant!r} stores {stored(conn, tenant):,} bytes, its quota is "
+            f"{limit:,} (max_stored_bytes): retry once older work has expired",
+            retry_after(conn, tenant),
+        )
 
 
 def stored(conn: Redis, tenant: str) -> int:

@@ -130,16 +130,16 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
         # bad data or a request the data cannot serve: building again would fail again
         maps.fail(conn, settings, map_id, str(exc), permanent=True, token=run.token)
         return
-    store = blobs.store(settings)
     fields: dict[str, str | int] = {
         "permanent": 0,
         "meta": keys.canonical_json(cmap.meta),
         "width": w,
         "height": h,
     }
-    for name, b in data.items():  # blobs first: the record names only stored ones
-        fields[f"blob_{name}"] = store.put(b)
-        fields[f"bytes_{name}"] = len(b)
+    # blobs first: the record names only stored ones
+    for name, digest in blobs.put(conn, settings, data).items():
+        fields[f"blob_{name}"] = digest
+        fields[f"bytes_{name}"] = len(data[name])
     ended = records.end(
         conn, record, run.token, FINISHED, fields, settings.map_ttl_s, counter="map_builds"
     )

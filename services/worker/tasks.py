@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import tempfile
 import time
 from pathlib import Path
 from types import TracebackType
@@ -56,10 +55,9 @@ def _failed(
     records.end(conn, record, run.token, FAILED, fields, index=idx, counter=counter or None)
 
 
-def _store(settings: Settings, data: dict[str, bytes]) -> tuple[dict[str, str], int]:
+def _store(conn: Redis, settings: Settings, data: dict[str, bytes]) -> tuple[dict[str, str], int]:
     """Put each blob; ``(name -> digest, total bytes)``."""
-    store = blobs.store(settings)
-    return {name: store.put(b) for name, b in data.items()}, sum(len(b) for b in data.values())
+    return blobs.put(conn, settings, data), sum(len(b) for b in data.values())
 
 
 # ---------------------------------------------------------------------------- plans
@@ -111,7 +109,7 @@ def plan_mission(mission_id: str, map_id: str) -> None:
     files = render_files(route, loaded.cmap)
     report(0.95, "store", force=True)
     route_json = keys.canonical_json(route_document(route, map_id)).encode()
-    digests, nbytes = _store(settings, {"route": route_json, **files})
+    digests, nbytes = _store(conn, settings, {"route": route_json, **files})
     route_digest = digests.pop("route")
     finished_at = now()
     ttl = settings.record_ttl_s
@@ -223,7 +221,6 @@ def run_replay(replay_id: str, map_id: str) -> None:
         from saferoute.frames import FrameLog
         from saferoute.replay import ReplayConfig
         from saferoute.replay import run_replay as library_replay
-        from saferoute.tracks import read_tracks
     except ImportError as exc:
         reason = f"replays are not available on this worker: {exc}"
         _failed(conn, record, run, reason, counter="replays_failed")
@@ -241,9 +238,8 @@ def run_replay(replay_id: str, map_id: str) -> None:
     mreq = json.loads(mission_request)
     try:
         report(0.05, "read tracks", force=True)
-        with tempfile.TemporaryDirectory(prefix="saferoute-replay-") as tmp:
-            path = _tracks_file(settings, req["tracks"], Path(tmp))
-            tracks = read_tracks(path)  # our CSV or SUMO FCD, by content
+        path, name = _tracks_file(settings, req["tracks"])
+        tracks = replays.read_tracks(settings, path, name)  # CSV or SUMO FCD, by content
 
         def progress(fraction: float, stage: str) -> None:
             report(0.1 + 0.85 * fraction, stage)
@@ -265,10 +261,13 @@ def run_replay(replay_id: str, map_id: str) -> None:
         _failed(conn, record, run, str(exc), counter="replays_failed")
         return
     ttl = settings.record_ttl_s
-    frames_doc = keys.canonical_json(frames.to_dict()).encode()
-    digests, nbytes = _store(settings, {"frames": frames_doc})
+    docs = {
+        "frames": keys.canonical_json(frames.to_dict()).encode(),
+        "metrics": json.dumps(result, default=_jsonable).encode(),
+    }
+    digests, nbytes = _store(conn, settings, docs)
     fields = {
-        "metrics": json.dumps(result, default=_jsonable),
+        "blob_metrics": digests["metrics"],
         "blob_frames": digests["frames"],
         "bytes": nbytes,
     }
@@ -278,7 +277,8 @@ def run_replay(replay_id: str, map_id: str) -> None:
         _observe(conn, "job_duration_replays", time.perf_counter() - t0)
 
 
-def _tracks_file(settings: Settings, tracks: dict[str, str], folder: Path) -> Path:
+def _tracks_file(settings: Settings, tracks: dict[str, str]) -> tuple[Path, str]:
+    """The file of a replay's tracks and the name its errors give it."""
     if "dataset" in tracks:
         name = str(tracks["dataset"])
         if not replays.DATASET_NAME.match(name):
@@ -290,9 +290,9 @@ def _tracks_file(settings: Settings, tracks: dict[str, str], folder: Path) -> Pa
         path = base / f"{name}.csv"
         if not path.is_file():
             raise SafeRouteError(f"track dataset {tracks['dataset']!r} does not exist")
-        return path
+        return path, f"track dataset {name!r}"
     try:
-        return blobs.store(settings).path(tracks["sha256"])
+        return blobs.store(settings).path(tracks["sha256"]), "the uploaded tracks"
     except blobs.BlobMissingError:
         raise SafeRouteError("the uploaded tracks are gone; upload them again") from None
 

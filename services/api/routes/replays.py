@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import json
 import tempfile
 from pathlib import Path as FilePath
 from typing import Annotated
@@ -16,6 +17,7 @@ from services.api.errors import invalid
 from services.api.routes.missions import MissionId
 from services.api.schemas import ReplayAccepted, ReplayView
 from services.core import missions, replays
+from services.core.settings import Settings
 from services.core.status import FINISHED
 
 router = APIRouter(tags=["replays"])
@@ -35,22 +37,19 @@ def _strategies() -> frozenset[str] | None:
     return frozenset(names) if names is not None else None
 
 
-def check_tracks(data: bytes, max_rows: int) -> str | None:
-    """Why an uploaded tracks file cannot be replayed (more than ``max_rows`` rows as the
-    reader parses them -- not lines: one line of FCD XML can hold thousands -- or the
-    reader's errors with their line numbers), or None. Checked here so a bad upload is a 422
-    now, not a failed replay later."""
+def check_tracks(data: bytes, settings: Settings) -> str | None:
+    """Why an uploaded tracks file cannot be replayed (:func:`services.core.replays.read_tracks`:
+    too many rows, or the reader's errors with their line numbers), or None. Checked here so
+    a bad upload is a 422 now, not a failed replay later."""
     from saferoute.errors import SafeRouteError
-    from saferoute.tracks import read_tracks
 
     with tempfile.TemporaryDirectory(prefix="saferoute-upload-") as tmp:
         path = FilePath(tmp) / "tracks.csv"
         path.write_bytes(data)
         try:
-            read_tracks(path, max_bytes=len(data) + 1, max_rows=max_rows)
+            replays.read_tracks(settings, path, "tracks")
         except SafeRouteError as exc:
-            # the reader names the file: name the upload, not a temporary path on the server
-            return str(exc).replace(str(path), "tracks")
+            return str(exc)
     return None
 
 
@@ -86,7 +85,7 @@ def create_replay(
             raise invalid(["body", "tracks"], f"tracks exceed {settings.max_tracks_bytes:,} bytes")
         if not csv.strip():
             raise invalid(["body", "tracks"], "the tracks file is empty")
-        problem = check_tracks(csv, settings.max_tracks_rows)
+        problem = check_tracks(csv, settings)
         if problem:
             raise invalid(["body", "tracks"], problem)
     elif settings.tracks_dir is None or not (settings.tracks_dir / f"{dataset}.csv").is_file():
@@ -120,12 +119,16 @@ def create_replay(
 
 
 @router.get("/replays/{replay_id}", response_model=ReplayView)
-def get_replay(replay_id: ReplayId, conn: RedisDep, tenant: TenantDep) -> ReplayView:
+def get_replay(
+    replay_id: ReplayId, conn: RedisDep, tenant: TenantDep, store: BlobsDep
+) -> ReplayView:
     """Status, stage, progress, and once finished the replay's metrics."""
     v = replays.view(conn, replay_id, tenant)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no replay {replay_id}")
-    return ReplayView(**{k: x for k, x in v.__dict__.items() if k != "frames"})
+    fields = {k: x for k, x in v.__dict__.items() if k != "frames"}
+    fields["metrics"] = json.loads(blob_bytes(store, v.metrics)) if v.metrics else None
+    return ReplayView(**fields)
 
 
 @router.get(

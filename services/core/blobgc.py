@@ -1,0 +1,114 @@
+"""Garbage collection of blobs: the bytes no Redis record names any more are deleted.
+
+Blobs are content addressed and shared (two missions with one route file, every tenant of
+one map), so a blob is not owned by one record: it is kept while *any* record names it.
+A collection (:func:`collect`, run by the janitor every ``blobs_gc_interval_s``):
+
+1. lists the store (every digest, with when it was stored);
+2. marks every digest that any ``sr:*`` hash or string names -- a field value holding a
+   64-hex digest anywhere (``blob_route``, the ``files`` JSON, a request's ``sha256``...), so
+   a new kind of record that names its blobs by digest is covered with no list to keep;
+3. deletes each unmarked blob stored more than ``blobs_gc_grace_s`` ago that is not
+   *fresh*: :func:`services.core.blobs.put` marks each digest fresh in Redis before writing
+   it, for the record about to be filed (whose filing the scan of step 2 may have missed);
+4. settles every tenant's stored bytes (:func:`services.core.usage.settle`): the charges of
+   expired records end, so the tenant's usage goes down with its collected blobs.
+
+Step 3 decides per blob in one Lua script (not fresh -> *doomed*), and ``put`` marks fresh and
+reads doomed in one script: either the writer's mark comes first and the blob is kept, or the
+writer sees the deletion and waits for it to end, then writes the bytes again. A blob being
+written for a record is never deleted from under it.
+
+With the S3 backend the bucket is collected (and this host's cache of it); other hosts'
+caches keep their copies (correct bytes, content addressed) until their folder is cleared.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import time
+from dataclasses import dataclass
+
+from redis import Redis
+
+from services.core import blobs, keys, usage
+from services.core.settings import Settings
+
+log = logging.getLogger(__name__)
+
+_DIGEST_IN_TEXT = re.compile(rb"(?<![0-9a-f])[0-9a-f]{64}(?![0-9a-f])")
+
+# KEYS: fresh, doomed. ARGV: now, grace [s], digest. Dooms the digest unless a writer marked
+# it fresh within the grace period; 1 when doomed.
+_DOOM = """
+local f = redis.call('ZSCORE', KEYS[1], ARGV[3])
+if f and tonumber(f) > tonumber(ARGV[1]) - tonumber(ARGV[2]) then return 0 end
+redis.call('ZADD', KEYS[2], ARGV[1], ARGV[3])
+return 1
+"""
+
+
+@dataclass(frozen=True)
+class Collected:
+    stored: int
+    """Blobs in the store when the collection began."""
+    named: int
+    """Of those, the ones a record names (kept)."""
+    deleted: int
+    """Blobs deleted."""
+    deleted_bytes: int
+
+
+def named_digests(conn: Redis) -> set[str]:
+    """Every digest a record (an ``sr:*`` hash or string) names."""
+    found: set[str] = set()
+    for kind, read in (("hash", "hvals"), ("string", "get")):
+        batch: list[bytes] = []
+        for key in conn.scan_iter(match=f"{keys.PREFIX}:*", count=1000, _type=kind):
+            batch.append(key)
+            if len(batch) >= 500:
+                found |= _digests_in(conn, batch, read)
+                batch = []
+        found |= _digests_in(conn, batch, read)
+    return found
+
+
+def _digests_in(conn: Redis, names: list[bytes], read: str) -> set[str]:
+    with conn.pipeline(transaction=False) as pipe:
+        for name in names:
+            getattr(pipe, read)(name)
+        values = pipe.execute()
+    found: set[str] = set()
+    for value in values:
+        for v in value if isinstance(value, list) else [value]:
+            if isinstance(v, bytes) and len(v) >= 64:
+                found.update(m.decode() for m in _DIGEST_IN_TEXT.findall(v))
+    return found
+
+
+def collect(conn: Redis, settings: Settings) -> Collected:
+    """One collection (see the module's docstring)."""
+    store = blobs.store(settings)
+    grace = settings.blobs_gc_grace_s
+    stored = list(store.listing())  # before the scan: a blob stored later is not looked at
+    named = named_digests(conn)
+    doom = conn.register_script(_DOOM)
+    deleted = deleted_bytes = 0
+    for digest, stored_at, size in stored:
+        t = time.time()
+        if digest in named or t - stored_at < grace:
+            continue
+        if not doom(keys=[keys.BLOBS_FRESH, keys.BLOBS_DOOMED], args=[t, grace, digest]):
+            continue
+        try:
+            store.delete(digest)
+            deleted += 1
+            deleted_bytes += size
+        finally:
+            conn.zrem(keys.BLOBS_DOOMED, digest)
+    conn.zremrangebyscore(keys.BLOBS_FRESH, "-inf", time.time() - grace)
+    for tenant in usage.tenants(conn):
+        usage.settle(conn, tenant)
+    kept = sum(1 for d, _, _ in stored if d in named)
+    return Collected(len(stored), kept, deleted, deleted_bytes)
