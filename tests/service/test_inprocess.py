@@ -16,7 +16,7 @@ from rq.serializers import JSONSerializer
 
 from inprocess import InProcess, in_process
 from service_helpers import BBOX, GOAL, START, mission_body, weights_for
-from services.core import janitor, jobs, keys, missions, records, tenants
+from services.core import blobs, janitor, jobs, keys, missions, records, tenants
 from services.core.status import FAILED, FINISHED, RUNNING
 
 pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
@@ -171,3 +171,45 @@ def test_a_tenant_flood_is_refused_by_its_stored_bytes_quota(tmp_path: Path) -> 
             f"{grown / 1e6:.2f} MB; the tenant holds {stored / 1e6:.1f} of {quota / 1e6:.0f} MB"
         )
         assert grown < 5_000_000
+
+
+def test_replays_keep_their_metrics_in_a_blob_and_datasets_meet_the_row_limit(
+    tmp_path: Path,
+) -> None:
+    """A replay's metrics are a blob its record names (the API answers as before); a
+    server-side track dataset over ``max_tracks_rows`` parsed rows fails the replay with a
+    reason naming the dataset and the setting, never the server's path."""
+    from service_helpers import tracks_csv
+
+    tracks_dir = tmp_path / "tracks"
+    tracks_dir.mkdir()
+    (tracks_dir / "crowd.csv").write_bytes(tracks_csv(4, 90))  # 360 rows
+    with in_process(tmp_path, ("alpha",), tracks_dir=tracks_dir, max_tracks_rows=200) as s:
+        r = _post(s, "/v1/missions", mission_body("inproc-replay"))
+        mid = r.json()["mission_id"]
+        s.run_jobs()
+        url = f"/v1/missions/{mid}/replays"
+        small = tracks_csv(2, 60)  # 120 rows
+        up = s.client.post(
+            url,
+            data={"strategy": "dynamic"},
+            files={"tracks": ("t.csv", small)},
+            headers=s.headers["alpha"],
+        )
+        big = s.client.post(
+            url, data={"strategy": "static", "dataset": "crowd"}, headers=s.headers["alpha"]
+        )
+        assert up.status_code == 202 and big.status_code == 202, (up.text, big.text)
+        s.run_jobs()
+        done = _get(s, f"/v1/replays/{up.json()['replay_id']}").json()
+        assert done["status"] == "finished", done
+        assert done["metrics"]["strategy"] == "dynamic" and done["metrics"]["frames"] > 0
+        record = s.conn.hgetall(keys.replay_record(up.json()["replay_id"]))
+        assert b"metrics" not in record, "the metrics are not in Redis"
+        stored = blobs.store(s.settings).get(record[b"blob_metrics"].decode())
+        assert json.loads(stored) == done["metrics"]
+        failed = _get(s, f"/v1/replays/{big.json()['replay_id']}").json()
+        assert failed["status"] == "failed", failed
+        assert "track dataset 'crowd'" in failed["error"], failed["error"]
+        assert "more than 200 rows" in failed["error"] and "max_tracks_rows" in failed["error"]
+        assert str(tracks_dir) not in failed["error"], "no server path in the answer"
