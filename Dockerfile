@@ -15,8 +15,12 @@ WORKDIR /app
 COPY pyproject.toml ./
 COPY shared ./shared
 COPY services ./services
+# /data/blobs exists in the image, the service user's: a named volume mounted there (compose's
+# blob cache) starts with that owner, so the services can write to it
 RUN pip install ".[${EXTRAS}]" \
-    && useradd --system --uid 10001 --home-dir /nonexistent saferoute
+    && useradd --system --uid 10001 --home-dir /nonexistent saferoute \
+    && mkdir -p /data/blobs /data/extracts /data/tracks \
+    && chown saferoute /data/blobs
 
 USER saferoute
 EXPOSE 8000
