@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     from rq import SimpleWorker
     from rq.serializers import JSONSerializer
 
-    from services.core import jobs, keys, sources, tenants
+    from services.core import blobgc, jobs, keys, sources, tenants
     from services.core.keys import QUEUES
     from services.core.redis_server import RedisServer, free_port
     from services.core.settings import get_settings
@@ -120,6 +120,16 @@ def main(argv: list[str] | None = None) -> int:
             msn_rec = sum(int(conn.memory_usage(k) or 0) for k in msn_keys) / max(len(msn_keys), 1)
             largest = max((int(conn.memory_usage(k) or 0), k.decode()) for k in conn.scan_iter())
             blob_bytes = sum(f.stat().st_size for f in (tmp / "blobs").rglob("*") if f.is_file())
+            fields: dict[str, int] = {}
+            for k in msn_keys:
+                for f in conn.hkeys(k):
+                    fields[f.decode()] = fields.get(f.decode(), 0) + conn.hstrlen(k, f)
+            fields = {f: n // max(len(msn_keys), 1) for f, n in fields.items()}
+            fresh = int(conn.zcard(keys.BLOBS_FRESH))
+            fresh_bytes = int(conn.memory_usage(keys.BLOBS_FRESH) or 0)
+            # what the janitor's next collection leaves: the fresh marks of the last grace period
+            collected = blobgc.collect(conn, settings)
+            after_gc = used()
     finally:
         conn.close()
         server.stop()
@@ -137,6 +147,14 @@ def main(argv: list[str] | None = None) -> int:
         f"  mean MEMORY USAGE: map record {map_rec:.0f} bytes, mission record {msn_rec:.0f} bytes"
     )
     print(f"  largest key {largest[1]}: {largest[0]} bytes")
+    top = sorted(fields.items(), key=lambda kv: -kv[1])
+    print("  mission record fields, mean bytes: " + ", ".join(f"{f} {n}" for f, n in top))
+    print(
+        f"  fresh blob marks (sr:blobs:fresh): {fresh} using {fresh_bytes / 1e6:.2f} MB; "
+        f"after a collection ({collected.deleted} blobs deleted, marks older than "
+        f"{settings.blobs_gc_grace_s} s dropped): used_memory {after_gc / 1e6:.2f} MB, "
+        f"{(after_gc - base) / max(finished, 1):.0f} bytes per mission"
+    )
     print(f"  blob store: {blob_bytes / 1e6:.1f} MB on disk (outside Redis)")
     return 0
 

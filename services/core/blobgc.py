@@ -10,7 +10,9 @@ A collection (:func:`collect`, run by the janitor every ``blobs_gc_interval_s``)
    a new kind of record that names its blobs by digest is covered with no list to keep;
 3. deletes each unmarked blob stored more than ``blobs_gc_grace_s`` ago that is not
    *fresh*: :func:`services.core.blobs.put` marks each digest fresh in Redis before writing
-   it, for the record about to be filed (whose filing the scan of step 2 may have missed);
+   it, and keeps the mark for the grace period when the bytes were stored already -- for
+   the record about to be filed (whose filing the scan of step 2 may have missed); a new
+   blob is protected by its age;
 4. settles every tenant's stored bytes (:func:`services.core.usage.settle`): the charges of
    expired records end, so the tenant's usage goes down with its collected blobs.
 

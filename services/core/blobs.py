@@ -346,11 +346,12 @@ def put(conn: Redis, settings: Settings, data: dict[str, bytes]) -> dict[str, st
     """Store the blobs of a record about to be filed; ``name -> digest``. The one way the
     service writes blobs.
 
-    Each digest is marked *fresh* in Redis before its bytes are written, so a collection
-    (:mod:`services.core.blobgc`) keeps it for ``blobs_gc_grace_s`` while its record is not
-    filed yet -- also when the bytes were stored already (a re-used blob that no record named
-    for a while). A blob a collection is deleting at this very moment is waited for, then
-    written again.
+    Each digest is marked *fresh* in Redis before anything else, so a collection
+    (:mod:`services.core.blobgc`) cannot delete it from then on. A blob stored already (a
+    re-used blob, which no record may have named for a while) keeps its mark for
+    ``blobs_gc_grace_s``, time to file its record; a new blob drops it once written: being
+    younger than the grace period protects it as well (Redis keeps no mark per new blob). A
+    blob a collection is deleting at this very moment is waited for, then written again.
     """
     named = {name: digest_of(b) for name, b in data.items()}
     mark = conn.register_script(_MARK)
@@ -361,8 +362,14 @@ def put(conn: Redis, settings: Settings, data: dict[str, bytes]) -> dict[str, st
         time.sleep(0.05)
         busy = {d for d in busy if conn.zscore(keys.BLOBS_DOOMED, d) is not None}
     target = store(settings)
+    new = []
     for b in data.values():
+        digest = digest_of(b)
+        if not target.exists(digest):
+            new.append(digest)
         target.put(b)
+    if new:
+        conn.zrem(keys.BLOBS_FRESH, *new)
     return named
 
 

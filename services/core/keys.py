@@ -134,8 +134,8 @@ def stored_total(tenant: str) -> str:
 # ---------------------------------------------------------------------------- blobs
 
 BLOBS_FRESH = f"{PREFIX}:blobs:fresh"
-"""Sorted set: digest -> when a writer last stored it for a record
-(:func:`services.core.blobs.put`); a collection keeps it for the grace period."""
+"""Sorted set: digest -> when a writer last stored it for a record, while it writes, and for
+the grace period when the bytes were stored already (:func:`services.core.blobs.put`)."""
 
 BLOBS_DOOMED = f"{PREFIX}:blobs:doomed"
 """Sorted set: digest -> when a collection began deleting it (a writer waits for the end)."""
