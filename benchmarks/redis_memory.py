@@ -55,6 +55,12 @@ def main(argv: list[str] | None = None) -> int:
             "SAFEROUTE_API_KEYS": line,
             "SAFEROUTE_BLOBS_DIR": str(tmp / "blobs"),
             "SAFEROUTE_RATE_LIMIT_PER_MIN": "0",
+            # one tenant asks for every map: the per-tenant quotas out of the way
+            **{
+                f"SAFEROUTE_QUOTA_{name}": "1000000"
+                for name in ("MAP_BUILDS", "MAP_BUILDS_PER_DAY", "MISSIONS")
+            },
+            "SAFEROUTE_MAX_STORED_BYTES": "0",
         }
     )
     get_settings.cache_clear()

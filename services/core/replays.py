@@ -28,6 +28,25 @@ DATASET_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 """A server-side track dataset is ``<tracks_dir>/<name>.csv`` with such a name, never a path."""
 
 
+def dataset_path(settings: Settings, name: str) -> Path:
+    """The file of server-side track dataset ``name``, ``<tracks_dir>/<name>.csv``; checked by
+    the API and again by the worker (a name planted in Redis gets no further).
+
+    Raises
+    ------
+    DataError
+        ``name`` is not a plain name, or no such dataset is on this server.
+    """
+    if not DATASET_NAME.match(name):
+        raise DataError(f"track dataset name {name!r} is not a plain name ([A-Za-z0-9_-])")
+    if settings.tracks_dir is None:
+        raise DataError(f"no track dataset {name!r} on this server (it has no tracks_dir)")
+    path = settings.tracks_dir / f"{name}.csv"
+    if not path.is_file():
+        raise DataError(f"no track dataset {name!r} on this server")
+    return path
+
+
 def read_tracks(settings: Settings, path: Path, name: str) -> Tracks:
     """Tracks as the service reads them, uploaded or a server-side dataset alike: at most
     ``max_tracks_rows`` rows as the reader parses them (not lines: one line of FCD XML can

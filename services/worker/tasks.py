@@ -281,16 +281,7 @@ def _tracks_file(settings: Settings, tracks: dict[str, str]) -> tuple[Path, str]
     """The file of a replay's tracks and the name its errors give it."""
     if "dataset" in tracks:
         name = str(tracks["dataset"])
-        if not replays.DATASET_NAME.match(name):
-            # the API allows only such names; a record planted in Redis gets no further
-            raise SafeRouteError(f"track dataset name {name!r} is not a plain name")
-        base = settings.tracks_dir
-        if base is None:
-            raise SafeRouteError("this server has no track datasets (SAFEROUTE_TRACKS_DIR)")
-        path = base / f"{name}.csv"
-        if not path.is_file():
-            raise SafeRouteError(f"track dataset {tracks['dataset']!r} does not exist")
-        return path, f"track dataset {name!r}"
+        return replays.dataset_path(settings, name), f"track dataset {name!r}"
     try:
         return blobs.store(settings).path(tracks["sha256"]), "the uploaded tracks"
     except blobs.BlobMissingError:

@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from redis import Redis
 from rq.serializers import JSONSerializer
 
 from service_helpers import KEY_A, KEY_B, REPO, Service, mission_body
@@ -111,13 +110,16 @@ def test_dataset_names_that_are_paths_are_refused(service: Service, name: str) -
 
 def test_a_planted_dataset_path_is_refused_by_the_worker() -> None:
     from saferoute.errors import SafeRouteError
+    from services.core.settings import Settings
     from services.worker.tasks import _tracks_file
 
-    with (
-        tempfile.TemporaryDirectory() as tmp,
-        pytest.raises(SafeRouteError, match="is not a plain name"),
-    ):
-        _tracks_file(Redis(), {"dataset": "../../etc/passwd"}, Path(tmp))
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(tracks_dir=Path(tmp))
+        (Path(tmp) / "passwd.csv").write_text("track_id,time_s,lat,lon\n")
+        with pytest.raises(SafeRouteError, match="is not a plain name"):
+            _tracks_file(settings, {"dataset": "../../etc/passwd"})
+        with pytest.raises(SafeRouteError, match="is not a plain name"):
+            _tracks_file(settings, {"dataset": "../passwd"})
 
 
 def test_a_planted_extract_path_fails_the_map_with_the_reason(service: Service) -> None:

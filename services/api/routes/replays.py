@@ -11,6 +11,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, File, Form, HTTPException, Path, Response, UploadFile, status
 
+from saferoute.errors import DataError
 from saferoute.mission import MAX_SPEED_MPS
 from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_bytes
 from services.api.errors import invalid
@@ -88,8 +89,12 @@ def create_replay(
         problem = check_tracks(csv, settings)
         if problem:
             raise invalid(["body", "tracks"], problem)
-    elif settings.tracks_dir is None or not (settings.tracks_dir / f"{dataset}.csv").is_file():
-        raise invalid(["body", "dataset"], f"no track dataset {dataset!r} on this server")
+    else:
+        assert dataset is not None
+        try:
+            replays.dataset_path(settings, dataset)
+        except DataError as exc:
+            raise invalid(["body", "dataset"], str(exc)) from None
     (v,) = missions.views(conn, [mission_id], tenant)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no mission {mission_id}")
