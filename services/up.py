@@ -2,7 +2,8 @@
 
 API (uvicorn) + mapper + plans worker(s) + replays worker + the janitor. When ``REDIS_URL``
 is unset a private real ``redis-server`` is started on a unix socket in a temporary folder
-(only this user can connect; a random password; AOF, ``noeviction``) and removed on exit.
+(only this user can connect; a random password; AOF, ``noeviction``) and removed on exit,
+with a blob folder of its own (unless ``SAFEROUTE_BLOBS_DIR`` or ``_S3_URL`` names one).
 Without ``SAFEROUTE_API_KEYS`` it refuses to start unless ``--dev`` (one tenant, ``dev``, no
 keys, loopback only). Crashed workers are restarted (RQ ends a worker on a
 redis ``TimeoutError``: workers need a supervisor); if the API dies, everything stops. Ctrl-C
@@ -14,9 +15,11 @@ from __future__ import annotations
 import argparse
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from dataclasses import dataclass, field
@@ -157,10 +160,16 @@ def run(
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     redis: RedisServer | None = None
+    private_blobs: Path | None = None
     if not env.get("REDIS_URL"):
         redis = RedisServer(port=None, password=secrets.token_hex(16), appendonly=True).start()
         env["REDIS_URL"] = redis.url
         where = f"private redis-server at {redis.url.split('?')[0]} (removed on exit)"
+        if not env.get("SAFEROUTE_BLOBS_DIR") and not env.get("SAFEROUTE_BLOBS_S3_URL"):
+            # the blobs go with the records that name them: a folder shared with another
+            # Redis would have each one's janitor collect the other's blobs
+            private_blobs = Path(tempfile.mkdtemp(prefix="saferoute-blobs-"))
+            env["SAFEROUTE_BLOBS_DIR"] = str(private_blobs)
     else:
         where = "REDIS_URL from the environment"
     sup = Supervisor(children(host, port, plans_workers), env)
@@ -186,6 +195,8 @@ def run(
         sup.stop_all()
         if redis is not None:
             redis.stop()
+        if private_blobs is not None:
+            shutil.rmtree(private_blobs, ignore_errors=True)
         for s, handler in previous.items():
             signal.signal(s, handler)
         print("saferoute up: stopped", file=sys.stderr, flush=True)
