@@ -9,7 +9,8 @@ SimpleWorker, no fork), a temporary blob folder. Maps are small (the test box of
     python benchmarks/redis_memory.py [--maps 50] [--missions 5000] [--gsd 4]
 
 Prints used_memory before and after, the growth per map and per mission, the largest key,
-and the mean ``MEMORY USAGE`` of a map record and of a finished mission record.
+and the mean ``MEMORY USAGE`` of a map record and of a finished mission record. SIGUSR1
+cuts the missions short (the report covers those made).
 """
 
 from __future__ import annotations
@@ -94,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
             base = used()
             t0 = time.perf_counter()
             stop = {"now": False}
-            signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+            # cut short with SIGUSR1 (RQ's workers take SIGTERM and SIGINT for themselves)
+            signal.signal(signal.SIGUSR1, lambda *_: stop.update(now=True))
             for m in range(args.maps):  # the maps first, so a cut-short run still has them all
                 body = {"bbox": BBOX, "gsd_m": args.gsd, "weights": _weights(m)}
                 client.post("/v1/maps", json=body, headers=headers).raise_for_status()
