@@ -41,12 +41,13 @@ log = logging.getLogger(__name__)
 
 _DIGEST_IN_TEXT = re.compile(rb"(?<![0-9a-f])[0-9a-f]{64}(?![0-9a-f])")
 
-# KEYS: fresh, doomed. ARGV: now, grace [s], digest. Dooms the digest unless a writer marked
-# it fresh within the grace period; 1 when doomed.
+# KEYS: fresh, doomed. ARGV: scan start, grace [s], digest, now. Dooms the digest (since now)
+# unless a writer marked it fresh within the grace period before the scan began (or since);
+# 1 when doomed.
 _DOOM = """
 local f = redis.call('ZSCORE', KEYS[1], ARGV[3])
 if f and tonumber(f) > tonumber(ARGV[1]) - tonumber(ARGV[2]) then return 0 end
-redis.call('ZADD', KEYS[2], ARGV[1], ARGV[3])
+redis.call('ZADD', KEYS[2], ARGV[4], ARGV[3])
 return 1
 """
 
@@ -94,14 +95,18 @@ def collect(conn: Redis, settings: Settings) -> Collected:
     store = blobs.store(settings)
     grace = settings.blobs_gc_grace_s
     stored = list(store.listing())  # before the scan: a blob stored later is not looked at
+    # Ages are taken at the scan's start, not when a blob's turn comes: a record filed after
+    # the scan began is not in `named`, and its blob, written or marked at most a grace
+    # period before the filing, is then younger than the grace period at that instant.
+    scan_start = time.time()
     named = named_digests(conn)
     doom = conn.register_script(_DOOM)
     deleted = deleted_bytes = 0
     for digest, stored_at, size in stored:
-        t = time.time()
-        if digest in named or t - stored_at < grace:
+        if digest in named or scan_start - stored_at < grace:
             continue
-        if not doom(keys=[keys.BLOBS_FRESH, keys.BLOBS_DOOMED], args=[t, grace, digest]):
+        args: list[str | float] = [scan_start, grace, digest, time.time()]
+        if not doom(keys=[keys.BLOBS_FRESH, keys.BLOBS_DOOMED], args=args):
             continue
         try:
             store.delete(digest)
@@ -109,7 +114,9 @@ def collect(conn: Redis, settings: Settings) -> Collected:
             deleted_bytes += size
         finally:
             conn.zrem(keys.BLOBS_DOOMED, digest)
-    conn.zremrangebyscore(keys.BLOBS_FRESH, "-inf", time.time() - grace)
+    conn.zremrangebyscore(keys.BLOBS_FRESH, "-inf", scan_start - grace)
+    bound = blobs.deletion_bound_s(settings)  # marks left by a collector that died
+    conn.zremrangebyscore(keys.BLOBS_DOOMED, "-inf", time.time() - bound)
     for tenant in usage.tenants(conn):
         usage.settle(conn, tenant)
     kept = sum(1 for d, _, _ in stored if d in named)

@@ -338,8 +338,12 @@ end
 return busy
 """
 
-DELETE_TIMEOUT_S = 60.0
-"""How long a collection's deletion of one blob may take before a writer stops waiting."""
+
+def deletion_bound_s(settings: Settings) -> float:
+    """How long a collection's deletion of one blob may take (its retries while the object
+    store is away included); a writer waits that long at most, and a mark of a deletion older
+    than this is ignored (a collector that died mid-deletion)."""
+    return 2 * settings.blobs_retry_s + 30
 
 
 def put(conn: Redis, settings: Settings, data: dict[str, bytes]) -> dict[str, str]:
@@ -355,9 +359,10 @@ def put(conn: Redis, settings: Settings, data: dict[str, bytes]) -> dict[str, st
     """
     named = {name: digest_of(b) for name, b in data.items()}
     mark = conn.register_script(_MARK)
-    args: list[str | float] = [time.time(), DELETE_TIMEOUT_S, *sorted(set(named.values()))]
+    bound = deletion_bound_s(settings)
+    args: list[str | float] = [time.time(), bound, *sorted(set(named.values()))]
     busy = {d.decode() for d in mark(keys=[keys.BLOBS_FRESH, keys.BLOBS_DOOMED], args=args)}
-    deadline = time.monotonic() + DELETE_TIMEOUT_S
+    deadline = time.monotonic() + bound
     while busy and time.monotonic() < deadline:
         time.sleep(0.05)
         busy = {d for d in busy if conn.zscore(keys.BLOBS_DOOMED, d) is not None}

@@ -18,7 +18,8 @@ and only between jobs), so with every worker of a queue dead -- or busy -- a job
   failed (:func:`verdicts`). Readers never do this: the janitor is the only healer;
 - the ids of expired missions leave their tenant's indexes;
 - every ``blobs_gc_interval_s``, the blobs no record names any more are deleted and the
-  tenants' stored bytes settled (:mod:`services.core.blobgc`).
+  tenants' stored bytes settled (:mod:`services.core.blobgc`), in a thread of its own: a
+  collection scans every record, and the sweeps above must keep their interval meanwhile.
 
 So a job abandoned at time t is final by ``t + settings.abandoned_bound_s()`` (<=
 ``abandoned_final_s``, 120 s by default). ``python -m services.core.janitor`` runs it; one or
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from types import FrameType
@@ -175,21 +177,37 @@ def run(settings: Settings, once: bool = False) -> None:
         settings.abandoned_bound_s(),
     )
     next_gc = time.monotonic()  # a first collection at start, then every interval
+    collection: threading.Thread | None = None
     while not stop["now"]:
+        due = settings.blobs_gc_interval_s and time.monotonic() >= next_gc
+        if due and not (collection and collection.is_alive()):
+            next_gc = time.monotonic() + settings.blobs_gc_interval_s
+            collection = threading.Thread(target=_collect, args=(settings,), daemon=True)
+            collection.start()
         try:
             done = sweep(conn, settings)
             if done.abandoned or done.stuck or done.healed or done.failed:
                 log.info("janitor: %s", done)
-            if settings.blobs_gc_interval_s and time.monotonic() >= next_gc:
-                next_gc = time.monotonic() + settings.blobs_gc_interval_s
-                log.info("janitor: blobs %s", blobgc.collect(conn, settings))
-        except (RedisError, BlobStoreUnavailableError) as exc:  # try again next round
+        except RedisError as exc:  # Redis restarting: try again next round
             log.warning("janitor: sweep failed: %s", exc)
         if once:
+            if collection is not None:
+                collection.join()
             return
         deadline = time.monotonic() + settings.janitor_interval_s
         while not stop["now"] and time.monotonic() < deadline:
             time.sleep(0.2)
+
+
+def _collect(settings: Settings) -> None:
+    """One blob collection on a connection of its own (the janitor's thread)."""
+    conn = connect(settings)
+    try:
+        log.info("janitor: blobs %s", blobgc.collect(conn, settings))
+    except (RedisError, BlobStoreUnavailableError) as exc:  # the next interval tries again
+        log.warning("janitor: blob collection failed: %s", exc)
+    finally:
+        conn.close()
 
 
 def main() -> int:

@@ -134,3 +134,36 @@ def test_the_janitor_runs_the_collection(
     _past_grace()
     janitor.run(settings, once=True)
     assert not _stored(settings, garbage)
+
+
+def test_writers_racing_a_collection_never_lose_a_blob_their_records_name(
+    quiet_redis: Redis, settings: Settings, unique: bytes
+) -> None:
+    """Old unnamed blobs, re-used by writers while a collection deletes garbage: each blob a
+    record names afterwards is stored (the writer's mark came first, or it waited for the
+    deletion and wrote the bytes again)."""
+    import threading
+
+    conn = quiet_redis
+    store = blobs.store(settings)
+    olds = [b"re-used %d " % i + unique for i in range(150)]
+    for data in olds:
+        store.put(data)  # stored long ago by a record that has expired
+    _past_grace()
+    named: list[str] = []
+
+    def writer() -> None:
+        for i, data in enumerate(olds):
+            (digest,) = blobs.put(conn, settings, {"tracks": data}).values()
+            named.append(digest)
+            _file_mission(conn, {".csv": digest}, ttl_s=3600)
+            if i % 10 == 0:
+                time.sleep(0.001)
+
+    thread = threading.Thread(target=writer)
+    thread.start()
+    done = blobgc.collect(conn, settings)
+    thread.join()
+    missing = [d for d in named if not _stored(settings, d)]
+    assert not missing, f"{len(missing)} named blobs were deleted"
+    print(f"\n{done.deleted} of {len(olds)} old blobs collected before their writer came")
