@@ -210,6 +210,8 @@ def test_replays_keep_their_metrics_in_a_blob_and_datasets_meet_the_row_limit(
         assert b"metrics" not in record, "the metrics are not in Redis"
         stored = blobs.store(s.settings).get(record[b"blob_metrics"].decode())
         assert json.loads(stored) == done["metrics"]
+        size = s.conn.memory_usage(keys.replay_record(up.json()["replay_id"]))
+        print(f"\nreplay metrics: {len(stored)} bytes in a blob; the record: {size} bytes")
         failed = _get(s, f"/v1/replays/{big.json()['replay_id']}").json()
         assert failed["status"] == "failed", failed
         assert "track dataset 'crowd'" in failed["error"], failed["error"]
