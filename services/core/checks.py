@@ -38,11 +38,8 @@ def submit(
     again = frozenset({FAILED})
     created = records.file(conn, record, fields, settings.record_ttl_s, again_when=again)
     if created or records.stranded(conn, record):
-        old = jobs.fetch(conn, check_id)
-        if old is not None:
-            old.delete()
         opts = jobs.job_options(settings, jobs.RUN_CHECK, settings.plan_timeout_s)
-        jobs.enqueue_unique(
+        jobs.enqueue_afresh(
             jobs.queue(conn, keys.QUEUE_PLANS), jobs.RUN_CHECK, [check_id, map_id], check_id, opts
         )
     return check_id, created

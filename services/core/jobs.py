@@ -152,6 +152,17 @@ def enqueue_unique(
     return True
 
 
+def enqueue_afresh(
+    q: Queue, name: str, args: list[Any], job_id: str, options: dict[str, Any]
+) -> bool:
+    """For the caller that filed a record afresh (over a failed or ended one) or found it
+    stranded: drop the earlier run's job, which holds the id, then :func:`enqueue_unique`."""
+    old = fetch(q.connection, job_id)
+    if old is not None:
+        old.delete()
+    return enqueue_unique(q, name, args, job_id, options)
+
+
 def enqueue_many(q: Queue, jobs: list[tuple[str, list[Any], str, dict[str, Any]]]) -> None:
     """Enqueue ``(name, args, job_id, options)`` jobs in one pipeline round trip.
 

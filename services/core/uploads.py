@@ -39,12 +39,9 @@ def submit(
     fields = {"request": keys.canonical_json(request), tenants.FIELD: tenant}
     created = records.file(conn, record, fields, settings.record_ttl_s, again_when=TERMINAL)
     if created or records.stranded(conn, record):
-        old = jobs.fetch(conn, upload_id)
-        if old is not None:  # the failed job of an earlier attempt: keep its id free
-            old.delete()
         # the upload's overall deadline (the task stops itself there), and time to report it
         opts = jobs.job_options(settings, jobs.UPLOAD_MISSION, settings.upload_timeout_s + 60)
-        jobs.enqueue_unique(
+        jobs.enqueue_afresh(
             jobs.queue(conn, keys.QUEUE_UPLOADS), jobs.UPLOAD_MISSION, [upload_id], upload_id, opts
         )
     return upload_id, created
