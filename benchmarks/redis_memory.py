@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -141,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         conn.close()
         server.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
     grown = after - base
     print(
         f"redis memory after {builds} map builds and {finished} finished missions "
