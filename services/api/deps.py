@@ -9,8 +9,9 @@ many dependencies ask for it) and passes the name to the core's tenant-aware hel
 
 from __future__ import annotations
 
+import json
 import time
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Request, Security, status
 from fastapi.security import APIKeyHeader
@@ -52,6 +53,12 @@ def blob_bytes(store: BlobStore, digest: str) -> bytes:
         return store.get(digest)
     except blobs.BlobMissingError:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "the stored file is gone") from None
+
+
+def blob_json(store: BlobStore, digest: str | None) -> Any:
+    """The JSON document a record names (a replay's metrics, a check's or upload's result),
+    or None before there is one."""
+    return json.loads(blob_bytes(store, digest)) if digest else None
 
 
 def authenticate(

@@ -95,7 +95,8 @@ def replay_record(replay_id: str) -> str:
 
 
 def upload_record(upload_id: str) -> str:
-    """Hash: request, mission_id, vehicle, status, stage, error, report (JSON), times."""
+    """Hash: request, mission_id, vehicle, status, stage, error, ``blob_result`` (digest of
+    the transfer's report), times."""
     return f"{PREFIX}:upload:{upload_id}"
 
 
@@ -105,7 +106,8 @@ def vehicle_lock(name: str) -> str:
 
 
 def check_record(check_id: str) -> str:
-    """Hash: request, map_id, status, stage, error, report (JSON), times."""
+    """Hash: request, map_id, status, stage, error, ``blob_result`` (digest of the leg-by-leg
+    report), times."""
     return f"{PREFIX}:check:{check_id}"
 
 

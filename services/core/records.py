@@ -262,7 +262,8 @@ class RecordView:
     progress: float
     error: str | None
     request: dict[str, Any]
-    result: dict[str, Any] | None
+    result: str | None
+    """Digest of the result document (a blob), once finished."""
     created_at: float | None
     finished_at: float | None
 
@@ -291,7 +292,7 @@ def read(
     return [(raw, by_id.get(job_id_of(rec))) for rec, raw in zip(records, raws, strict=True)]
 
 
-_FIELDS = ("request", "stage", "error", "result", "created_at", "finished_at")
+_FIELDS = ("request", "stage", "error", "blob_result", "created_at", "finished_at")
 
 
 def view(conn: Redis, record: str, tenant: str) -> RecordView | None:
@@ -301,7 +302,6 @@ def view(conn: Redis, record: str, tenant: str) -> RecordView | None:
     if not raw:
         return None
     status, stage, progress, error = live_state(raw, job)
-    result = text(raw, "result")
     return RecordView(
         record_id=job_id_of(record),
         status=status,
@@ -309,7 +309,7 @@ def view(conn: Redis, record: str, tenant: str) -> RecordView | None:
         progress=progress,
         error=error,
         request=json.loads(text(raw, "request") or "{}"),
-        result=json.loads(result) if result else None,
+        result=text(raw, "blob_result"),
         created_at=number(raw, "created_at"),
         finished_at=number(raw, "finished_at"),
     )

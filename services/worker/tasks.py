@@ -335,7 +335,8 @@ def run_check(check_id: str, map_id: str) -> None:
     except SafeRouteError as exc:
         _failed(conn, record, run, str(exc))  # the file's answer: a retry would say the same
         return
-    fields = {"result": json.dumps(result, allow_nan=False)}
+    digests, _ = _store(conn, settings, {"result": json.dumps(result, allow_nan=False).encode()})
+    fields = {"blob_result": digests["result"]}
     records.end(conn, record, run.token, FINISHED, fields, settings.record_ttl_s)
 
 

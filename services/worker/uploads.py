@@ -158,7 +158,8 @@ def upload_mission(upload_id: str) -> None:
         # the vehicle's answer (rejected, silent, different read-back, busy): final
         failed(f"vehicle {name!r}: {vehicles.scrub(str(exc), settings, name)}")
         return
-    fields = {"result": json.dumps(asdict(result), allow_nan=False)}
+    doc = json.dumps(asdict(result), allow_nan=False).encode()
+    fields = {"blob_result": blobs.put(conn, settings, {"result": doc})["result"]}
     records.end(conn, record, run.token, FINISHED, fields, settings.record_ttl_s)
 
 

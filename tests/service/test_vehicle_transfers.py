@@ -98,7 +98,8 @@ def test_a_retry_reads_the_vehicle_back_before_it_sends_again(
             subprocess.run(worker, env=env, cwd=REPO, capture_output=True, timeout=180)
             raw = quiet_redis.hgetall(record)
             assert raw[b"status"] == b"finished", raw
-            result: dict[str, Any] = json.loads(raw[b"result"])
+            stored = blobs.store(settings).get(raw[b"blob_result"].decode())
+            result: dict[str, Any] = json.loads(stored)
             return result
 
         first = upload(attempted_before=False)

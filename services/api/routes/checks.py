@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, HTTPException, Path, UploadFile, status
 
 from saferoute import missionfile
-from services.api.deps import RedisDep, SettingsDep, TenantDep
+from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_json
 from services.api.errors import invalid
 from services.api.schemas import CheckAccepted, CheckView
 from services.core import checks, maps
@@ -62,11 +62,12 @@ def create_check(
 
 
 @router.get("/{check_id}", response_model=CheckView)
-def get_check(check_id: CheckId, conn: RedisDep, tenant: TenantDep) -> CheckView:
+def get_check(check_id: CheckId, conn: RedisDep, tenant: TenantDep, store: BlobsDep) -> CheckView:
     """Status and progress; once finished the leg-by-leg report."""
     v = checks.view(conn, check_id, tenant)
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no check {check_id}")
     data = v.__dict__.copy()
     data["check_id"] = data.pop("record_id")
+    data["result"] = blob_json(store, v.result)
     return CheckView(**data)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import json
 import tempfile
 from pathlib import Path as FilePath
 from typing import Annotated
@@ -13,7 +12,7 @@ from fastapi import APIRouter, File, Form, HTTPException, Path, Response, Upload
 
 from saferoute.errors import DataError
 from saferoute.mission import MAX_SPEED_MPS
-from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_bytes
+from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_bytes, blob_json
 from services.api.errors import invalid
 from services.api.routes.missions import MissionId
 from services.api.schemas import ReplayAccepted, ReplayView
@@ -132,7 +131,7 @@ def get_replay(
     if v is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no replay {replay_id}")
     fields = {k: x for k, x in v.__dict__.items() if k != "frames"}
-    fields["metrics"] = json.loads(blob_bytes(store, v.metrics)) if v.metrics else None
+    fields["metrics"] = blob_json(store, v.metrics)
     return ReplayView(**fields)
 
 

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, status
 
-from services.api.deps import RedisDep, SettingsDep, TenantDep
+from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_json
 from services.api.errors import invalid
 from services.api.routes.missions import MissionId
 from services.api.schemas import UploadAccepted, UploadRequest, UploadView, VehicleList
@@ -67,7 +67,9 @@ def create_upload(
 
 
 @router.get("/uploads/{upload_id}", response_model=UploadView)
-def get_upload(upload_id: UploadId, conn: RedisDep, tenant: TenantDep) -> UploadView:
+def get_upload(
+    upload_id: UploadId, conn: RedisDep, tenant: TenantDep, store: BlobsDep
+) -> UploadView:
     """Status, stage and progress; once finished the vehicle and what was verified, or why
     the upload failed."""
     v = uploads.view(conn, upload_id, tenant)
@@ -75,4 +77,5 @@ def get_upload(upload_id: UploadId, conn: RedisDep, tenant: TenantDep) -> Upload
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no upload {upload_id}")
     data = v.__dict__.copy()
     data["upload_id"] = data.pop("record_id")
+    data["result"] = blob_json(store, v.result)
     return UploadView(**data)
