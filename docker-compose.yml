@@ -64,10 +64,10 @@ services:
       - ${REDIS_MAXMEMORY:-8gb}
       - --maxmemory-policy
       - noeviction
-      # records (hashes with JSON values of a few hundred bytes) as compact lists: ~40 % less
+      # records (hashes with JSON values of up to ~2 KB) as compact lists: ~30 % less
       # memory per mission (services/core/redis_server.py HASH_ENCODING)
       - --hash-max-ziplist-value
-      - "1024"
+      - "4096"
       - --requirepass
       - ${REDIS_PASSWORD:?set REDIS_PASSWORD to a real secret}
     environment:

@@ -23,10 +23,10 @@ from types import TracebackType
 from redis import Redis
 from redis.exceptions import ConnectionError as RedisConnectionError
 
-HASH_ENCODING = ("--hash-max-ziplist-value", "1024")
-"""Records are hashes of ~20 fields with a few JSON values of a few hundred bytes: kept as one
-compact list (ziplist/listpack) up to 1 KB a value instead of Redis's default 64 B, a
-finished mission takes ~40 % less memory (lookups scan ~20 fields: nothing). The same line
+HASH_ENCODING = ("--hash-max-ziplist-value", "4096")
+"""Records are hashes of ~20 fields with a few JSON values of up to ~2 KB (a receipt): kept
+as one compact list (ziplist/listpack) up to 4 KB a value instead of Redis's default 64 B, a
+finished mission took ~30 % less memory (lookups scan ~20 fields: nothing). The same line
 is in docker-compose.yml (the option's old name, which Redis 7 still accepts)."""
 
 

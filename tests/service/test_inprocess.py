@@ -58,7 +58,8 @@ def test_a_mission_runs_end_to_end_with_its_bytes_outside_redis(svc: InProcess) 
     assert size < 64 * 1024, (key, size)
     assert svc.conn.zscore(keys.LIVE, keys.mission_record(mid)) is None, "ended: not live"
     encoding = svc.conn.object("encoding", keys.mission_record(mid))
-    assert encoding in (b"ziplist", b"listpack"), "a record is one compact list (HASH_ENCODING)"
+    sizes = {f.decode(): len(v) for f, v in record.items()}
+    assert encoding in (b"ziplist", b"listpack"), f"one compact list (HASH_ENCODING): {sizes}"
 
 
 def test_every_transition_is_a_compare_and_set_on_the_runs_token(svc: InProcess) -> None:
