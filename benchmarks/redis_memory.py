@@ -9,13 +9,15 @@ SimpleWorker, no fork), a temporary blob folder. Maps are small (the test box of
     python benchmarks/redis_memory.py [--maps 50] [--missions 5000] [--gsd 4]
 
 Prints used_memory before and after, the growth per map and per mission, the largest key,
-and the mean ``MEMORY USAGE`` of a map record and of a finished mission record.
+and the mean ``MEMORY USAGE`` of a map record and of a finished mission record. SIGUSR1
+cuts the missions short (the report covers those made).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     from rq import SimpleWorker
     from rq.serializers import JSONSerializer
 
-    from services.core import jobs, keys, sources, tenants
+    from services.core import blobgc, jobs, keys, sources, tenants
     from services.core.keys import QUEUES
     from services.core.redis_server import RedisServer, free_port
     from services.core.settings import get_settings
@@ -55,6 +57,12 @@ def main(argv: list[str] | None = None) -> int:
             "SAFEROUTE_API_KEYS": line,
             "SAFEROUTE_BLOBS_DIR": str(tmp / "blobs"),
             "SAFEROUTE_RATE_LIMIT_PER_MIN": "0",
+            # one tenant asks for every map: the per-tenant quotas out of the way
+            **{
+                f"SAFEROUTE_QUOTA_{name}": "1000000"
+                for name in ("MAP_BUILDS", "MAP_BUILDS_PER_DAY", "MISSIONS")
+            },
+            "SAFEROUTE_MAX_STORED_BYTES": "0",
         }
     )
     get_settings.cache_clear()
@@ -88,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             base = used()
             t0 = time.perf_counter()
             stop = {"now": False}
-            signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+            # cut short with SIGUSR1 (RQ's workers take SIGTERM and SIGINT for themselves)
+            signal.signal(signal.SIGUSR1, lambda *_: stop.update(now=True))
             for m in range(args.maps):  # the maps first, so a cut-short run still has them all
                 body = {"bbox": BBOX, "gsd_m": args.gsd, "weights": _weights(m)}
                 client.post("/v1/maps", json=body, headers=headers).raise_for_status()
@@ -120,9 +129,20 @@ def main(argv: list[str] | None = None) -> int:
             msn_rec = sum(int(conn.memory_usage(k) or 0) for k in msn_keys) / max(len(msn_keys), 1)
             largest = max((int(conn.memory_usage(k) or 0), k.decode()) for k in conn.scan_iter())
             blob_bytes = sum(f.stat().st_size for f in (tmp / "blobs").rglob("*") if f.is_file())
+            fields: dict[str, int] = {}
+            for k in msn_keys:
+                for f in conn.hkeys(k):
+                    fields[f.decode()] = fields.get(f.decode(), 0) + conn.hstrlen(k, f)
+            fields = {f: n // max(len(msn_keys), 1) for f, n in fields.items()}
+            fresh = int(conn.zcard(keys.BLOBS_FRESH))
+            fresh_bytes = int(conn.memory_usage(keys.BLOBS_FRESH) or 0)
+            # what the janitor's next collection leaves: the fresh marks of the last grace period
+            collected = blobgc.collect(conn, settings)
+            after_gc = used()
     finally:
         conn.close()
         server.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
     grown = after - base
     print(
         f"redis memory after {builds} map builds and {finished} finished missions "
@@ -137,6 +157,14 @@ def main(argv: list[str] | None = None) -> int:
         f"  mean MEMORY USAGE: map record {map_rec:.0f} bytes, mission record {msn_rec:.0f} bytes"
     )
     print(f"  largest key {largest[1]}: {largest[0]} bytes")
+    top = sorted(fields.items(), key=lambda kv: -kv[1])
+    print("  mission record fields, mean bytes: " + ", ".join(f"{f} {n}" for f, n in top))
+    print(
+        f"  fresh blob marks (sr:blobs:fresh): {fresh} using {fresh_bytes / 1e6:.2f} MB; "
+        f"after a collection ({collected.deleted} blobs deleted, marks older than "
+        f"{settings.blobs_gc_grace_s} s dropped): used_memory {after_gc / 1e6:.2f} MB, "
+        f"{(after_gc - base) / max(finished, 1):.0f} bytes per mission"
+    )
     print(f"  blob store: {blob_bytes / 1e6:.1f} MB on disk (outside Redis)")
     return 0
 

@@ -32,17 +32,14 @@ def submit(
     record = keys.check_record(check_id)
     usage.check(conn, settings, tenant)
     usage.charge(conn, settings, tenant, record, len(data), settings.record_ttl_s)
-    blobs.store(settings).put(data)  # before the record that names it
+    blobs.put(conn, settings, {"file": data})  # before the record that names it
     fields = {"request": keys.canonical_json(request), tenants.FIELD: tenant}
     # a failed check is checked again (its map or file may be back); a finished one stands
     again = frozenset({FAILED})
     created = records.file(conn, record, fields, settings.record_ttl_s, again_when=again)
     if created or records.stranded(conn, record):
-        old = jobs.fetch(conn, check_id)
-        if old is not None:
-            old.delete()
         opts = jobs.job_options(settings, jobs.RUN_CHECK, settings.plan_timeout_s)
-        jobs.enqueue_unique(
+        jobs.enqueue_afresh(
             jobs.queue(conn, keys.QUEUE_PLANS), jobs.RUN_CHECK, [check_id, map_id], check_id, opts
         )
     return check_id, created

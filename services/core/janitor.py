@@ -16,7 +16,10 @@ and only between jobs), so with every worker of a queue dead -- or busy -- a job
   did not run (or did not reach Redis) is failed with the job's reason; one running with no
   job for longer than any job may run is failed; a mission waiting for a map that failed is
   failed (:func:`verdicts`). Readers never do this: the janitor is the only healer;
-- the ids of expired missions leave their tenant's indexes.
+- the ids of expired missions leave their tenant's indexes;
+- every ``blobs_gc_interval_s``, the blobs no record names any more are deleted and the
+  tenants' stored bytes settled (:mod:`services.core.blobgc`), in a thread of its own: a
+  collection scans every record, and the sweeps above must keep their interval meanwhile.
 
 So a job abandoned at time t is final by ``t + settings.abandoned_bound_s()`` (<=
 ``abandoned_final_s``, 120 s by default). ``python -m services.core.janitor`` runs it; one or
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from types import FrameType
@@ -39,7 +43,8 @@ from rq.job import JobStatus
 from rq.registry import StartedJobRegistry
 from rq.serializers import JSONSerializer
 
-from services.core import jobs, keys, maps, missions, records
+from services.core import blobgc, jobs, keys, maps, missions, records
+from services.core.blobs import BlobStoreUnavailableError
 from services.core.connection import connect
 from services.core.keys import QUEUES
 from services.core.records import HEAL_AFTER_S, job_id_of
@@ -170,7 +175,14 @@ def run(settings: Settings, once: bool = False) -> None:
         settings.janitor_interval_s,
         settings.abandoned_bound_s(),
     )
+    next_gc = time.monotonic()  # a first collection at start, then every interval
+    collection: threading.Thread | None = None
     while not stop["now"]:
+        due = settings.blobs_gc_interval_s and time.monotonic() >= next_gc
+        if due and not (collection and collection.is_alive()):
+            next_gc = time.monotonic() + settings.blobs_gc_interval_s
+            collection = threading.Thread(target=_collect, args=(settings,), daemon=True)
+            collection.start()
         try:
             done = sweep(conn, settings)
             if done.abandoned or done.stuck or done.healed or done.failed:
@@ -178,10 +190,23 @@ def run(settings: Settings, once: bool = False) -> None:
         except RedisError as exc:  # Redis restarting: try again next round
             log.warning("janitor: sweep failed: %s", exc)
         if once:
+            if collection is not None:
+                collection.join()
             return
         deadline = time.monotonic() + settings.janitor_interval_s
         while not stop["now"] and time.monotonic() < deadline:
             time.sleep(0.2)
+
+
+def _collect(settings: Settings) -> None:
+    """One blob collection on a connection of its own (the janitor's thread)."""
+    conn = connect(settings)
+    try:
+        log.info("janitor: blobs %s", blobgc.collect(conn, settings))
+    except (RedisError, BlobStoreUnavailableError) as exc:  # the next interval tries again
+        log.warning("janitor: blob collection failed: %s", exc)
+    finally:
+        conn.close()
 
 
 def main() -> int:

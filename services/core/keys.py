@@ -88,8 +88,8 @@ def batch_record(batch_id: str) -> str:
 
 
 def replay_record(replay_id: str) -> str:
-    """Hash: request, mission_id, map_id, status, ..., and once finished ``metrics`` (JSON)
-    and ``blob_frames`` (digest of the frames document)."""
+    """Hash: request, mission_id, map_id, status, ..., and once finished ``blob_metrics`` and
+    ``blob_frames`` (digests of the metrics and frames documents)."""
     return f"{PREFIX}:replay:{replay_id}"
 
 
@@ -97,7 +97,8 @@ def replay_record(replay_id: str) -> str:
 
 
 def upload_record(upload_id: str) -> str:
-    """Hash: request, mission_id, vehicle, status, stage, error, report (JSON), times."""
+    """Hash: request, mission_id, vehicle, status, stage, error, ``blob_result`` (digest of
+    the transfer's report), times."""
     return f"{PREFIX}:upload:{upload_id}"
 
 
@@ -107,7 +108,8 @@ def vehicle_lock(name: str) -> str:
 
 
 def check_record(check_id: str) -> str:
-    """Hash: request, map_id, status, stage, error, report (JSON), times."""
+    """Hash: request, map_id, status, stage, error, ``blob_result`` (digest of the leg-by-leg
+    report), times."""
     return f"{PREFIX}:check:{check_id}"
 
 
@@ -136,6 +138,16 @@ def stored_until(tenant: str) -> str:
 def stored_total(tenant: str) -> str:
     """Counter: the sum of :func:`stored_by` (bytes)."""
     return f"{PREFIX}:t:{tenant}:stored:total"
+
+
+# ---------------------------------------------------------------------------- blobs
+
+BLOBS_FRESH = f"{PREFIX}:blobs:fresh"
+"""Sorted set: digest -> when a writer last stored it for a record, while it writes, and for
+the grace period when the bytes were stored already (:func:`services.core.blobs.put`)."""
+
+BLOBS_DOOMED = f"{PREFIX}:blobs:doomed"
+"""Sorted set: digest -> when a collection began deleting it (a writer waits for the end)."""
 
 
 # ---------------------------------------------------------------------------- limits

@@ -89,7 +89,7 @@ def digest(
     except blobs.BlobMissingError:
         raise FilesGoneError(f"the route of {mission_id} is gone") from None
     data = export.to_bytes(mission_of(doc), ext)
-    put = store.put(data)
+    put = blobs.put(conn, settings, {ext: data})[ext]  # before the record names it
     conn.register_script(_ADD_FILE)(keys=[record], args=[name, put])
     if tenant is not None:  # the record holds these bytes too (a larger charge, same object)
         with conn.pipeline(transaction=False) as pipe:

@@ -75,7 +75,7 @@ def submit(
     record = keys.zone_set_record(zone_set_id)
     usage.check(conn, settings, tenant)
     usage.charge(conn, settings, tenant, record, len(data), settings.record_ttl_s)
-    blobs.store(settings).put(data)  # before the record that names it
+    blobs.put(conn, settings, {"zones": data})  # before the record that names it
     created = now()
     fields = {
         tenants.FIELD: tenant,
@@ -132,27 +132,29 @@ def references(
             for zid in ids:
                 pipe.expire(keys.zone_set_record(zid), settings.record_ttl_s)
             pipe.execute()
-    return out + server_references(settings)
+    return out + server_references(conn, settings)
 
 
-_SERVER: dict[tuple[str, ...], list[dict[str, str]]] = {}
+_SERVER: dict[tuple[str, ...], list[tuple[str, bytes]]] = {}
 _LOCK = threading.Lock()
 
 
-def server_references(settings: Settings) -> list[dict[str, str]]:
-    """The server-wide zone sets, each put into the blob store once per process."""
+def server_references(conn: Redis, settings: Settings) -> list[dict[str, str]]:
+    """The server-wide zone sets (read once per process), put into the blob store for every
+    mission that keeps them: the blob collection deletes a blob that no record has named
+    for a while, and this one's next mission is about to name it again."""
     paths = tuple(str(p) for p in settings.zone_files)
     if not paths:
         return []
     with _LOCK:
         if paths not in _SERVER:
-            store = blobs.store(settings)
-            refs = []
-            for path in settings.zone_files:
-                data = Path(path).read_bytes()
-                refs.append({"id": SERVER_PREFIX + Path(path).name, "sha256": store.put(data)})
-            _SERVER[paths] = refs
-        return list(_SERVER[paths])
+            _SERVER[paths] = [
+                (SERVER_PREFIX + Path(path).name, Path(path).read_bytes())
+                for path in settings.zone_files
+            ]
+        files = list(_SERVER[paths])
+    digests = blobs.put(conn, settings, dict(files))
+    return [{"id": ref_id, "sha256": digests[ref_id]} for ref_id, _ in files]
 
 
 # ---------------------------------------------------------------------------- reading

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -73,10 +72,9 @@ def _failed(
     records.end(conn, record, run.token, FAILED, fields, index=idx, counter=counter or None)
 
 
-def _store(settings: Settings, data: dict[str, bytes]) -> tuple[dict[str, str], int]:
+def _store(conn: Redis, settings: Settings, data: dict[str, bytes]) -> tuple[dict[str, str], int]:
     """Put each blob; ``(name -> digest, total bytes)``."""
-    store = blobs.store(settings)
-    return {name: store.put(b) for name, b in data.items()}, sum(len(b) for b in data.values())
+    return blobs.put(conn, settings, data), sum(len(b) for b in data.values())
 
 
 # ---------------------------------------------------------------------------- plans
@@ -162,7 +160,7 @@ def _plan_one(
         others = [r.mission for r in planned.routes[1:]] if i == 0 else []
         files = render_files(route, loaded.cmap, exclusions, others, shapes)
         doc = route_document(route, map_id, exclusions)
-        digests, n = _store(settings, {"route": keys.canonical_json(doc).encode(), **files})
+        digests, n = _store(conn, settings, {"route": keys.canonical_json(doc).encode(), **files})
         stored.append(digests)
         nbytes += n
     route = planned.routes[0]
@@ -307,7 +305,6 @@ def run_replay(replay_id: str, map_id: str) -> None:
         from saferoute.frames import FrameLog
         from saferoute.replay import ReplayConfig
         from saferoute.replay import run_replay as library_replay
-        from saferoute.tracks import read_tracks
     except ImportError as exc:
         reason = f"replays are not available on this worker: {exc}"
         _failed(conn, record, run, reason, counter="replays_failed")
@@ -325,9 +322,8 @@ def run_replay(replay_id: str, map_id: str) -> None:
     mreq = json.loads(mission_request)
     try:
         report(0.05, "read tracks", force=True)
-        with tempfile.TemporaryDirectory(prefix="saferoute-replay-") as tmp:
-            path = _tracks_file(settings, req["tracks"], Path(tmp))
-            tracks = read_tracks(path)  # our CSV or SUMO FCD, by content
+        path, name = _tracks_file(settings, req["tracks"])
+        tracks = replays.read_tracks(settings, path, name)  # CSV or SUMO FCD, by content
 
         def progress(fraction: float, stage: str) -> None:
             report(0.1 + 0.85 * fraction, stage)
@@ -349,10 +345,13 @@ def run_replay(replay_id: str, map_id: str) -> None:
         _failed(conn, record, run, str(exc), counter="replays_failed")
         return
     ttl = settings.record_ttl_s
-    frames_doc = keys.canonical_json(frames.to_dict()).encode()
-    digests, nbytes = _store(settings, {"frames": frames_doc})
+    docs = {
+        "frames": keys.canonical_json(frames.to_dict()).encode(),
+        "metrics": json.dumps(result, default=_jsonable).encode(),
+    }
+    digests, nbytes = _store(conn, settings, docs)
     fields = {
-        "metrics": json.dumps(result, default=_jsonable),
+        "blob_metrics": digests["metrics"],
         "blob_frames": digests["frames"],
         "bytes": nbytes,
     }
@@ -362,21 +361,13 @@ def run_replay(replay_id: str, map_id: str) -> None:
         _observe(conn, "job_duration_replays", time.perf_counter() - t0)
 
 
-def _tracks_file(settings: Settings, tracks: dict[str, str], folder: Path) -> Path:
+def _tracks_file(settings: Settings, tracks: dict[str, str]) -> tuple[Path, str]:
+    """The file of a replay's tracks and the name its errors give it."""
     if "dataset" in tracks:
         name = str(tracks["dataset"])
-        if not replays.DATASET_NAME.match(name):
-            # the API allows only such names; a record planted in Redis gets no further
-            raise SafeRouteError(f"track dataset name {name!r} is not a plain name")
-        base = settings.tracks_dir
-        if base is None:
-            raise SafeRouteError("this server has no track datasets (SAFEROUTE_TRACKS_DIR)")
-        path = base / f"{name}.csv"
-        if not path.is_file():
-            raise SafeRouteError(f"track dataset {tracks['dataset']!r} does not exist")
-        return path
+        return replays.dataset_path(settings, name), f"track dataset {name!r}"
     try:
-        return blobs.store(settings).path(tracks["sha256"])
+        return blobs.store(settings).path(tracks["sha256"]), "the uploaded tracks"
     except blobs.BlobMissingError:
         raise SafeRouteError("the uploaded tracks are gone; upload them again") from None
 
@@ -428,7 +419,8 @@ def run_check(check_id: str, map_id: str) -> None:
     except SafeRouteError as exc:
         _failed(conn, record, run, str(exc))  # the file's answer: a retry would say the same
         return
-    fields = {"result": json.dumps(result, allow_nan=False)}
+    digests, _ = _store(conn, settings, {"result": json.dumps(result, allow_nan=False).encode()})
+    fields = {"blob_result": digests["result"]}
     records.end(conn, record, run.token, FINISHED, fields, settings.record_ttl_s)
 
 
