@@ -72,6 +72,30 @@ def test_random_maps_match_dijkstra(seed: int) -> None:
     assert_optimal(w, (0, 0), (H - 1, W - 1), landmarks=lm)
 
 
+@pytest.mark.parametrize("seed", range(8))
+def test_maps_with_impassable_pixels_and_wide_weights_match_dijkstra(seed: int) -> None:
+    """The bucket queue takes nodes of one bucket in any order and re-expands improved ones:
+    still scipy's costs, with 20 % impassable pixels and weights spread over 1 to 1e6 (buckets
+    wider than the cheapest step), with and without landmarks."""
+    rng = np.random.default_rng(100 + seed)
+    H, W = (int(v) for v in rng.integers(15, 70, size=2))
+    w = rng.choice([5.0, 20.0, 100.0], size=(H, W))
+    if seed % 2:
+        w *= 10.0 ** rng.integers(0, 6, size=(H, W))
+    w[rng.random((H, W)) < 0.2] = np.inf
+    passable = np.argwhere(np.isfinite(w))
+    lm = Landmarks.build(w, 0.3)
+    for _ in range(4):
+        a, b = (tuple(int(v) for v in passable[rng.integers(len(passable))]) for _ in range(2))
+        ref = reference_cost(w, a, b, 0.3)
+        for landmarks in (None, lm):
+            if math.isfinite(ref):
+                assert_optimal(w, a, b, 0.3, landmarks)
+            else:
+                with pytest.raises(NoRouteError):
+                    plan(w, a, b, 0.3, landmarks)
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_city_maps_match_dijkstra(seed: int) -> None:
     w = Weights().lut()[city_classes(160, 220, seed=seed, block_px=40)]

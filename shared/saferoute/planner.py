@@ -10,12 +10,12 @@ and it is symmetric: the path from A to B costs what the path from B to A costs.
 infinite weight are impassable.
 
 The search is A* with the octile distance x the smallest weight as heuristic (admissible and
-consistent), optionally tightened by landmarks (ALT, :class:`Landmarks`). Its queue is a *bucket
-queue whose current bucket is a binary heap*: keys ``f = g + h`` beyond the current bucket wait
-in buckets of width ``delta`` (the cheapest step's cost; O(1) to file and to move), and when the
-heap runs empty the next non-empty bucket becomes the heap. Nodes therefore leave the queue in
-exact key order, and with a consistent heuristic each node is expanded once. The search stops
-when the smallest key left is no smaller than the goal's cost.
+consistent), optionally tightened by landmarks (ALT, :class:`Landmarks`). Its queue is Dial's
+bucket queue on the key ``f = g + h`` with buckets as wide as the cheapest step, first in first
+out within a bucket, and the search is label correcting (a node improved after its expansion is
+expanded again), which keeps it exact without ordering nodes within a bucket: no heap, no
+decrease-key, 9 B per node (see :func:`_search`). The same loop without a goal or heuristic is
+the Dijkstra that builds the landmark tables.
 """
 
 from __future__ import annotations
@@ -41,6 +41,8 @@ _DR = np.array([-1, -1, 0, 1, 1, 1, 0, -1], dtype=np.int64)
 _DC = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
 _LEN = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
 _MAX_BUCKETS = 1 << 16
+_DONE = 8
+"""Flag in ``parent`` (above the step's 3 bits): the node was expanded at its current cost."""
 
 
 @dataclass(frozen=True)
@@ -86,49 +88,11 @@ def _h(
 
 
 @nb.njit(cache=True, inline="always")
-def _sift_up(
-    hn: npt.NDArray[np.int32], hk: npt.NDArray[np.float64], pos: npt.NDArray[np.int32], i: int
-) -> None:
-    v = hn[i]
-    k = hk[i]
-    while i > 0:
-        p = (i - 1) >> 1
-        if hk[p] <= k:
-            break
-        hn[i] = hn[p]
-        hk[i] = hk[p]
-        pos[hn[i]] = i
-        i = p
-    hn[i] = v
-    hk[i] = k
-    pos[v] = i
-
-
-@nb.njit(cache=True, inline="always")
-def _sift_down(
-    hn: npt.NDArray[np.int32],
-    hk: npt.NDArray[np.float64],
-    pos: npt.NDArray[np.int32],
-    i: int,
-    size: int,
-) -> None:
-    v = hn[i]
-    k = hk[i]
-    while True:
-        c = 2 * i + 1
-        if c >= size:
-            break
-        if c + 1 < size and hk[c + 1] < hk[c]:
-            c += 1
-        if hk[c] >= k:
-            break
-        hn[i] = hn[c]
-        hk[i] = hk[c]
-        pos[hn[i]] = i
-        i = c
-    hn[i] = v
-    hk[i] = k
-    pos[v] = i
+def _grown(a: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
+    """``a`` in an array twice as long (queues start small and grow as the frontier does)."""
+    b = np.empty(2 * a.shape[0], dtype=np.int32)
+    b[: a.shape[0]] = a
+    return b
 
 
 @nb.njit(cache=True, nogil=True)
@@ -147,79 +111,69 @@ def _search(  # noqa: PLR0913, PLR0915
     lm_scale: float,
     g: npt.NDArray[np.float64],
     parent: npt.NDArray[np.int8],
-    slot_of: npt.NDArray[np.int32],
-    nxt: npt.NDArray[np.int32],
-    prv: npt.NDArray[np.int32],
-    hn: npt.NDArray[np.int32],
-    hk: npt.NDArray[np.float64],
 ) -> int:
-    """Bucket-queue A* from ``(sr, sc)`` to ``(gr, gc)``.
+    """A* from ``(sr, sc)`` to ``(gr, gc)`` on a bucket queue (Dial's), label correcting.
 
-    Fills ``g`` (costs from the start) and ``parent`` (the step that reached each node) and
-    returns the number of expansions. The per-node arrays come from a :class:`_Workspace`
-    (at least ``H x W`` long; only ``g`` and ``slot_of`` need initialising, done here).
+    Fills ``g`` (costs from the start) and ``parent`` (the step that reached each node, plus
+    :data:`_DONE` once the node is expanded at that cost) and returns the number of
+    expansions. ``g`` and ``parent`` come from a :class:`_Workspace` (at least ``H x W``
+    long; ``g`` is initialised here): 9 B per node, nothing else is per node. A goal off the
+    map (``gr = -1``) with ``h_scale = 0`` and no landmarks makes it Dijkstra to every pixel.
 
-    Keys ``f`` beyond the current bucket wait in buckets (intrusive doubly linked lists through
-    ``nxt``/``prv``); the current bucket is a binary heap, so nodes leave in exact key order and
-    a consistent heuristic expands each node once. ``slot_of`` is a node's absolute bucket, or
-    -1 when it is in no queue; for a node in the heap, ``nxt`` holds its heap position.
+    Keys ``f = g + h`` are filed in buckets of width ``delta`` (the cheapest step's cost), in
+    first-in first-out lists of entries from a small pool that is recycled as buckets empty,
+    so the queue holds only the frontier and stays in cache. Within a bucket nodes leave in
+    any order, so a node may be expanded at a cost less than ``delta`` above its best one;
+    when a cheaper way to it turns up later its ``_DONE`` flag is cleared and it is filed and
+    expanded again. Entries left behind by such improvements are dropped when they come up.
+    This is exact for any admissible heuristic: while the goal's cost ``best`` is above the
+    optimum, the optimal path has a node filed at its optimal cost whose key is at most the
+    optimum; the search stops only when every bucket below ``best`` is empty. With the
+    consistent heuristics used here re-expansions are rare (0.1-0.2 % on city maps).
     """
     H, W = w.shape
     for i in range(H * W):
         g[i] = np.inf
-        slot_of[i] = -1
     head = np.full(n_buckets, -1, dtype=np.int32)
+    tail = np.full(n_buckets, -1, dtype=np.int32)
+    en = np.empty(1 << 12, dtype=np.int32)  # entries: node, next entry
+    ex = np.empty(1 << 12, dtype=np.int32)
     dr, dc, ln = _DR, _DC, _LEN
-    goal = gr * W + gc
+    goal = gr * W + gc if gr >= 0 else -1
     lm_goal = np.empty(lm.shape[1])
     for i in range(lm_goal.shape[0]):
         lm_goal[i] = lm[goal, i]
 
     s = sr * W + sc
     f0 = _h(sr, sc, gr, gc, h_scale, lm, lm_goal, s, lm_eps, lm_scale)
-    best = np.inf
+    best = 0.0 if s == goal else np.inf
     g[s] = 0.0
-    hn[0] = s
-    hk[0] = f0
-    nxt[s] = 0
-    slot_of[s] = 0
-    size = 1
-    listed = 0  # nodes waiting in bucket lists
+    parent[s] = 0
+    en[0] = s
+    ex[0] = -1
+    head[0] = tail[0] = 0
+    used = 1
+    free = -1
+    listed = 1  # entries waiting, including those left behind
     cur = 0
     expanded = 0
-    while True:
-        if size == 0:
-            if listed == 0:
-                break
+    while listed > 0:
+        b = cur % n_buckets
+        e = head[b]
+        if e == -1:
             cur += 1
-            if f0 + cur * delta > best:
-                break
-            b = cur % n_buckets
-            v = head[b]
-            head[b] = -1
-            while v != -1:  # the next bucket becomes the heap
-                nv = nxt[v]
-                hn[size] = v
-                r = v // W
-                hk[size] = g[v] + _h(
-                    r, v - r * W, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale
-                )
-                _sift_up(hn, hk, nxt, size)
-                size += 1
-                listed -= 1
-                v = nv
+            if f0 + (cur - 1) * delta >= best:
+                break  # every key left is above the goal's cost (one bucket of slack)
             continue
-        u = hn[0]
-        fu = hk[0]
-        size -= 1
-        if size > 0:
-            hn[0] = hn[size]
-            hk[0] = hk[size]
-            _sift_down(hn, hk, nxt, 0, size)
-        slot_of[u] = -1
-        best = g[goal]
-        if fu >= best:
-            break  # the heap's minimum is the global minimum: nothing left can improve
+        u = en[e]
+        head[b] = ex[e]
+        ex[e] = free
+        free = e
+        listed -= 1
+        pu = parent[u]
+        if pu >= _DONE:
+            continue  # left behind by an improvement, or already expanded at this cost
+        parent[u] = pu | _DONE
         expanded += 1
         gu = g[u]
         ur = u // W
@@ -238,134 +192,33 @@ def _search(  # noqa: PLR0913, PLR0915
             if not ng < g[v]:
                 continue
             g[v] = ng
-            parent[v] = d
+            parent[v] = d  # also clears _DONE: expand it (again) at this cost
+            if v == goal:
+                best = ng
+                continue
             f = ng + _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale)
             if not f < best:
                 continue
-            kb = int((f - f0) / delta)
-            old = slot_of[v]
-            if old == cur:  # in the heap: decrease its key
-                hk[nxt[v]] = f
-                _sift_up(hn, hk, nxt, nxt[v])
-                continue
-            if old != -1:
-                if old == kb:
-                    continue  # already waiting in that bucket
-                pv = prv[v]  # unlink from the bucket it waits in
-                nv = nxt[v]
-                if pv != -1:
-                    nxt[pv] = nv
-                else:
-                    head[old % n_buckets] = nv
-                if nv != -1:
-                    prv[nv] = pv
-                listed -= 1
-            if kb <= cur:  # into the heap (kb < cur: a re-opened node, or rounding)
-                hn[size] = v
-                hk[size] = f
-                slot_of[v] = cur
-                _sift_up(hn, hk, nxt, size)
-                size += 1
+            if free != -1:
+                e = free
+                free = ex[e]
             else:
-                bb = kb % n_buckets
-                hb = head[bb]
-                nxt[v] = hb
-                prv[v] = -1
-                if hb != -1:
-                    prv[hb] = v
-                head[bb] = v
-                slot_of[v] = kb
-                listed += 1
-    return expanded
-
-
-@nb.njit(cache=True, nogil=True)
-def _dijkstra(  # noqa: PLR0913
-    w: npt.NDArray[np.float64],
-    sr: int,
-    sc: int,
-    gsd: float,
-    delta: float,
-    n_buckets: int,
-    g: npt.NDArray[np.float64],
-    slot_of: npt.NDArray[np.int32],
-    nxt: npt.NDArray[np.int32],
-    prv: npt.NDArray[np.int32],
-) -> None:
-    """Exact costs ``g`` from ``(sr, sc)`` to every pixel, on Dial's bucket queue alone.
-
-    Without a heuristic no heap is needed: when the bucket width ``delta`` is at most the
-    cheapest step, a node taken from bucket ``k`` (``g >= k delta``) can only give its
-    neighbours ``g >= (k + 1) delta``, so nodes of one bucket never improve each other and
-    leave it in any order, each expanded once. A node improved after its expansion anyway (a
-    bucket edge blurred by rounding, or ``delta`` widened for a huge weight range) is filed
-    again (label correcting), so the costs are exact in every case. 20 B per node.
-    """
-    H, W = w.shape
-    for i in range(H * W):
-        g[i] = np.inf
-        slot_of[i] = -1
-    head = np.full(n_buckets, -1, dtype=np.int32)
-    s = sr * W + sc
-    g[s] = 0.0
-    nxt[s] = -1
-    prv[s] = -1
-    head[0] = s
-    slot_of[s] = 0
-    listed = 1
-    cur = 0
-    while listed > 0:
-        b = cur % n_buckets
-        u = head[b]
-        if u == -1:
-            cur += 1
-            continue
-        nu = nxt[u]
-        head[b] = nu
-        if nu != -1:
-            prv[nu] = -1
-        slot_of[u] = -1
-        listed -= 1
-        gu = g[u]
-        ur = u // W
-        uc = u - ur * W
-        wu = w[ur, uc]
-        for d in range(8):
-            vr = ur + _DR[d]
-            vc = uc + _DC[d]
-            if vr < 0 or vr >= H or vc < 0 or vc >= W:
-                continue
-            wv = w[vr, vc]
-            if not wv < np.inf:
-                continue
-            ng = gu + _LEN[d] * gsd * 0.5 * (wu + wv)
-            v = vr * W + vc
-            if not ng < g[v]:
-                continue
-            g[v] = ng
-            kb = max(int(ng / delta), cur)
-            old = slot_of[v]
-            if old == kb:
-                continue
-            if old != -1:  # unlink from the bucket it waits in
-                pv = prv[v]
-                nv = nxt[v]
-                if pv != -1:
-                    nxt[pv] = nv
-                else:
-                    head[old % n_buckets] = nv
-                if nv != -1:
-                    prv[nv] = pv
-                listed -= 1
-            bb = kb % n_buckets
-            hb = head[bb]
-            nxt[v] = hb
-            prv[v] = -1
-            if hb != -1:
-                prv[hb] = v
-            head[bb] = v
-            slot_of[v] = kb
+                if used == en.shape[0]:
+                    en = _grown(en)
+                    ex = _grown(ex)
+                e = used
+                used += 1
+            # kb < cur only by rounding or with a heuristic that is not consistent
+            bb = max(int((f - f0) / delta), cur) % n_buckets
+            en[e] = v
+            ex[e] = -1
+            if head[bb] == -1:
+                head[bb] = e
+            else:
+                ex[tail[bb]] = e
+            tail[bb] = e
             listed += 1
+    return expanded
 
 
 @nb.njit(cache=True)
@@ -377,7 +230,7 @@ def _trace(
     r, c = gr, gc
     out.append((r, c))
     while r != sr or c != sc:
-        d = parent[r * W + c]
+        d = parent[r * W + c] & 7
         r -= dr[d]
         c -= dc[d]
         out.append((r, c))
@@ -439,28 +292,23 @@ def _prepare(
 
 
 _NO_LANDMARKS = np.zeros((1, 0), dtype=np.float32)
+_NO_ALT = (_NO_LANDMARKS, 0.0, 1.0)
 LANDMARK_COUNT = 4
 """Landmarks per table (the map's corners; fewer when corners share a nearest passable pixel)."""
 _KEEP_NODES = 1 << 22
 """Workspaces up to this many nodes (4 Mpx: replanning windows, small maps) are kept per
-thread and reused; larger ones are allocated per search, so a worker does not hold ~33 B per
+thread and reused; larger ones are allocated per search, so a worker does not hold 9 B per
 pixel of a big map between missions."""
 _kept = threading.local()
 
 
 class _Workspace:
-    """The per-node arrays of one search (33 B per node)."""
+    """The per-node arrays of one search (9 B per node: cost and step; the queue is apart)."""
 
     def __init__(self, n: int) -> None:
         self.n = n
         self.g = np.empty(n, dtype=np.float64)
         self.parent = np.empty(n, dtype=np.int8)
-        self.slot_of = np.empty(n, dtype=np.int32)
-        self.nxt = np.empty(n, dtype=np.int32)
-        self.prv = np.empty(n, dtype=np.int32)
-        # each node is in the heap at most once; np.empty only reserves, pages are touched as used
-        self.hn = np.empty(n, dtype=np.int32)
-        self.hk = np.empty(n, dtype=np.float64)
 
     @classmethod
     def get(cls, n: int) -> _Workspace:
@@ -503,11 +351,6 @@ class _Workspace:
                 lm_scale,
                 self.g,
                 self.parent,
-                self.slot_of,
-                self.nxt,
-                self.prv,
-                self.hn,
-                self.hk,
             )
         )
 
@@ -560,7 +403,8 @@ class Landmarks:
         def one(i: int) -> float:
             ws = _Workspace.get(H * W)
             r, c = picked[i]
-            _dijkstra(w, r, c, gsd_m, delta, n_buckets, ws.g, ws.slot_of, ws.nxt, ws.prv)
+            # Dijkstra to every pixel: no goal, no heuristic
+            _search(w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, *_NO_ALT, ws.g, ws.parent)
             g = ws.g[: H * W]
             d32 = g.astype(np.float32)
             over = d32.astype(np.float64) > g
