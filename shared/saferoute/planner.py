@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -88,15 +89,50 @@ def _h(
 
 
 @nb.njit(cache=True, inline="always")
-def _grown(a: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
+def _grown(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
     """``a`` in an array twice as long (queues start small and grow as the frontier does)."""
-    b = np.empty(2 * a.shape[0], dtype=np.int32)
+    b = np.empty(2 * a.shape[0], dtype=a.dtype)
     b[: a.shape[0]] = a
     return b
 
 
+@nb.njit(cache=True, inline="always")
+def _sift_up(hk: npt.NDArray[np.float64], hn: npt.NDArray[np.int32], i: int) -> None:
+    k = hk[i]
+    v = hn[i]
+    while i > 0:
+        p = (i - 1) >> 1
+        if hk[p] <= k:
+            break
+        hk[i] = hk[p]
+        hn[i] = hn[p]
+        i = p
+    hk[i] = k
+    hn[i] = v
+
+
+@nb.njit(cache=True, inline="always")
+def _sift_down(hk: npt.NDArray[np.float64], hn: npt.NDArray[np.int32], size: int) -> None:
+    k = hk[0]
+    v = hn[0]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= size:
+            break
+        if c + 1 < size and hk[c + 1] < hk[c]:
+            c += 1
+        if hk[c] >= k:
+            break
+        hk[i] = hk[c]
+        hn[i] = hn[c]
+        i = c
+    hk[i] = k
+    hn[i] = v
+
+
 @nb.njit(cache=True, nogil=True)
-def _search(  # noqa: PLR0913, PLR0915
+def _search(  # noqa: PLR0913, PLR0912, PLR0915
     w: npt.NDArray[np.float64],
     sr: int,
     sc: int,
@@ -106,6 +142,7 @@ def _search(  # noqa: PLR0913, PLR0915
     h_scale: float,
     delta: float,
     n_buckets: int,
+    ordered: bool,
     lm: npt.NDArray[np.float32],
     lm_eps: float,
     lm_scale: float,
@@ -120,24 +157,34 @@ def _search(  # noqa: PLR0913, PLR0915
     long; ``g`` is initialised here): 9 B per node, nothing else is per node. A goal off the
     map (``gr = -1``) with ``h_scale = 0`` and no landmarks makes it Dijkstra to every pixel.
 
-    Keys ``f = g + h`` are filed in buckets of width ``delta`` (the cheapest step's cost), in
-    first-in first-out lists of entries from a small pool that is recycled as buckets empty,
-    so the queue holds only the frontier and stays in cache. Within a bucket nodes leave in
-    any order, so a node may be expanded at a cost less than ``delta`` above its best one;
-    when a cheaper way to it turns up later its ``_DONE`` flag is cleared and it is filed and
-    expanded again. Entries left behind by such improvements are dropped when they come up.
-    This is exact for any admissible heuristic: while the goal's cost ``best`` is above the
-    optimum, the optimal path has a node filed at its optimal cost whose key is at most the
-    optimum; the search stops only when every bucket below ``best`` is empty. With the
-    consistent heuristics used here re-expansions are rare (0.1-0.2 % on city maps).
+    Keys ``f = g + h`` are filed in buckets of width ``delta``, in first-in first-out lists
+    of entries from a small pool that is recycled as buckets empty, so the queue holds only
+    the frontier and stays in cache. Nothing is removed from the middle of the queue: a node
+    whose cost improves is filed again (its ``_DONE`` flag cleared), and the entry it leaves
+    behind is dropped when it comes up.
+
+    Unless ``ordered``, nodes leave a bucket first in, first out, so a node may be expanded
+    at a cost up to ``delta`` above its best one, and is expanded again when the better way
+    turns up (label correcting). That is exact for any admissible heuristic: while the goal's
+    cost ``best`` is above the optimum, the optimal path has a node filed at its optimal cost
+    with a key at most the optimum, and the search stops only when every bucket below
+    ``best`` is empty. It is fast where ``delta`` is the cheapest step and weights take a few
+    values (re-expansions: 0.1-0.2 % on city maps). When ``ordered``, the current bucket is a
+    binary heap, so nodes leave in exact key order and, with a consistent heuristic, each is
+    expanded once: for weights over a wide continuous range (replanning windows), where
+    first in, first out re-expands nodes in cascades.
     """
     H, W = w.shape
     for i in range(H * W):
         g[i] = np.inf
     head = np.full(n_buckets, -1, dtype=np.int32)
     tail = np.full(n_buckets, -1, dtype=np.int32)
-    en = np.empty(1 << 12, dtype=np.int32)  # entries: node, next entry
+    ek = np.empty(1 << 12)  # entries: key, node, next entry
+    en = np.empty(1 << 12, dtype=np.int32)
     ex = np.empty(1 << 12, dtype=np.int32)
+    hk = np.empty(1 << 12)  # the heap of the current bucket (when ordered): keys, nodes
+    hn = np.empty(1 << 12, dtype=np.int32)
+    size = 0
     dr, dc, ln = _DR, _DC, _LEN
     goal = gr * W + gc if gr >= 0 else -1
     lm_goal = np.empty(lm.shape[1])
@@ -149,27 +196,60 @@ def _search(  # noqa: PLR0913, PLR0915
     best = 0.0 if s == goal else np.inf
     g[s] = 0.0
     parent[s] = 0
+    ek[0] = f0
     en[0] = s
     ex[0] = -1
     head[0] = tail[0] = 0
     used = 1
     free = -1
-    listed = 1  # entries waiting, including those left behind
+    listed = 1  # entries waiting in buckets, including those left behind
     cur = 0
     expanded = 0
-    while listed > 0:
-        b = cur % n_buckets
-        e = head[b]
-        if e == -1:
-            cur += 1
-            if f0 + (cur - 1) * delta >= best:
-                break  # every key left is above the goal's cost (one bucket of slack)
-            continue
-        u = en[e]
-        head[b] = ex[e]
-        ex[e] = free
-        free = e
-        listed -= 1
+    while True:
+        if size == 0:
+            b = cur % n_buckets
+            e = head[b]
+            if e == -1:
+                if listed == 0:
+                    break
+                cur += 1
+                if f0 + (cur - 1) * delta >= best:
+                    break  # every key left is above the goal's cost (one bucket of slack)
+                continue
+            if ordered:  # the bucket becomes the heap
+                head[b] = -1
+                while e != -1:
+                    v = en[e]
+                    k = ek[e]
+                    ne = ex[e]
+                    ex[e] = free
+                    free = e
+                    listed -= 1
+                    if parent[v] < _DONE and k < best:
+                        if size == hk.shape[0]:
+                            hk = _grown(hk)
+                            hn = _grown(hn)
+                        hk[size] = k
+                        hn[size] = v
+                        _sift_up(hk, hn, size)
+                        size += 1
+                    e = ne
+                continue
+            u = en[e]
+            head[b] = ex[e]
+            ex[e] = free
+            free = e
+            listed -= 1
+        else:
+            u = hn[0]
+            fu = hk[0]
+            size -= 1
+            if size > 0:
+                hk[0] = hk[size]
+                hn[0] = hn[size]
+                _sift_down(hk, hn, size)
+            if fu >= best:
+                break  # the heap's minimum is the global minimum: nothing left can improve
         pu = parent[u]
         if pu >= _DONE:
             continue  # left behind by an improvement, or already expanded at this cost
@@ -199,17 +279,29 @@ def _search(  # noqa: PLR0913, PLR0915
             f = ng + _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale)
             if not f < best:
                 continue
+            # kb < cur only by rounding or with a heuristic that is not consistent
+            kb = max(int((f - f0) / delta), cur)
+            if ordered and kb == cur:
+                if size == hk.shape[0]:
+                    hk = _grown(hk)
+                    hn = _grown(hn)
+                hk[size] = f
+                hn[size] = v
+                _sift_up(hk, hn, size)
+                size += 1
+                continue
             if free != -1:
                 e = free
                 free = ex[e]
             else:
                 if used == en.shape[0]:
+                    ek = _grown(ek)
                     en = _grown(en)
                     ex = _grown(ex)
                 e = used
                 used += 1
-            # kb < cur only by rounding or with a heuristic that is not consistent
-            bb = max(int((f - f0) / delta), cur) % n_buckets
+            bb = kb % n_buckets
+            ek[e] = f
             en[e] = v
             ex[e] = -1
             if head[bb] == -1:
@@ -270,8 +362,16 @@ def _check_pixel(weights: npt.NDArray[np.float64], p: tuple[int, int], what: str
 
 
 def _prepare(
-    weights: npt.NDArray[np.float64], gsd_m: float, buckets_per_step: int = 1
-) -> tuple[npt.NDArray[np.float64], float, float, int]:
+    weights: npt.NDArray[np.float64], gsd_m: float
+) -> tuple[npt.NDArray[np.float64], float, float, int, bool]:
+    """Checked weights, their smallest, and the queue's bucket width, bucket count, order.
+
+    Buckets are as wide as the cheapest step, but no more than :data:`_MAX_BUCKETS` of them:
+    over a wider weight range (replanning windows, where objects' factors multiply, reach
+    1e9-1e15) they are wider, and then the current bucket is kept in exact order (a heap;
+    first in, first out re-expanded 20-500x as many nodes in such windows, and 1.01x in
+    windows of the same weights clipped to a range of 20 000, where it is twice as fast).
+    """
     w = np.ascontiguousarray(weights, dtype=np.float64)
     if w.ndim != 2 or w.size == 0:
         raise InputError(f"weights must be a non-empty 2-D array, got shape {w.shape}")
@@ -285,10 +385,10 @@ def _prepare(
             else "weights must not be all inf (impassable): no pixel can be flown over"
         )
     max_step = SQRT2 * gsd_m * w_max
-    delta = max(gsd_m * w_min / buckets_per_step, max_step / (_MAX_BUCKETS // 2 - 4))
+    delta = max(gsd_m * w_min, max_step / (_MAX_BUCKETS // 2 - 4))
     # a key grows by at most one step's cost plus the heuristic's change
     n_buckets = int((max_step + SQRT2 * gsd_m * w_max) / delta) + 3
-    return w, w_min, delta, n_buckets
+    return w, w_min, delta, n_buckets, delta > gsd_m * w_min
 
 
 _NO_LANDMARKS = np.zeros((1, 0), dtype=np.float32)
@@ -320,39 +420,6 @@ class _Workspace:
             ws = cls(n)
             _kept.ws = ws
         return ws
-
-    def search(  # noqa: PLR0913
-        self,
-        w: npt.NDArray[np.float64],
-        start: tuple[int, int],
-        goal: tuple[int, int],
-        gsd_m: float,
-        h_scale: float,
-        delta: float,
-        n_buckets: int,
-        lm: npt.NDArray[np.float32] = _NO_LANDMARKS,
-        lm_eps: float = 0.0,
-        lm_scale: float = 1.0,
-    ) -> int:
-        """Run :func:`_search` in this workspace."""
-        return int(
-            _search(
-                w,
-                start[0],
-                start[1],
-                goal[0],
-                goal[1],
-                gsd_m,
-                h_scale,
-                delta,
-                n_buckets,
-                lm,
-                lm_eps,
-                lm_scale,
-                self.g,
-                self.parent,
-            )
-        )
 
 
 @dataclass(frozen=True)
@@ -388,7 +455,7 @@ class Landmarks:
         the same expansions corner to corner and 20-40 % fewer mid-range (city maps 1500^2
         and 4000^2, benchmarks/planner.py).
         """
-        w, w_min, delta, n_buckets = _prepare(weights, gsd_m)
+        w, w_min, delta, n_buckets, ordered = _prepare(weights, gsd_m)
         H, W = w.shape
         wanted = [(0, 0), (0, W - 1), (H - 1, W - 1), (H - 1, 0)]
         passable = np.argwhere(np.isfinite(w))
@@ -404,7 +471,9 @@ class Landmarks:
             ws = _Workspace.get(H * W)
             r, c = picked[i]
             # Dijkstra to every pixel: no goal, no heuristic
-            _search(w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, *_NO_ALT, ws.g, ws.parent)
+            _search(
+                w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, ordered, *_NO_ALT, ws.g, ws.parent
+            )
             g = ws.g[: H * W]
             d32 = g.astype(np.float32)
             over = d32.astype(np.float64) > g
@@ -446,7 +515,7 @@ def plan(
     so costs are in metres x weight. ``landmarks`` built for this map (or for a map whose weights
     are nowhere heavier) make the search expand far fewer nodes; the result is the same.
     """
-    w, w_min, delta, n_buckets = _prepare(weights, gsd_m)
+    w, w_min, delta, n_buckets, ordered = _prepare(weights, gsd_m)
     _check_pixel(w, start, "start")
     _check_pixel(w, goal, "goal")
     lm, lm_eps, lm_scale = _NO_LANDMARKS, 0.0, 1.0
@@ -459,8 +528,20 @@ def plan(
         lm, lm_eps, lm_scale = landmarks.dist, landmarks.eps, landmarks.scale
     t0 = time.perf_counter()
     ws = _Workspace.get(w.size)
-    expanded = ws.search(
-        w, start, goal, gsd_m, gsd_m * w_min, delta, n_buckets, lm, lm_eps, lm_scale
+    expanded = _search(
+        w,
+        *start,
+        *goal,
+        gsd_m,
+        gsd_m * w_min,
+        delta,
+        n_buckets,
+        ordered,
+        lm,
+        lm_eps,
+        lm_scale,
+        ws.g,
+        ws.parent,
     )
     cost = float(ws.g[goal[0] * w.shape[1] + goal[1]])
     if not math.isfinite(cost):
