@@ -14,7 +14,7 @@ import pytest
 from saferoute import mapbuild, traffic
 from saferoute.camera import Camera, in_rectangle
 from saferoute.classes import NEUTRAL
-from saferoute.dynamic import DynamicParams, place, raise_weights
+from saferoute.dynamic import Blobs, DynamicParams, place, raise_weights
 from saferoute.errors import InputError
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap, save
@@ -144,6 +144,39 @@ def test_weights_are_multiplied_never_lowered_and_oriented() -> None:
     along = ratio[int(r) - 20, int(c)]  # 10 m ahead (north) along the motion
     across = ratio[int(r), int(c) + 20]  # 10 m across
     assert along > across
+
+
+def test_raised_weights_equal_the_gaussian_product_everywhere() -> None:
+    """The raise visits only the columns of each row inside the cut ellipse (q < 18): the
+    result equals the formula evaluated with numpy on every pixel, for rotated, elongated
+    blobs, blobs off the window and blobs overlapping."""
+    rng = np.random.default_rng(3)
+    n = 12
+    ang = rng.uniform(0, 2 * np.pi, n)
+    sa = rng.uniform(0.8, 4.0, n)
+    blobs = Blobs(
+        rng.uniform(-20, 120, n),
+        rng.uniform(-120, 20, n),
+        np.sin(ang),
+        np.cos(ang),
+        sa,
+        sa * rng.uniform(1.0, 8.0, n),
+        np.zeros(n, dtype=bool),
+    )
+    w = rng.choice([5.0, 20.0, 100.0], size=(180, 200))
+    gsd, gain, col0, row0 = 0.5, 50.0, 7.0, 3.0
+    out = raise_weights(w, blobs, col0, row0, (0.0, 0.0, gsd), gain)
+    rows, cols = np.mgrid[0:180, 0:200].astype(np.float64)
+    ref = w.copy()
+    for i in range(n):
+        dx = (cols - ((blobs.x[i] / gsd) - 0.5 - col0)) * gsd
+        dy = (((-blobs.y[i]) / gsd) - 0.5 - row0 - rows) * gsd
+        along = dx * blobs.ux[i] + dy * blobs.uy[i]
+        across = dx * blobs.uy[i] - dy * blobs.ux[i]
+        q = (across / sa[i]) ** 2 + (along / blobs.sigma_along[i]) ** 2
+        ref = np.where(q < 18.0, ref * (1.0 + gain * np.exp(-0.5 * q)), ref)
+    assert np.allclose(out, ref, rtol=1e-12, atol=0.0)
+    assert np.any(out > w)
 
 
 def _flat_map(size_m: float = 300.0) -> ClassMap:

@@ -222,9 +222,20 @@ def _raise(
         c_lo, c_hi = max(0, int(cols[i] - ex)), min(W, int(cols[i] + ex) + 2)
         r_lo, r_hi = max(0, int(rows[i] - ey)), min(H, int(rows[i] + ey) + 2)
         ia, il = 1.0 / (sa[i] * sa[i]), 1.0 / (sl[i] * sl[i])
+        # along a row, q(dx) = a dx^2 + b dx + c0: only the columns where q < 18 (a rotated,
+        # elongated ellipse fills a small part of its bounding box), one pixel of slack
+        a = uy[i] * uy[i] * ia + ux[i] * ux[i] * il
         for r in range(r_lo, r_hi):
             dy = (rows[i] - r) * gsd  # metres north
-            for c in range(c_lo, c_hi):
+            b = 2.0 * dy * ux[i] * uy[i] * (il - ia)
+            c0 = dy * dy * (ux[i] * ux[i] * ia + uy[i] * uy[i] * il)
+            disc = b * b - 4.0 * a * (c0 - 18.5)  # 18.5: slack for rounding
+            if disc < 0.0:
+                continue
+            root = math.sqrt(disc)
+            lo = cols[i] + (-b - root) / (2.0 * a) / gsd
+            hi = cols[i] + (-b + root) / (2.0 * a) / gsd
+            for c in range(max(c_lo, int(math.floor(lo)) - 1), min(c_hi, int(math.ceil(hi)) + 2)):
                 dx = (c - cols[i]) * gsd  # metres east
                 along = dx * ux[i] + dy * uy[i]
                 across = dx * uy[i] - dy * ux[i]

@@ -103,7 +103,6 @@ def class_lengths(
     return out
 
 
-@nb.njit(cache=True)
 def simplify(
     path: npt.NDArray[np.float64], weights: npt.NDArray[np.float64], tolerance: float, patience: int
 ) -> npt.NDArray[np.int64]:
@@ -114,13 +113,29 @@ def simplify(
     The scan goes on ``patience`` points past the last success, since detours around a corner
     can fail for a while and succeed again further on.
     """
+    return _simplify(
+        np.ascontiguousarray(path, dtype=np.float64),
+        np.ascontiguousarray(weights, dtype=np.float64),
+        tolerance,
+        patience,
+    )
+
+
+@nb.njit(cache=True)
+def _simplify(
+    path: npt.NDArray[np.float64], weights: npt.NDArray[np.float64], tolerance: float, patience: int
+) -> npt.NDArray[np.int64]:
+    # compiled whole: replanning simplifies every local path, and a Python loop calling the
+    # compiled segment walk thousands of times took a third of a replan
     H, W = weights.shape
     n = path.shape[0]
     cum = np.zeros(n)
     for i in range(n - 1):
         _, c, _ = _segment(path[i, 0], path[i, 1], path[i + 1, 0], path[i + 1, 1], weights, H, W)
         cum[i + 1] = cum[i] + c
-    keep = [0]
+    keep = np.empty(max(n, 1), dtype=np.int64)
+    keep[0] = 0
+    k = 1
     i = 0
     while i < n - 1:
         best = i + 1
@@ -132,16 +147,17 @@ def simplify(
             if inside and c < math.inf and c <= (1.0 + tolerance) * (cum[j] - cum[i]) + 1e-12:
                 best = j
             j += 1
-        keep.append(best)
+        keep[k] = best
+        k += 1
         i = best
-    return np.array(keep, dtype=np.int64)
+    return keep[:k].copy()
 
 
 def densify(path: npt.NDArray[np.float64], step: float = 1.0) -> npt.NDArray[np.float64]:
     """Points every ``step`` pixels along a polyline (its vertices kept)."""
-    out = [path[:1]]
-    for a, b in zip(path[:-1], path[1:], strict=True):
-        n = max(1, int(math.ceil(float(np.hypot(*(b - a))) / step)))
-        t = np.arange(1, n + 1)[:, None] / n
-        out.append(a + t * (b - a))
-    return np.vstack(out)
+    seg = np.diff(path, axis=0)
+    n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / step).astype(np.int64))
+    which = np.repeat(np.arange(len(seg)), n)
+    k = np.arange(1, int(n.sum()) + 1) - np.repeat(np.cumsum(n) - n, n)  # 1..n per segment
+    t = (k / np.repeat(n, n))[:, None]
+    return np.vstack([path[:1], path[:-1][which] + t * seg[which]])
