@@ -76,7 +76,7 @@ def worker(map_name: str, pair: str, method: str) -> dict[str, Any]:
         out["landmark_table_mb"] = lm.dist.nbytes / 2**20
     base = _rss_kb("VmRSS")
     _reset_peak()
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     if method == "mcp":
         from skimage.graph import MCP_Geometric
 
@@ -95,9 +95,11 @@ def worker(map_name: str, pair: str, method: str) -> dict[str, Any]:
         res = plan(w, start, goal, gsd, lm)
         path, cost, expanded = res.path, res.cost, res.expanded
     seconds = time.perf_counter() - t
+    cpu_s = time.process_time() - cpu
     peak = _rss_kb("VmHWM")
     out.update(
         seconds=seconds,
+        cpu_s=cpu_s,
         cost=cost,
         expanded=expanded,
         path_len=len(path),
@@ -130,8 +132,9 @@ def main() -> None:
         f"helsinki@{g}" for g in args.helsinki_gsd.split(",") if g
     ]
     lines = [
-        "| map | pair | method | time [s] | vs MCP | cost | expanded | peak extra [MB] | notes |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| map | pair | method | time [s] | vs MCP | CPU [s] | vs MCP (CPU) | cost | expanded "
+        "| peak extra [MB] | notes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for map_name in maps:
         for pair in ("corner-to-corner", "mid-range"):
@@ -139,9 +142,12 @@ def main() -> None:
             ref = rows["mcp"]
             for m, r in rows.items():
                 if "error" in r:
-                    lines.append(f"| {map_name} | {pair} | {m} | error: {r['error']} |||||")
+                    lines.append(f"| {map_name} | {pair} | {m} | error: {r['error']} |||||||")
                     continue
                 ratio = ref.get("seconds", float("nan")) / r["seconds"]
+                # CPU time: the comparable number on a shared machine (wall time includes
+                # waiting for a core)
+                cpu_ratio = ref.get("cpu_s", float("nan")) / max(r["cpu_s"], 1e-9)
                 same = (
                     abs(r["cost"] - ref["cost"]) <= 1e-9 * ref["cost"] if "cost" in ref else False
                 )
@@ -161,6 +167,7 @@ def main() -> None:
                 shape = "x".join(str(v) for v in r["shape"])
                 lines.append(
                     f"| {map_name} ({shape}) | {pair} | {m} | {r['seconds']:.3f} | {ratio:.1f}x | "
+                    f"{r['cpu_s']:.3f} | {cpu_ratio:.1f}x | "
                     f"{r['cost']:.1f} | {r['expanded'] if r['expanded'] is not None else '-'} | "
                     f"{r['peak_extra_mb']:.0f} | {'; '.join(notes)} |"
                 )

@@ -42,6 +42,9 @@ def main() -> None:
         "saferoute no landmarks": [],
         "MCP_Geometric (A* only)": [],
     }
+    # CPU time of this thread as well: on a shared machine the wall time includes waiting for
+    # a core, the CPU time (almost) does not
+    cpu: dict[str, list[float]] = {name: [] for name in times}
     expanded: dict[str, list[int]] = {"saferoute ALT": [], "saferoute no landmarks": []}
     with_lm.replan(
         (float(glob[10, 0]), float(glob[10, 1])),
@@ -73,7 +76,9 @@ def main() -> None:
         ahead = np.stack(g.pixel_to_xy(glob[k:, 1], glob[k:, 0]), axis=1)
         blobs = place(x, y, vx, vy, width, (float(ux), float(uy)), 8.0, ahead, 2.0, params)
         for name, rp in (("saferoute ALT", with_lm), ("saferoute no landmarks", without)):
+            c = time.thread_time()
             res = rp.replan(uav, glob, k, blobs)
+            cpu[name].append(time.thread_time() - c)
             times[name].append(res.seconds)
             expanded[name].append(res.expanded)
         r0, r1, c0, c1 = with_lm.window(*uav)
@@ -84,19 +89,26 @@ def main() -> None:
             int(np.clip(round(glob[j, 0]) - r0, 0, r1 - r0 - 1)),
             int(np.clip(round(glob[j, 1]) - c0, 0, c1 - c0 - 1)),
         )
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         MCP_Geometric(ww).find_costs([s], [e])
+        cpu["MCP_Geometric (A* only)"].append(time.thread_time() - c)
         times["MCP_Geometric (A* only)"].append(time.perf_counter() - t)
     ref = float(np.median(times["MCP_Geometric (A* only)"]))
     print(f"landmarks for the whole map: {build_s:.1f} s once ({lm.dist.nbytes / 2**20:.0f} MB)")
-    print("| replanner | median [ms] | p95 [ms] | max [ms] | median expanded | vs MCP |")
-    print("|---|---|---|---|---|---|")
+    ref_cpu = float(np.median(cpu["MCP_Geometric (A* only)"]))
+    print(
+        "| replanner | median [ms] | p95 [ms] | max [ms] | CPU median [ms] | CPU p95 [ms] "
+        "| median expanded | vs MCP | vs MCP (CPU) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, ts in times.items():
         a = np.array(ts) * 1e3
+        b = np.array(cpu[name]) * 1e3
         ex = f"{int(np.median(expanded[name])):,}" if name in expanded else "-"
         print(
             f"| {name} | {np.median(a):.1f} | {np.percentile(a, 95):.1f} | {a.max():.1f} | "
-            f"{ex} | {ref / np.median(ts):.1f}x |"
+            f"{np.median(b):.1f} | {np.percentile(b, 95):.1f} | "
+            f"{ex} | {ref / np.median(ts):.1f}x | {ref_cpu / np.median(b / 1e3):.1f}x |"
         )
 
 
