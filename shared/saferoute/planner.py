@@ -142,7 +142,6 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     h_scale: float,
     delta: float,
     n_buckets: int,
-    ordered: bool,
     lm: npt.NDArray[np.float32],
     lm_eps: float,
     lm_scale: float,
@@ -157,34 +156,31 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     long; ``g`` is initialised here): 9 B per node, nothing else is per node. A goal off the
     map (``gr = -1``) with ``h_scale = 0`` and no landmarks makes it Dijkstra to every pixel.
 
-    Keys ``f = g + h`` are filed in buckets of width ``delta``, in first-in first-out lists
-    of entries from a small pool that is recycled as buckets empty, so the queue holds only
-    the frontier and stays in cache. Nothing is removed from the middle of the queue: a node
-    whose cost improves is filed again (its ``_DONE`` flag cleared), and the entry it leaves
-    behind is dropped when it comes up.
+    Keys ``f = g + h`` are filed in a ring of ``n_buckets`` buckets of width ``delta`` (the
+    cheapest step's cost), first-in first-out lists of entries from a small pool that is
+    recycled as buckets empty, so the queue holds only the frontier and stays in cache. A
+    bitmap of the non-empty buckets finds the next one in a sparse ring; keys beyond the ring
+    (steps over very heavy pixels: objects' factors multiply to weight ranges of 1e9-1e15 in
+    replanning windows) wait in an overflow heap until the ring reaches them. Nothing is
+    removed from the middle of the queue: a node whose cost improves is filed again (its
+    ``_DONE`` flag cleared), and the entry left behind is dropped when it comes up.
 
-    Unless ``ordered``, nodes leave a bucket first in, first out, so a node may be expanded
-    at a cost up to ``delta`` above its best one, and is expanded again when the better way
-    turns up (label correcting). That is exact for any admissible heuristic: while the goal's
-    cost ``best`` is above the optimum, the optimal path has a node filed at its optimal cost
-    with a key at most the optimum, and the search stops only when every bucket below
-    ``best`` is empty. It is fast where ``delta`` is the cheapest step and weights take a few
-    values (re-expansions: 0.1-0.2 % on city maps). When ``ordered``, the current bucket is a
-    binary heap, so nodes leave in exact key order and, with a consistent heuristic, each is
-    expanded once: for weights over a wide continuous range (replanning windows), where
-    first in, first out re-expands nodes in cascades.
+    Nodes leave a bucket in any order, so a node may be expanded at a cost up to ``delta``
+    above its best one; it is expanded again when the better way turns up (label correcting).
+    That is exact for any admissible heuristic: while the goal's cost ``best`` is above the
+    optimum, the optimal path has a node filed at its optimal cost with a key at most the
+    optimum, and the search stops only when no key below ``best`` is left. With the
+    consistent heuristics used here re-expansions are rare (0.1-2 % on city maps and
+    replanning windows) and the queue costs far less than a heap's exact order (2.5x less
+    CPU than a heap over the benchmark's replanning windows).
     """
     H, W = w.shape
     for i in range(H * W):
         g[i] = np.inf
     head = np.full(n_buckets, -1, dtype=np.int32)
     tail = np.full(n_buckets, -1, dtype=np.int32)
-    ek = np.empty(1 << 12)  # entries: key, node, next entry
-    en = np.empty(1 << 12, dtype=np.int32)
+    en = np.empty(1 << 12, dtype=np.int32)  # entries: node, next entry
     ex = np.empty(1 << 12, dtype=np.int32)
-    hk = np.empty(1 << 12)  # the heap of the current bucket (when ordered): keys, nodes
-    hn = np.empty(1 << 12, dtype=np.int32)
-    size = 0
     dr, dc, ln = _DR, _DC, _LEN
     goal = gr * W + gc if gr >= 0 else -1
     lm_goal = np.empty(lm.shape[1])
@@ -196,63 +192,90 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     best = 0.0 if s == goal else np.inf
     g[s] = 0.0
     parent[s] = 0
-    ek[0] = f0
     en[0] = s
     ex[0] = -1
     head[0] = tail[0] = 0
     used = 1
     free = -1
-    listed = 1  # entries waiting in buckets, including those left behind
+    listed = 1  # entries in the ring, including those left behind
     cur = 0
     expanded = 0
+    n_words = n_buckets >> 6
+    occ = np.zeros(n_words, dtype=np.uint64)
+    occ[0] = np.uint64(1)
+    ok = np.empty(16)
+    on = np.empty(16, dtype=np.int32)
+    o_size = 0
+    one = np.uint64(1)
+    allbits = ~np.uint64(0)
     while True:
-        if size == 0:
-            b = cur % n_buckets
-            e = head[b]
-            if e == -1:
-                if listed == 0:
-                    break
-                cur += 1
-                if f0 + (cur - 1) * delta >= best:
-                    break  # every key left is above the goal's cost (one bucket of slack)
-                continue
-            if ordered:  # the bucket becomes the heap
-                head[b] = -1
-                while e != -1:
-                    v = en[e]
-                    k = ek[e]
-                    ne = ex[e]
-                    ex[e] = free
-                    free = e
-                    listed -= 1
-                    if parent[v] < _DONE and k < best:
-                        if size == hk.shape[0]:
-                            hk = _grown(hk)
-                            hn = _grown(hn)
-                        hk[size] = k
-                        hn[size] = v
-                        _sift_up(hk, hn, size)
-                        size += 1
-                    e = ne
-                continue
-            u = en[e]
-            head[b] = ex[e]
-            ex[e] = free
-            free = e
-            listed -= 1
-        else:
-            u = hn[0]
-            fu = hk[0]
-            size -= 1
-            if size > 0:
-                hk[0] = hk[size]
-                hn[0] = hn[size]
-                _sift_down(hk, hn, size)
-            if fu >= best:
-                break  # the heap's minimum is the global minimum: nothing left can improve
+        b = cur % n_buckets
+        e = head[b]
+        if e == -1:
+            # the next non-empty bucket of the ring, from the bitmap
+            nxt = -1
+            if listed > 0:
+                wi = b >> 6
+                word = occ[wi] & (allbits << np.uint64(b & 63))
+                k = 0
+                while word == 0 and k <= n_words:
+                    wi += 1
+                    if wi == n_words:
+                        wi = 0
+                    word = occ[wi]
+                    k += 1
+                low = word & (~word + one)
+                bit = wi * 64 + int(math.log2(float(low)))
+                nxt = cur + (bit - b) % n_buckets
+            if o_size > 0:
+                ko = max(int((ok[0] - f0) / delta), cur)
+                if nxt == -1 or ko < nxt:
+                    nxt = ko
+            if nxt == -1:
+                break
+            cur = max(nxt, cur + 1) if nxt == cur else nxt
+            if f0 + (cur - 1) * delta >= best:
+                break
+            while o_size > 0 and (ok[0] - f0) / delta < cur + n_buckets - 1:
+                v = on[0]
+                kb = max(int((ok[0] - f0) / delta), cur)
+                o_size -= 1
+                if o_size > 0:
+                    ok[0] = ok[o_size]
+                    on[0] = on[o_size]
+                    _sift_down(ok, on, o_size)
+                if parent[v] >= _DONE:
+                    continue
+                if free != -1:
+                    e = free
+                    free = ex[e]
+                else:
+                    if used == en.shape[0]:
+                        en = _grown(en)
+                        ex = _grown(ex)
+                    e = used
+                    used += 1
+                bb = kb % n_buckets
+                en[e] = v
+                ex[e] = -1
+                if head[bb] == -1:
+                    head[bb] = e
+                    occ[bb >> 6] |= one << np.uint64(bb & 63)
+                else:
+                    ex[tail[bb]] = e
+                tail[bb] = e
+                listed += 1
+            continue
+        u = en[e]
+        head[b] = ex[e]
+        if head[b] == -1:
+            occ[b >> 6] &= ~(one << np.uint64(b & 63))
+        ex[e] = free
+        free = e
+        listed -= 1
         pu = parent[u]
         if pu >= _DONE:
-            continue  # left behind by an improvement, or already expanded at this cost
+            continue
         parent[u] = pu | _DONE
         expanded += 1
         gu = g[u]
@@ -272,40 +295,37 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
             if not ng < g[v]:
                 continue
             g[v] = ng
-            parent[v] = d  # also clears _DONE: expand it (again) at this cost
+            parent[v] = d
             if v == goal:
                 best = ng
                 continue
             f = ng + _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale)
             if not f < best:
                 continue
-            # kb < cur only by rounding or with a heuristic that is not consistent
-            kb = max(int((f - f0) / delta), cur)
-            if ordered and kb == cur:
-                if size == hk.shape[0]:
-                    hk = _grown(hk)
-                    hn = _grown(hn)
-                hk[size] = f
-                hn[size] = v
-                _sift_up(hk, hn, size)
-                size += 1
+            if (f - f0) / delta >= cur + n_buckets - 1:
+                if o_size == ok.shape[0]:
+                    ok = _grown(ok)
+                    on = _grown(on)
+                ok[o_size] = f
+                on[o_size] = v
+                _sift_up(ok, on, o_size)
+                o_size += 1
                 continue
             if free != -1:
                 e = free
                 free = ex[e]
             else:
                 if used == en.shape[0]:
-                    ek = _grown(ek)
                     en = _grown(en)
                     ex = _grown(ex)
                 e = used
                 used += 1
-            bb = kb % n_buckets
-            ek[e] = f
+            bb = max(int((f - f0) / delta), cur) % n_buckets
             en[e] = v
             ex[e] = -1
             if head[bb] == -1:
                 head[bb] = e
+                occ[bb >> 6] |= one << np.uint64(bb & 63)
             else:
                 ex[tail[bb]] = e
             tail[bb] = e
@@ -363,14 +383,14 @@ def _check_pixel(weights: npt.NDArray[np.float64], p: tuple[int, int], what: str
 
 def _prepare(
     weights: npt.NDArray[np.float64], gsd_m: float
-) -> tuple[npt.NDArray[np.float64], float, float, int, bool]:
-    """Checked weights, their smallest, and the queue's bucket width, bucket count, order.
+) -> tuple[npt.NDArray[np.float64], float, float, int]:
+    """Checked weights, their smallest, and the queue's bucket width and ring size.
 
-    Buckets are as wide as the cheapest step, but no more than :data:`_MAX_BUCKETS` of them:
-    over a wider weight range (replanning windows, where objects' factors multiply, reach
-    1e9-1e15) they are wider, and then the current bucket is kept in exact order (a heap;
-    first in, first out re-expanded 20-500x as many nodes in such windows, and 1.01x in
-    windows of the same weights clipped to a range of 20 000, where it is twice as fast).
+    Buckets are exactly as wide as the cheapest step, never wider: widened to fit a huge
+    weight range into the ring, first in, first out re-expanded 20-500x as many nodes in
+    replanning windows. The ring covers the largest rise of a key from one node to the next
+    (one step plus the heuristic's change), or :data:`_MAX_BUCKETS`; keys beyond it wait in
+    the overflow heap (:func:`_search`). A multiple of 64, for the bitmap.
     """
     w = np.ascontiguousarray(weights, dtype=np.float64)
     if w.ndim != 2 or w.size == 0:
@@ -384,11 +404,10 @@ def _prepare(
             if not ok
             else "weights must not be all inf (impassable): no pixel can be flown over"
         )
-    max_step = SQRT2 * gsd_m * w_max
-    delta = max(gsd_m * w_min, max_step / (_MAX_BUCKETS // 2 - 4))
-    # a key grows by at most one step's cost plus the heuristic's change
-    n_buckets = int((max_step + SQRT2 * gsd_m * w_max) / delta) + 3
-    return w, w_min, delta, n_buckets, delta > gsd_m * w_min
+    delta = gsd_m * w_min
+    rise = 2.0 * SQRT2 * gsd_m * w_max
+    n_buckets = int(min(rise / delta + 3.0, _MAX_BUCKETS))
+    return w, w_min, delta, (n_buckets + 63) // 64 * 64
 
 
 _NO_LANDMARKS = np.zeros((1, 0), dtype=np.float32)
@@ -455,7 +474,7 @@ class Landmarks:
         the same expansions corner to corner and 20-40 % fewer mid-range (city maps 1500^2
         and 4000^2, benchmarks/planner.py).
         """
-        w, w_min, delta, n_buckets, ordered = _prepare(weights, gsd_m)
+        w, w_min, delta, n_buckets = _prepare(weights, gsd_m)
         H, W = w.shape
         wanted = [(0, 0), (0, W - 1), (H - 1, W - 1), (H - 1, 0)]
         passable = np.argwhere(np.isfinite(w))
@@ -471,9 +490,7 @@ class Landmarks:
             ws = _Workspace.get(H * W)
             r, c = picked[i]
             # Dijkstra to every pixel: no goal, no heuristic
-            _search(
-                w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, ordered, *_NO_ALT, ws.g, ws.parent
-            )
+            _search(w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, *_NO_ALT, ws.g, ws.parent)
             g = ws.g[: H * W]
             d32 = g.astype(np.float32)
             over = d32.astype(np.float64) > g
@@ -515,7 +532,7 @@ def plan(
     so costs are in metres x weight. ``landmarks`` built for this map (or for a map whose weights
     are nowhere heavier) make the search expand far fewer nodes; the result is the same.
     """
-    w, w_min, delta, n_buckets, ordered = _prepare(weights, gsd_m)
+    w, w_min, delta, n_buckets = _prepare(weights, gsd_m)
     _check_pixel(w, start, "start")
     _check_pixel(w, goal, "goal")
     lm, lm_eps, lm_scale = _NO_LANDMARKS, 0.0, 1.0
@@ -536,7 +553,6 @@ def plan(
         gsd_m * w_min,
         delta,
         n_buckets,
-        ordered,
         lm,
         lm_eps,
         lm_scale,
