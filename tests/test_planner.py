@@ -209,3 +209,38 @@ def test_errors_are_clear() -> None:
         plan(np.zeros((3, 3)), (0, 0), (2, 2))
     with pytest.raises(InputError, match="landmarks were built"):
         plan(w, (0, 0), (9, 9), 1.0, Landmarks.build(np.full((8, 8), 1.0)))
+
+
+def test_landmark_bound_is_consistent_on_every_step() -> None:
+    """The heuristic the search uses (octile x lightest weight, and the float32 landmark bound
+    scaled and shifted) never drops by more than a step's cost: h(a) <= cost(a, b) + h(b) for
+    every step of the map, so each node is expanded at its best cost (bar in-bucket order)."""
+    from saferoute.planner import _DC, _DR, _h
+
+    rng = np.random.default_rng(21)
+    w = rng.choice([5.0, 20.0, 100.0], size=(40, 50)) * rng.uniform(1.0, 1.3, size=(40, 50))
+    w[rng.random(w.shape) < 0.08] = np.inf
+    w[0, 0] = w[0, -1] = w[-1, 0] = w[-1, -1] = 5.0
+    gsd = 0.5
+    lm = Landmarks.build(w, gsd)
+    H, W = w.shape
+    w_min = float(w[np.isfinite(w)].min())
+    for gr, gc in [(int(r), int(c)) for r, c in np.argwhere(np.isfinite(w))[::397]]:
+        lm_goal = lm.dist[gr * W + gc].astype(np.float64)
+        h = np.array(
+            [
+                _h(r, c, gr, gc, gsd * w_min, lm.dist, lm_goal, r * W + c, lm.eps, lm.scale)
+                for r in range(H)
+                for c in range(W)
+            ]
+        ).reshape(H, W)
+        assert h[gr, gc] <= 0.0
+        for d in range(8):
+            dr, dc = int(_DR[d]), int(_DC[d])
+            a = w[max(0, -dr) : H - max(0, dr), max(0, -dc) : W - max(0, dc)]
+            b = w[max(0, dr) : H + min(0, dr), max(0, dc) : W + min(0, dc)]
+            ha = h[max(0, -dr) : H - max(0, dr), max(0, -dc) : W - max(0, dc)]
+            hb = h[max(0, dr) : H + min(0, dr), max(0, dc) : W + min(0, dc)]
+            step = math.hypot(dr, dc) * gsd * 0.5 * (a + b)
+            ok = np.isfinite(step) & np.isfinite(hb)
+            assert np.all(ha[ok] <= step[ok] + hb[ok] + 1e-9 * np.maximum(1.0, hb[ok]))

@@ -14,7 +14,8 @@ consistent), optionally tightened by landmarks (ALT, :class:`Landmarks`). Its qu
 bucket queue on the key ``f = g + h`` with buckets as wide as the cheapest step, first in first
 out within a bucket, and the search is label correcting (a node improved after its expansion is
 expanded again), which keeps it exact without ordering nodes within a bucket: no heap, no
-decrease-key, 9 B per node (see :func:`_search`). The same loop without a goal or heuristic is
+decrease-key (a small heap holds only keys beyond the ring of buckets), 9 B per node (see
+:func:`_search`). The same loop without a goal or heuristic is
 the Dijkstra that builds the landmark tables.
 """
 
