@@ -373,6 +373,24 @@ def _weight_range(w: npt.NDArray[np.float64]) -> tuple[float, float, bool]:
     return lo, hi, ok
 
 
+@nb.njit(cache=True, nogil=True)
+def _store_rounded_down(
+    g: npt.NDArray[np.float64], dist: npt.NDArray[np.float32], col: int
+) -> float:
+    """``dist[:, col]`` = costs ``g`` as float32 rounded down (a lower bound still); returns the
+    largest finite cost. One pass, in the thread (numpy took several and ~10 B per pixel)."""
+    top = 0.0
+    for i in range(dist.shape[0]):
+        x = g[i]
+        d = np.float32(x)
+        if np.float64(d) > x:
+            d = np.nextafter(d, np.float32(0.0))
+        dist[i, col] = d
+        if x < np.inf and x > top:
+            top = x
+    return top
+
+
 def _check_pixel(weights: npt.NDArray[np.float64], p: tuple[int, int], what: str) -> None:
     H, W = weights.shape
     r, c = p
@@ -492,12 +510,7 @@ class Landmarks:
             r, c = picked[i]
             # Dijkstra to every pixel: no goal, no heuristic
             _search(w, r, c, -1, -1, gsd_m, 0.0, delta, n_buckets, *_NO_ALT, ws.g, ws.parent)
-            g = ws.g[: H * W]
-            d32 = g.astype(np.float32)
-            over = d32.astype(np.float64) > g
-            d32[over] = np.nextafter(d32[over], np.float32(0))  # round down: stay a lower bound
-            dist[:, i] = d32
-            return float(g[np.isfinite(g)].max())
+            return float(_store_rounded_down(ws.g, dist, i))
 
         # the Dijkstras are independent and release the GIL: one per core at a time
         if progress:
