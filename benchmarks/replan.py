@@ -5,23 +5,73 @@ On the Helsinki sample map, 60 UAV positions along the static route; around each
 timed in full (weights raised, landmark slice, A*, simplification) with saferoute's ALT
 replanner, with the same replanner without landmarks, and, for the A* alone on the same raised
 window, with skimage's MCP_Geometric. Run: ``python benchmarks/replan.py``.
+
+``--replays`` instead replays 8 flights of the dynamic strategy (``saferoute replay``) through
+3 minutes of dense SUMO traffic (160 vehicles, 320 pedestrians) over 550 m x 550 m of central
+Helsinki, and gives the replans' times from the reports (``replan_times_ms``).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from skimage.graph import MCP_Geometric
 
-from saferoute import mapbuild
+from saferoute import mapbuild, traffic
 from saferoute.dynamic import DynamicParams, place, raise_weights
-from saferoute.geo import LatLon
+from saferoute.geo import BBox, LatLon
+from saferoute.mapfile import save
 from saferoute.planner import Landmarks
 from saferoute.replan import Replanner
 from saferoute.replay import densify
 from saferoute.route import plan_route
 from saferoute.samples import sample_extract
+from saferoute.tracks import write_csv
+
+AREA = BBox(60.1665, 24.9380, 60.1715, 24.9480)
+FLIGHTS = [  # start, goal, departure [s into the traffic]
+    ("60.1670,24.9390", "60.1710,24.9470", 20),
+    ("60.1710,24.9385", "60.1668,24.9475", 40),
+    ("60.1690,24.9382", "60.1692,24.9478", 60),
+    ("60.1670,24.9390", "60.1710,24.9470", 60),
+    ("60.1710,24.9385", "60.1668,24.9475", 90),
+    ("60.1712,24.9470", "60.1668,24.9392", 30),
+    ("60.1668,24.9475", "60.1710,24.9385", 100),
+    ("60.1692,24.9478", "60.1690,24.9382", 20),
+]
+
+
+def replays() -> None:
+    pbf = sample_extract("helsinki")
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        run = traffic.simulate(
+            pbf, bbox=AREA, duration_s=180, vehicles=160, pedestrians=320, seed=3
+        )
+        write_csv(run.tracks, d / "tracks.csv")
+        save(mapbuild.build_from_file(pbf, bbox=AREA), d / "map.tif")
+        times: list[float] = []
+        for i, (start, goal, t0) in enumerate(FLIGHTS):
+            out = d / f"replay{i}.json"
+            cmd = [sys.executable, "-m", "saferoute.cli", "replay", "--map", str(d / "map.tif")]
+            cmd += ["--tracks", str(d / "tracks.csv"), "--start", start, "--goal", goal]
+            cmd += ["--speed", "8", "--strategy", "dynamic", "--t0", str(t0), "--out", str(out)]
+            subprocess.run(cmd, check=True, capture_output=True)
+            report = json.loads(out.read_text())
+            times += report["replan_times_ms"]
+            print(f"flight {i}: {len(report['replan_times_ms'])} replans", flush=True)
+    a = np.array(times)
+    print(
+        f"{a.size} replans: median {np.median(a):.1f} ms, p95 {np.percentile(a, 95):.1f} ms, "
+        f"max {a.max():.1f} ms"
+    )
 
 
 def main() -> None:
@@ -113,4 +163,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--replays", action="store_true", help="replans inside replays instead")
+    replays() if ap.parse_args().replays else main()
