@@ -5,6 +5,7 @@ from __future__ import annotations
 import heapq
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from saferoute.dynamic import DynamicParams, predicted_approach, threats
 from saferoute.errors import InputError, NoRouteError
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap, save
-from saferoute.planner import plan
+from saferoute.planner import path_cost, plan
 from saferoute.replay import ReplayConfig, run_replay
 from saferoute.route import plan_alternatives, plan_route
 from saferoute.synthetic import city_classes
@@ -63,17 +64,42 @@ def test_budgeted_path_keeps_the_budget_and_the_bound_brackets_the_optimum(
     seed: int, slack: float
 ) -> None:
     rng = np.random.default_rng(seed)
-    w = rng.choice([5.0, 20.0, 100.0], size=(7, 8), p=[0.3, 0.3, 0.4])
+    w = rng.choice([5.0, 20.0, 100.0, np.inf], size=(7, 8), p=[0.3, 0.3, 0.3, 0.1])
     s, g = (0, 0), (6, 7)
-    shortest = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0)
+    w[s] = w[g] = 5.0
+    try:
+        shortest = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0)
+    except NoRouteError:
+        return  # walled off
     limit = shortest * slack
-    b = within_length(w, s, g, 1.0, limit)
-    assert b.best.length_m <= limit + 1e-9
     opt = brute_budgeted(w, s, g, limit)
+    # the Lagrangian bisection alone: the bound brackets the optimum, the gap may stay open
+    lagr = within_length(w, s, g, 1.0, limit, max_labels=0)
+    assert lagr.best.length_m <= limit + 1e-9
+    assert lagr.lower_bound <= opt + 1e-6 <= lagr.best.cost + 2e-6
+    # with the gap-closing search to a gap of 0: the budgeted optimum itself
+    b = within_length(w, s, g, 1.0, limit, gap=0.0)
+    assert b.best.length_m <= limit + 1e-9
+    assert path_cost(w, b.best.result.path, 1.0) == pytest.approx(b.best.cost)
+    assert b.best.cost == pytest.approx(opt, rel=1e-9)
+    assert b.gap_pct < 1e-6
+    # to the default gap: within 0.5 % of the optimum, and the bound proved brackets it
+    d = within_length(w, s, g, 1.0, limit)
+    assert d.lower_bound <= opt + 1e-6 <= d.best.cost + 2e-6
+    assert d.best.cost <= opt * 1.005 + 1e-9 and d.gap_pct <= 0.5 + 1e-9
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), slack=st.floats(1.02, 1.3))
+def test_gap_closing_out_of_labels_still_proves_a_bound(seed: int, slack: float) -> None:
+    rng = np.random.default_rng(seed)
+    w = rng.choice([5.0, 20.0, 100.0], size=(12, 14), p=[0.3, 0.3, 0.4])
+    s, g = (0, 0), (11, 13)
+    limit = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0) * slack
+    opt = brute_budgeted(w, s, g, limit)
+    b = within_length(w, s, g, 1.0, limit, max_labels=40)
+    assert b.best.length_m <= limit + 1e-9
     assert b.lower_bound <= opt + 1e-6 <= b.best.cost + 2e-6
-    # a closed gap means the route is the budgeted optimum itself
-    if b.gap_pct < 1e-9:
-        assert b.best.cost == pytest.approx(opt)
 
 
 def test_no_route_within_a_budget_below_the_shortest_path() -> None:
@@ -208,3 +234,60 @@ def test_replay_budget_bounds_the_whole_flight() -> None:
     cfg = ReplayConfig(speed_mps=8.0, t0_s=0.0, max_detour_pct=1.0)
     r = run_replay(cmap, crossing, a, b, "dynamic", cfg)
     assert r["detour_pct"] <= 1.0 + 0.5  # the budget, plus half a frame of flight
+
+
+def test_dynamic_default_budget_is_the_static_detour_plus_the_allowance_under_the_cap() -> None:
+    cfg = ReplayConfig()
+    assert cfg.default_budget_pct(3.0) == pytest.approx(8.0)
+    assert cfg.default_budget_pct(17.0) == pytest.approx(20.0)
+    assert cfg.default_budget_pct(31.0) == pytest.approx(20.0)
+    assert ReplayConfig(max_detour_pct=12.0).default_budget_pct(3.0) == 12.0
+    assert ReplayConfig(replan_allowance_pts=None).default_budget_pct(3.0) is None
+    with pytest.raises(InputError, match="replan allowance"):
+        ReplayConfig(replan_allowance_pts=-1.0)
+
+
+def test_dynamic_flight_keeps_its_default_budget_and_starts_within_the_cap(
+    city: ClassMap,
+) -> None:
+    # the static route detours > 20 % here: the dynamic strategy flies the capped route, and
+    # a walker on its way makes it replan within what the budget leaves
+    static = plan_route(city, START, GOAL)
+    cfg = ReplayConfig(speed_mps=8.0, t0_s=0.0, detour_cap_pct=10.0)
+    assert static.receipt.detour_pct > 10.0
+    mid = static.waypoint_pixels[len(static.waypoint_pixels) // 2]
+    walker = _walker(city, float(mid[1]) - 30.0, float(mid[0]), 1.2, seconds=600.0)
+    free = run_replay(city, walker, START, GOAL, "dynamic", replace(cfg, replan_allowance_pts=None))
+    capped = run_replay(city, walker, START, GOAL, "dynamic", cfg)
+    assert free["detour_budget_pct"] is None and free["detour_pct"] > 10.0
+    assert capped["detour_budget_pct"] == pytest.approx(10.0)
+    assert capped["detour_pct"] <= 10.0 + 0.5  # the budget, plus half a frame of flight
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), lam=st.floats(0.0, 200.0))
+def test_potential_and_length_price_keep_the_search_exact(seed: int, lam: float) -> None:
+    rng = np.random.default_rng(seed)
+    w = rng.choice([5.0, 20.0, 100.0, np.inf], size=(30, 34), p=[0.3, 0.3, 0.3, 0.1])
+    s, g = (0, 0), (29, 33)
+    w[s] = w[g] = 5.0
+    try:
+        first = plan(w, s, g, 0.5, keep_potential=True)
+    except NoRouteError:
+        return
+    assert first.potential is not None
+    plain = plan(w + lam, g, s, 0.5)
+    tight = plan(w + lam, g, s, 0.5, length_price=lam, potential=first.potential)
+    assert tight.cost == pytest.approx(plain.cost, rel=1e-12)
+    assert tight.expanded <= plain.expanded
+    # the potential is a lower bound of the cost from the start everywhere
+    exact = np.array(
+        [
+            plan(w, s, (r, c), 0.5).cost if np.isfinite(w[r, c]) else np.inf
+            for r in range(0, 30, 7)
+            for c in range(0, 34, 5)
+        ]
+    )
+    pot = first.potential.reshape(w.shape)[0:30:7, 0:34:5].ravel()
+    reach = np.isfinite(exact)
+    assert np.all(pot[reach] <= exact[reach] + 1e-9)
