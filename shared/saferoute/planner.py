@@ -10,12 +10,13 @@ and it is symmetric: the path from A to B costs what the path from B to A costs.
 infinite weight are impassable.
 
 The search is A* with the octile distance x the smallest weight as heuristic (admissible and
-consistent), optionally tightened by landmarks (ALT, :class:`Landmarks`). Its queue is a *bucket
-queue whose current bucket is a binary heap*: keys ``f = g + h`` beyond the current bucket wait
-in buckets of width ``delta`` (the cheapest step's cost; O(1) to file and to move), and when the
-heap runs empty the next non-empty bucket becomes the heap. Nodes therefore leave the queue in
-exact key order, and with a consistent heuristic each node is expanded once. The search stops
-when the smallest key left is no smaller than the goal's cost.
+consistent), optionally tightened by landmarks (ALT, :class:`Landmarks`). Its queue is Dial's
+bucket queue on the key ``f = g + h`` with buckets as wide as the cheapest step, first in first
+out within a bucket, and the search is label correcting (a node improved after its expansion is
+expanded again), which keeps it exact without ordering nodes within a bucket: no heap, no
+decrease-key (a small heap holds only keys beyond the ring of buckets), 9 B per node (see
+:func:`_search`). The same loop without a goal or heuristic is
+the Dijkstra that builds the landmark tables.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -42,6 +44,8 @@ _DC = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
 _LEN = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
 _MAX_BUCKETS = 1 << 16
 _NO_POTENTIAL = np.zeros(0)
+_DONE = 8
+"""Flag in ``parent`` (above the step's 3 bits): the node was expanded at its current cost."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +109,15 @@ def _h(
 
 
 @nb.njit(cache=True, inline="always")
+def _grown(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
+    """``a`` in an array twice as long (queues start small and grow as the frontier does)."""
+    b = np.empty(2 * a.shape[0], dtype=a.dtype)
+    b[: a.shape[0]] = a
+    return b
+
+
+# an indexed binary heap (positions in ``pos``, for decrease-key): saferoute.constrained's queue
+@nb.njit(cache=True, inline="always")
 def _sift_up(
     hn: npt.NDArray[np.int32], hk: npt.NDArray[np.float64], pos: npt.NDArray[np.int32], i: int
 ) -> None:
@@ -150,8 +163,44 @@ def _sift_down(
     pos[v] = i
 
 
+# the overflow heap of :func:`_search`: lazy, no positions
+@nb.njit(cache=True, inline="always")
+def _heap_up(hk: npt.NDArray[np.float64], hn: npt.NDArray[np.int32], i: int) -> None:
+    k = hk[i]
+    v = hn[i]
+    while i > 0:
+        p = (i - 1) >> 1
+        if hk[p] <= k:
+            break
+        hk[i] = hk[p]
+        hn[i] = hn[p]
+        i = p
+    hk[i] = k
+    hn[i] = v
+
+
+@nb.njit(cache=True, inline="always")
+def _heap_down(hk: npt.NDArray[np.float64], hn: npt.NDArray[np.int32], size: int) -> None:
+    k = hk[0]
+    v = hn[0]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= size:
+            break
+        if c + 1 < size and hk[c + 1] < hk[c]:
+            c += 1
+        if hk[c] >= k:
+            break
+        hk[i] = hk[c]
+        hn[i] = hn[c]
+        i = c
+    hk[i] = k
+    hn[i] = v
+
+
 @nb.njit(cache=True, nogil=True)
-def _search(  # noqa: PLR0913, PLR0915
+def _search(  # noqa: PLR0913, PLR0912, PLR0915
     w: npt.NDArray[np.float64],
     sr: int,
     sc: int,
@@ -166,81 +215,139 @@ def _search(  # noqa: PLR0913, PLR0915
     lm_scale: float,
     g: npt.NDArray[np.float64],
     parent: npt.NDArray[np.int8],
-    slot_of: npt.NDArray[np.int32],
-    nxt: npt.NDArray[np.int32],
-    prv: npt.NDArray[np.int32],
-    hn: npt.NDArray[np.int32],
-    hk: npt.NDArray[np.float64],
     lam_step: float,
     pot: npt.NDArray[np.float64],
 ) -> int:
-    """Bucket-queue A* from ``(sr, sc)`` to ``(gr, gc)``.
+    """A* from ``(sr, sc)`` to ``(gr, gc)`` on a bucket queue (Dial's), label correcting.
 
-    Fills ``g`` (costs from the start) and ``parent`` (the step that reached each node) and
-    returns the number of expansions. The per-node arrays come from a :class:`_Workspace`
-    (at least ``H x W`` long; only ``g`` and ``slot_of`` need initialising, done here).
+    Fills ``g`` (costs from the start) and ``parent`` (the step that reached each node, plus
+    :data:`_DONE` once the node is expanded at that cost) and returns the number of
+    expansions. ``g`` and ``parent`` come from a :class:`_Workspace` (at least ``H x W``
+    long; ``g`` is initialised here): 9 B per node, nothing else is per node. A goal off the
+    map (``gr = -1``) with ``h_scale = 0`` and no landmarks makes it Dijkstra to every pixel.
+    ``lam_step`` and ``pot`` raise the heuristic (:func:`_h`; a length price, a potential).
 
-    Keys ``f`` beyond the current bucket wait in buckets (intrusive doubly linked lists through
-    ``nxt``/``prv``); the current bucket is a binary heap, so nodes leave in exact key order and
-    a consistent heuristic expands each node once. ``slot_of`` is a node's absolute bucket, or
-    -1 when it is in no queue; for a node in the heap, ``nxt`` holds its heap position.
+    Keys ``f = g + h`` are filed in a ring of ``n_buckets`` buckets of width ``delta`` (the
+    cheapest step's cost), first-in first-out lists of entries from a small pool that is
+    recycled as buckets empty, so the queue holds only the frontier and stays in cache. A
+    bitmap of the non-empty buckets finds the next one in a sparse ring; keys beyond the ring
+    (steps over very heavy pixels: objects' factors multiply to weight ranges of 1e9-1e15 in
+    replanning windows) wait in an overflow heap until the ring reaches them. Nothing is
+    removed from the middle of the queue: a node whose cost improves is filed again (its
+    ``_DONE`` flag cleared), and the entry left behind is dropped when it comes up.
+
+    Nodes leave a bucket in any order, so a node may be expanded at a cost up to ``delta``
+    above its best one; it is expanded again when the better way turns up (label correcting).
+    That is exact for any admissible heuristic: while the goal's cost ``best`` is above the
+    optimum, the optimal path has a node filed at its optimal cost with a key at most the
+    optimum, and the search stops only when no key below ``best`` is left. With the
+    consistent heuristics used here re-expansions are rare (0.1-2 % on city maps and
+    replanning windows) and the queue costs far less than a heap's exact order (2.5x less
+    CPU than a heap over the benchmark's replanning windows).
     """
     H, W = w.shape
     for i in range(H * W):
         g[i] = np.inf
-        slot_of[i] = -1
     head = np.full(n_buckets, -1, dtype=np.int32)
+    tail = np.full(n_buckets, -1, dtype=np.int32)
+    en = np.empty(1 << 12, dtype=np.int32)  # entries: node, next entry
+    ex = np.empty(1 << 12, dtype=np.int32)
     dr, dc, ln = _DR, _DC, _LEN
-    goal = gr * W + gc
+    goal = gr * W + gc if gr >= 0 else -1
     lm_goal = np.empty(lm.shape[1])
     for i in range(lm_goal.shape[0]):
         lm_goal[i] = lm[goal, i]
 
     s = sr * W + sc
     f0 = _h(sr, sc, gr, gc, h_scale, lm, lm_goal, s, lm_eps, lm_scale, lam_step, pot)
-    best = np.inf
+    best = 0.0 if s == goal else np.inf
     g[s] = 0.0
-    hn[0] = s
-    hk[0] = f0
-    nxt[s] = 0
-    slot_of[s] = 0
-    size = 1
-    listed = 0  # nodes waiting in bucket lists
+    parent[s] = 0
+    en[0] = s
+    ex[0] = -1
+    head[0] = tail[0] = 0
+    used = 1
+    free = -1
+    listed = 1  # entries in the ring, including those left behind
     cur = 0
     expanded = 0
+    n_words = n_buckets >> 6
+    occ = np.zeros(n_words, dtype=np.uint64)
+    occ[0] = np.uint64(1)
+    ok = np.empty(16)
+    on = np.empty(16, dtype=np.int32)
+    o_size = 0
+    one = np.uint64(1)
+    allbits = ~np.uint64(0)
     while True:
-        if size == 0:
-            if listed == 0:
+        b = cur % n_buckets
+        e = head[b]
+        if e == -1:
+            # the next non-empty bucket of the ring, from the bitmap
+            nxt = -1
+            if listed > 0:
+                wi = b >> 6
+                word = occ[wi] & (allbits << np.uint64(b & 63))
+                k = 0
+                while word == 0 and k <= n_words:
+                    wi += 1
+                    if wi == n_words:
+                        wi = 0
+                    word = occ[wi]
+                    k += 1
+                low = word & (~word + one)
+                bit = wi * 64 + int(math.log2(float(low)))
+                nxt = cur + (bit - b) % n_buckets
+            if o_size > 0:
+                ko = max(int((ok[0] - f0) / delta), cur)
+                if nxt == -1 or ko < nxt:
+                    nxt = ko
+            if nxt == -1:
                 break
-            cur += 1
-            if f0 + cur * delta > best:
+            cur = max(nxt, cur + 1) if nxt == cur else nxt
+            if f0 + (cur - 1) * delta >= best:
                 break
-            b = cur % n_buckets
-            v = head[b]
-            head[b] = -1
-            while v != -1:  # the next bucket becomes the heap
-                nv = nxt[v]
-                hn[size] = v
-                r = v // W
-                hk[size] = g[v] + _h(
-                    r, v - r * W, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot
-                )
-                _sift_up(hn, hk, nxt, size)
-                size += 1
-                listed -= 1
-                v = nv
+            while o_size > 0 and (ok[0] - f0) / delta < cur + n_buckets - 1:
+                v = on[0]
+                kb = max(int((ok[0] - f0) / delta), cur)
+                o_size -= 1
+                if o_size > 0:
+                    ok[0] = ok[o_size]
+                    on[0] = on[o_size]
+                    _heap_down(ok, on, o_size)
+                if parent[v] >= _DONE:
+                    continue
+                if free != -1:
+                    e = free
+                    free = ex[e]
+                else:
+                    if used == en.shape[0]:
+                        en = _grown(en)
+                        ex = _grown(ex)
+                    e = used
+                    used += 1
+                bb = kb % n_buckets
+                en[e] = v
+                ex[e] = -1
+                if head[bb] == -1:
+                    head[bb] = e
+                    occ[bb >> 6] |= one << np.uint64(bb & 63)
+                else:
+                    ex[tail[bb]] = e
+                tail[bb] = e
+                listed += 1
             continue
-        u = hn[0]
-        fu = hk[0]
-        size -= 1
-        if size > 0:
-            hn[0] = hn[size]
-            hk[0] = hk[size]
-            _sift_down(hn, hk, nxt, 0, size)
-        slot_of[u] = -1
-        best = g[goal]
-        if fu >= best:
-            break  # the heap's minimum is the global minimum: nothing left can improve
+        u = en[e]
+        head[b] = ex[e]
+        if head[b] == -1:
+            occ[b >> 6] &= ~(one << np.uint64(b & 63))
+        ex[e] = free
+        free = e
+        listed -= 1
+        pu = parent[u]
+        if pu >= _DONE:
+            continue
+        parent[u] = pu | _DONE
         expanded += 1
         gu = g[u]
         ur = u // W
@@ -260,133 +367,41 @@ def _search(  # noqa: PLR0913, PLR0915
                 continue
             g[v] = ng
             parent[v] = d
+            if v == goal:
+                best = ng
+                continue
             f = ng + _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot)
             if not f < best:
                 continue
-            kb = int((f - f0) / delta)
-            old = slot_of[v]
-            if old == cur:  # in the heap: decrease its key
-                hk[nxt[v]] = f
-                _sift_up(hn, hk, nxt, nxt[v])
+            if (f - f0) / delta >= cur + n_buckets - 1:
+                if o_size == ok.shape[0]:
+                    ok = _grown(ok)
+                    on = _grown(on)
+                ok[o_size] = f
+                on[o_size] = v
+                _heap_up(ok, on, o_size)
+                o_size += 1
                 continue
-            if old != -1:
-                if old == kb:
-                    continue  # already waiting in that bucket
-                pv = prv[v]  # unlink from the bucket it waits in
-                nv = nxt[v]
-                if pv != -1:
-                    nxt[pv] = nv
-                else:
-                    head[old % n_buckets] = nv
-                if nv != -1:
-                    prv[nv] = pv
-                listed -= 1
-            if kb <= cur:  # into the heap (kb < cur: a re-opened node, or rounding)
-                hn[size] = v
-                hk[size] = f
-                slot_of[v] = cur
-                _sift_up(hn, hk, nxt, size)
-                size += 1
+            if free != -1:
+                e = free
+                free = ex[e]
             else:
-                bb = kb % n_buckets
-                hb = head[bb]
-                nxt[v] = hb
-                prv[v] = -1
-                if hb != -1:
-                    prv[hb] = v
-                head[bb] = v
-                slot_of[v] = kb
-                listed += 1
-    return expanded
-
-
-@nb.njit(cache=True, nogil=True)
-def _dijkstra(  # noqa: PLR0913
-    w: npt.NDArray[np.float64],
-    sr: int,
-    sc: int,
-    gsd: float,
-    delta: float,
-    n_buckets: int,
-    g: npt.NDArray[np.float64],
-    slot_of: npt.NDArray[np.int32],
-    nxt: npt.NDArray[np.int32],
-    prv: npt.NDArray[np.int32],
-) -> None:
-    """Exact costs ``g`` from ``(sr, sc)`` to every pixel, on Dial's bucket queue alone.
-
-    Without a heuristic no heap is needed: when the bucket width ``delta`` is at most the
-    cheapest step, a node taken from bucket ``k`` (``g >= k delta``) can only give its
-    neighbours ``g >= (k + 1) delta``, so nodes of one bucket never improve each other and
-    leave it in any order, each expanded once. A node improved after its expansion anyway (a
-    bucket edge blurred by rounding, or ``delta`` widened for a huge weight range) is filed
-    again (label correcting), so the costs are exact in every case. 20 B per node.
-    """
-    H, W = w.shape
-    for i in range(H * W):
-        g[i] = np.inf
-        slot_of[i] = -1
-    head = np.full(n_buckets, -1, dtype=np.int32)
-    s = sr * W + sc
-    g[s] = 0.0
-    nxt[s] = -1
-    prv[s] = -1
-    head[0] = s
-    slot_of[s] = 0
-    listed = 1
-    cur = 0
-    while listed > 0:
-        b = cur % n_buckets
-        u = head[b]
-        if u == -1:
-            cur += 1
-            continue
-        nu = nxt[u]
-        head[b] = nu
-        if nu != -1:
-            prv[nu] = -1
-        slot_of[u] = -1
-        listed -= 1
-        gu = g[u]
-        ur = u // W
-        uc = u - ur * W
-        wu = w[ur, uc]
-        for d in range(8):
-            vr = ur + _DR[d]
-            vc = uc + _DC[d]
-            if vr < 0 or vr >= H or vc < 0 or vc >= W:
-                continue
-            wv = w[vr, vc]
-            if not wv < np.inf:
-                continue
-            ng = gu + _LEN[d] * gsd * 0.5 * (wu + wv)
-            v = vr * W + vc
-            if not ng < g[v]:
-                continue
-            g[v] = ng
-            kb = max(int(ng / delta), cur)
-            old = slot_of[v]
-            if old == kb:
-                continue
-            if old != -1:  # unlink from the bucket it waits in
-                pv = prv[v]
-                nv = nxt[v]
-                if pv != -1:
-                    nxt[pv] = nv
-                else:
-                    head[old % n_buckets] = nv
-                if nv != -1:
-                    prv[nv] = pv
-                listed -= 1
-            bb = kb % n_buckets
-            hb = head[bb]
-            nxt[v] = hb
-            prv[v] = -1
-            if hb != -1:
-                prv[hb] = v
-            head[bb] = v
-            slot_of[v] = kb
+                if used == en.shape[0]:
+                    en = _grown(en)
+                    ex = _grown(ex)
+                e = used
+                used += 1
+            bb = max(int((f - f0) / delta), cur) % n_buckets
+            en[e] = v
+            ex[e] = -1
+            if head[bb] == -1:
+                head[bb] = e
+                occ[bb >> 6] |= one << np.uint64(bb & 63)
+            else:
+                ex[tail[bb]] = e
+            tail[bb] = e
             listed += 1
+    return expanded
 
 
 @nb.njit(cache=True)
@@ -398,7 +413,7 @@ def _trace(
     r, c = gr, gc
     out.append((r, c))
     while r != sr or c != sc:
-        d = parent[r * W + c]
+        d = parent[r * W + c] & 7
         r -= dr[d]
         c -= dc[d]
         out.append((r, c))
@@ -428,6 +443,24 @@ def _weight_range(w: npt.NDArray[np.float64]) -> tuple[float, float, bool]:
     return lo, hi, ok
 
 
+@nb.njit(cache=True, nogil=True)
+def _store_rounded_down(
+    g: npt.NDArray[np.float64], dist: npt.NDArray[np.float32], col: int
+) -> float:
+    """``dist[:, col]`` = costs ``g`` as float32 rounded down (a lower bound still); returns the
+    largest finite cost. One pass, in the thread (numpy took several and ~10 B per pixel)."""
+    top = 0.0
+    for i in range(dist.shape[0]):
+        x = g[i]
+        d = np.float32(x)
+        if np.float64(d) > x:
+            d = np.nextafter(d, np.float32(0.0))
+        dist[i, col] = d
+        if x < np.inf and x > top:
+            top = x
+    return top
+
+
 def _check_pixel(weights: npt.NDArray[np.float64], p: tuple[int, int], what: str) -> None:
     H, W = weights.shape
     r, c = p
@@ -438,8 +471,16 @@ def _check_pixel(weights: npt.NDArray[np.float64], p: tuple[int, int], what: str
 
 
 def _prepare(
-    weights: npt.NDArray[np.float64], gsd_m: float, buckets_per_step: int = 1
+    weights: npt.NDArray[np.float64], gsd_m: float
 ) -> tuple[npt.NDArray[np.float64], float, float, int]:
+    """Checked weights, their smallest, and the queue's bucket width and ring size.
+
+    Buckets are exactly as wide as the cheapest step, never wider: widened to fit a huge
+    weight range into the ring, first in, first out re-expanded 20-500x as many nodes in
+    replanning windows. The ring covers the largest rise of a key from one node to the next
+    (one step plus the heuristic's change), or :data:`_MAX_BUCKETS`; keys beyond it wait in
+    the overflow heap (:func:`_search`). A multiple of 64, for the bitmap.
+    """
     w = np.ascontiguousarray(weights, dtype=np.float64)
     if w.ndim != 2 or w.size == 0:
         raise InputError(f"weights must be a non-empty 2-D array, got shape {w.shape}")
@@ -452,36 +493,30 @@ def _prepare(
             if not ok
             else "weights must not be all inf (impassable): no pixel can be flown over"
         )
-    max_step = SQRT2 * gsd_m * w_max
-    delta = max(gsd_m * w_min / buckets_per_step, max_step / (_MAX_BUCKETS // 2 - 4))
-    # a key grows by at most one step's cost plus the heuristic's change
-    n_buckets = int((max_step + SQRT2 * gsd_m * w_max) / delta) + 3
-    return w, w_min, delta, n_buckets
+    delta = gsd_m * w_min
+    rise = 2.0 * SQRT2 * gsd_m * w_max
+    n_buckets = int(min(rise / delta + 3.0, _MAX_BUCKETS))
+    return w, w_min, delta, (n_buckets + 63) // 64 * 64
 
 
 _NO_LANDMARKS = np.zeros((1, 0), dtype=np.float32)
+_NO_ALT = (_NO_LANDMARKS, 0.0, 1.0)
 LANDMARK_COUNT = 4
 """Landmarks per table (the map's corners; fewer when corners share a nearest passable pixel)."""
 _KEEP_NODES = 1 << 22
 """Workspaces up to this many nodes (4 Mpx: replanning windows, small maps) are kept per
-thread and reused; larger ones are allocated per search, so a worker does not hold ~33 B per
+thread and reused; larger ones are allocated per search, so a worker does not hold 9 B per
 pixel of a big map between missions."""
 _kept = threading.local()
 
 
 class _Workspace:
-    """The per-node arrays of one search (33 B per node)."""
+    """The per-node arrays of one search (9 B per node: cost and step; the queue is apart)."""
 
     def __init__(self, n: int) -> None:
         self.n = n
         self.g = np.empty(n, dtype=np.float64)
         self.parent = np.empty(n, dtype=np.int8)
-        self.slot_of = np.empty(n, dtype=np.int32)
-        self.nxt = np.empty(n, dtype=np.int32)
-        self.prv = np.empty(n, dtype=np.int32)
-        # each node is in the heap at most once; np.empty only reserves, pages are touched as used
-        self.hn = np.empty(n, dtype=np.int32)
-        self.hk = np.empty(n, dtype=np.float64)
 
     @classmethod
     def get(cls, n: int) -> _Workspace:
@@ -493,48 +528,6 @@ class _Workspace:
             ws = cls(n)
             _kept.ws = ws
         return ws
-
-    def search(  # noqa: PLR0913
-        self,
-        w: npt.NDArray[np.float64],
-        start: tuple[int, int],
-        goal: tuple[int, int],
-        gsd_m: float,
-        h_scale: float,
-        delta: float,
-        n_buckets: int,
-        lm: npt.NDArray[np.float32] = _NO_LANDMARKS,
-        lm_eps: float = 0.0,
-        lm_scale: float = 1.0,
-        lam_step: float = 0.0,
-        pot: npt.NDArray[np.float64] = _NO_POTENTIAL,
-    ) -> int:
-        """Run :func:`_search` in this workspace."""
-        return int(
-            _search(
-                w,
-                start[0],
-                start[1],
-                goal[0],
-                goal[1],
-                gsd_m,
-                h_scale,
-                delta,
-                n_buckets,
-                lm,
-                lm_eps,
-                lm_scale,
-                self.g,
-                self.parent,
-                self.slot_of,
-                self.nxt,
-                self.prv,
-                self.hn,
-                self.hk,
-                lam_step,
-                pot,
-            )
-        )
 
 
 @dataclass(frozen=True)
@@ -585,13 +578,24 @@ class Landmarks:
         def one(i: int) -> float:
             ws = _Workspace.get(H * W)
             r, c = picked[i]
-            _dijkstra(w, r, c, gsd_m, delta, n_buckets, ws.g, ws.slot_of, ws.nxt, ws.prv)
-            g = ws.g[: H * W]
-            d32 = g.astype(np.float32)
-            over = d32.astype(np.float64) > g
-            d32[over] = np.nextafter(d32[over], np.float32(0))  # round down: stay a lower bound
-            dist[:, i] = d32
-            return float(g[np.isfinite(g)].max())
+            # Dijkstra to every pixel: no goal, no heuristic
+            _search(
+                w,
+                r,
+                c,
+                -1,
+                -1,
+                gsd_m,
+                0.0,
+                delta,
+                n_buckets,
+                *_NO_ALT,
+                ws.g,
+                ws.parent,
+                0.0,
+                _NO_POTENTIAL,
+            )
+            return float(_store_rounded_down(ws.g, dist, i))
 
         # the Dijkstras are independent and release the GIL: one per core at a time
         if progress:
@@ -694,8 +698,21 @@ def plan(  # noqa: PLR0913
     ws = _Workspace.get(w.size)
     lam_step = length_price * gsd_m
     h_scale = gsd_m * w_min
-    expanded = ws.search(
-        w, start, goal, gsd_m, h_scale, delta, n_buckets, lm, lm_eps, lm_scale, lam_step, pot
+    expanded = _search(
+        w,
+        *start,
+        *goal,
+        gsd_m,
+        h_scale,
+        delta,
+        n_buckets,
+        lm,
+        lm_eps,
+        lm_scale,
+        ws.g,
+        ws.parent,
+        lam_step,
+        pot,
     )
     H, W = w.shape
     cost = float(ws.g[goal[0] * W + goal[1]])
