@@ -17,7 +17,7 @@ from redis import Redis
 
 from saferoute.transfer import TransferTimeout
 from service_helpers import REPO
-from services.core import blobs, keys, uploads
+from services.core import blobs, keys, tenants, uploads
 from services.core.settings import Settings
 from services.worker.uploads import ATTEMPTED, HeldLock, VehicleBusyError
 from vehicles import MavsdkVehicle
@@ -84,7 +84,13 @@ def test_a_retry_reads_the_vehicle_back_before_it_sends_again(
         )
         # the finished mission's route document, as the plans worker stores it (a blob)
         digest = blobs.store(settings).put(json.dumps(route).encode())
-        quiet_redis.hset(keys.mission_record(mission_id), "blob_route", digest)
+        finished_mission = {  # the fields uploads read (services.core.alternatives)
+            "blob_route": digest,
+            "status": "finished",
+            tenants.FIELD: "ops",
+            "receipt": json.dumps({"length_m": 560.0}),
+        }
+        quiet_redis.hset(keys.mission_record(mission_id), mapping=finished_mission)
 
         def upload(attempted_before: bool) -> dict[str, Any]:
             upload_id, created = uploads.submit(
@@ -95,9 +101,9 @@ def test_a_retry_reads_the_vehicle_back_before_it_sends_again(
             if attempted_before:
                 quiet_redis.hset(record, ATTEMPTED, "1")
             worker = [sys.executable, "-m", "services.worker", "uploads", "--burst"]
-            subprocess.run(worker, env=env, cwd=REPO, capture_output=True, timeout=180)
+            ran = subprocess.run(worker, env=env, cwd=REPO, capture_output=True, timeout=180)
             raw = quiet_redis.hgetall(record)
-            assert raw[b"status"] == b"finished", raw
+            assert raw[b"status"] == b"finished", (raw.get(b"error"), ran.stderr.decode()[-2000:])
             stored = blobs.store(settings).get(raw[b"blob_result"].decode())
             result: dict[str, Any] = json.loads(stored)
             return result
