@@ -1,19 +1,20 @@
 """A finished mission's files: the ones that carry the plan's context stored with the route,
 the others rendered when they are first asked for.
 
-The worker stores each route's document (``services.worker.tasks.route_document``) and the
-formats of :data:`EAGER` -- the ones drawn from more than the mission: GeoJSON and KML (the
-alternatives and the zones), the ``.plan`` (the corridor and the zones' exclusion fences),
-the PNG (the map and the zones). The formats of :data:`LAZY` depend on the mission alone, so
-:func:`digest` renders them from the stored route document on their first request, stores
-them in the blob store and names them in the record (field ``file:<route>:<ext>``, only while
-the mission is finished), and later requests -- on any API process -- serve the stored bytes.
+The worker stores each route's document (``services.worker.tasks.route_document``: the
+mission, its receipt, the pixel path, the exclusion fences and the zones drawn) and the
+formats of :data:`EAGER` -- GeoJSON and KML (the alternatives and the zones), the ``.plan``
+(the corridor and the zones' exclusion fences). The formats of :data:`LAZY` are rendered by
+:func:`digest` from the stored route document on their first request -- the PNG over the
+mission's map, read from the blob store -- stored in the blob store and named in the record
+(field ``file:<route>:<ext>``, only while the mission is finished); later requests, on any
+API process, serve the stored bytes.
 
 Why (measured on the benchmark's 0.9 Mpx map, one mission): rendering every format took ~90
 ms and storing them ~40 ms (a write and fsync per file) against ~10-20 ms for the A*; the
 F3548 operational intent and the Flight Blender declaration alone ~40 and ~25 ms, the DJI
-KMZ ~10 ms. Most clients fetch one or two formats of a mission. Blobs are content
-addressed: two first requests at once store one blob.
+KMZ ~10 ms, the PNG ~45 ms (its zlib encoding 33 ms). Most clients fetch one or two formats
+of a mission. Blobs are content addressed: two first requests at once store one blob.
 """
 
 from __future__ import annotations
@@ -21,15 +22,19 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import numpy as np
+import shapely.geometry
 from redis import Redis
 
-from saferoute import export
+from saferoute import export, mapfile
 from saferoute.geo import LatLon
+from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
-from services.core import blobs, keys, tenants, usage
+from saferoute.zones.model import ZoneShape
+from services.core import blobs, keys, maps, tenants, usage
 from services.core.settings import Settings
 
-LAZY: frozenset[str] = frozenset({".waypoints", ".oi.json", ".fb.json", ".kmz"})
+LAZY: frozenset[str] = frozenset({".waypoints", ".oi.json", ".fb.json", ".kmz", ".png"})
 EAGER: tuple[str, ...] = tuple(f for f in export.FORMATS if f not in LAZY)
 
 
@@ -43,6 +48,36 @@ def mission_of(doc: dict[str, Any]) -> Mission:
         receipt=doc.get("receipt") or {},
         name=m["name"],
     )
+
+
+def zones_of(doc: dict[str, Any]) -> list[ZoneShape]:
+    """The zones a stored route document draws (``services.worker.tasks.route_document``)."""
+    return [
+        ZoneShape(shapely.geometry.shape(z["geometry"]), z["properties"])
+        for z in doc.get("zones", [])
+    ]
+
+
+def map_of(conn: Redis, settings: Settings, map_id: str) -> ClassMap:
+    """The class map (with its layers) a route was planned on, from the blob store."""
+    state = maps.read(conn, map_id)
+    digest = None if state is None else state.blobs.get("classes")
+    if digest is None:
+        raise FilesGoneError(f"the map {map_id} this route was planned on is gone")
+    try:
+        return mapfile.from_bytes(blobs.store(settings).get(digest))
+    except blobs.BlobMissingError:
+        raise FilesGoneError(f"the map {map_id} this route was planned on is gone") from None
+
+
+def render(conn: Redis, settings: Settings, doc: dict[str, Any], ext: str) -> bytes:
+    """File ``ext`` (one of :data:`LAZY`) of a stored route document."""
+    mission = mission_of(doc)
+    if ext != ".png":
+        return export.to_bytes(mission, ext)
+    cmap = map_of(conn, settings, doc["map_id"])
+    path = np.asarray(doc["pixel_path"], dtype=np.int64).reshape(-1, 2)
+    return export.to_bytes(mission, ext, cmap, path, zones=zones_of(doc))
 
 
 def field(route: int, ext: str) -> str:
@@ -73,7 +108,7 @@ def digest(
     Raises
     ------
     FilesGoneError
-        The route document has gone.
+        The route document, or the map a PNG is drawn over, has gone.
     blobs.BlobStoreUnavailableError
         The object store is away (the API's 503).
     """
@@ -88,7 +123,7 @@ def digest(
         doc = json.loads(store.get(route_doc))
     except blobs.BlobMissingError:
         raise FilesGoneError(f"the route of {mission_id} is gone") from None
-    data = export.to_bytes(mission_of(doc), ext)
+    data = render(conn, settings, doc, ext)
     put = blobs.put(conn, settings, {ext: data})[ext]  # before the record names it
     conn.register_script(_ADD_FILE)(keys=[record], args=[name, put])
     if tenant is not None:  # the record holds these bytes too (a larger charge, same object)

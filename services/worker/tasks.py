@@ -19,6 +19,7 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+import shapely.geometry
 from redis import Redis
 from rq import get_current_job
 from rq.job import Job
@@ -159,7 +160,7 @@ def _plan_one(
         # the primary's GeoJSON/KML carry the alternatives as features of their own
         others = [r.mission for r in planned.routes[1:]] if i == 0 else []
         files = render_files(route, loaded.cmap, exclusions, others, shapes)
-        doc = route_document(route, map_id, exclusions)
+        doc = route_document(route, map_id, exclusions, shapes)
         digests, n = _store(conn, settings, {"route": keys.canonical_json(doc).encode(), **files})
         stored.append(digests)
         nbytes += n
@@ -212,10 +213,15 @@ def _wait_for_map(conn: Redis, settings: Settings, spec: MapSpec, report: Report
 
 
 def route_document(
-    route: Route, map_id: str, exclusions: Sequence[FencePolygon] = ()
+    route: Route,
+    map_id: str,
+    exclusions: Sequence[FencePolygon] = (),
+    shapes: Sequence[ZoneShape] = (),
 ) -> dict[str, Any]:
-    """The route as JSON: the mission, its risk receipt, the optimal pixel path and the
-    exclusion fences of the blocking zones near it (uploads with a fence carry them)."""
+    """The route as JSON: the mission, its risk receipt, the optimal pixel path, the
+    exclusion fences of the blocking zones near it (uploads with a fence carry them) and the
+    zones its files draw (the PNG is drawn from it on first request:
+    :mod:`services.core.routefiles`)."""
     m = route.mission
     return {
         "map_id": map_id,
@@ -229,6 +235,10 @@ def route_document(
         "receipt": route.receipt.to_dict(),
         "pixel_path": np.asarray(route.pixel_path).tolist(),
         "exclusions": [[[p.lat, p.lon] for p in f.vertices] for f in exclusions],
+        "zones": [
+            {"geometry": shapely.geometry.mapping(z.shape), "properties": z.properties}
+            for z in shapes
+        ],
     }
 
 
@@ -241,7 +251,7 @@ def render_files(
 ) -> dict[str, bytes]:
     """The formats that carry the plan's context (:data:`services.core.routefiles.EAGER`):
     the ``.plan`` with the corridor and the ``exclusions``, GeoJSON/KML with the ``others``
-    (alternatives) and the zones, the PNG with the zones."""
+    (alternatives) and the zones."""
     m = route.mission
     fence = [*corridor(m.waypoints, DEFAULT_BUFFER_M), *exclusions]
     return {

@@ -8,6 +8,7 @@ state, and the batch's counts -- kept by the missions' own transitions -- right.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -18,13 +19,16 @@ from pathlib import Path
 from typing import Any
 
 import geojson_validator
+import numpy as np
 import pytest
+from PIL import Image
 from rq.registry import StartedJobRegistry
 from rq.serializers import JSONSerializer
 
 from inprocess import InProcess, in_process
 from readers import MavsdkImporter, kml_errors
 from saferoute import export
+from saferoute.export import preview
 from service_helpers import GOAL, REPO, START, mission_body
 from services.core import janitor, jobs, keys, routefiles
 
@@ -229,6 +233,13 @@ def test_files_are_rendered_on_their_first_request(svc: InProcess) -> None:
     for ext in (".oi.json", ".fb.json"):  # the same document as the library's (keys)
         assert set(json.loads(got[ext])) == set(json.loads(export.to_bytes(mission, ext)))
     assert got[".kmz"].startswith(b"PK"), "a zip"
+    # the PNG is drawn over the mission's map (read back from the blob store) with its path
+    cmap = routefiles.map_of(svc.conn, svc.settings, doc["map_id"])
+    path = np.asarray(doc["pixel_path"])
+    drawn = preview.render(mission, cmap, path, routefiles.zones_of(doc))
+    assert np.array_equal(np.asarray(Image.open(io.BytesIO(got[".png"])).convert("RGB")), drawn)
+    bare = preview.render(mission, cmap)  # without the path: differs where the route runs
+    assert not np.array_equal(drawn, bare)
     with MavsdkImporter() as importer:
         assert len(importer.import_text(got[".waypoints"].decode(), "waypoints").mission) >= 4
     # the context's files are the stored ones, loaded by the pilots' tools' readers

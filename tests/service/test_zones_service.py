@@ -11,14 +11,18 @@ from pathlib import Path
 from typing import Any
 
 import geojson_validator
+import numpy as np
 import pytest
 import shapely
+from PIL import Image
 from test_zones import circle, ed269, volume269, zone269
 
 from inprocess import InProcess, in_process
 from readers import kml_errors, mavsdk_import
+from saferoute.export import preview
 from saferoute.geo import LatLon
 from service_helpers import BBOX, GOAL, START, weights_for
+from services.core import routefiles
 from services.core.mapcache import CACHE
 from services.core.settings import Settings
 
@@ -236,6 +240,16 @@ def test_prohibited_zone_is_routed_around_with_exclusion_fences(
     gj = _get(svc, f"/v1/missions/{mid}/route.geojson").json()
     zones_drawn = [f for f in gj["features"] if f["properties"].get("restriction")]
     assert zones_drawn and zones_drawn[0]["properties"]["id"] == "P1"
+    # the PNG, drawn on its first request from the route document, draws the zone too
+    doc = _get(svc, f"/v1/missions/{mid}/route.json").json()
+    assert [z["properties"]["id"] for z in doc["zones"]] == ["P1"]
+    png = np.asarray(Image.open(io.BytesIO(_get(svc, f"/v1/missions/{mid}/route.png").content)))
+    cmap = routefiles.map_of(svc.conn, svc.settings, doc["map_id"])
+    mission, path = routefiles.mission_of(doc), np.asarray(doc["pixel_path"])
+    assert np.array_equal(
+        png[..., :3], preview.render(mission, cmap, path, routefiles.zones_of(doc))
+    )
+    assert not np.array_equal(png[..., :3], preview.render(mission, cmap, path)), "zone drawn"
     # a start inside the zone: the mission fails naming it, never a traceback
     inside = {"lat": on_route.lat, "lon": on_route.lon}
     failed = _planned(svc, zones=[zid], start=inside)
