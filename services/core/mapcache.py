@@ -12,7 +12,6 @@ cache's one copy.
 from __future__ import annotations
 
 import logging
-import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -37,15 +36,13 @@ class MapCache:
     def __init__(self, size: int) -> None:
         self.size = size
         self._maps: OrderedDict[str, LoadedMap] = OrderedDict()
-        self._lock = threading.Lock()  # the API serves requests on threads
 
     def get(self, conn: Redis, settings: Settings, map_id: str) -> LoadedMap | None:
         """The map, from memory or the blob store; ``None`` when it is not (or no longer)
         stored."""
-        with self._lock:
-            if map_id in self._maps:
-                self._maps.move_to_end(map_id)
-                return self._maps[map_id]
+        if map_id in self._maps:
+            self._maps.move_to_end(map_id)
+            return self._maps[map_id]
         row: list[bytes | None] = conn.hmget(  # type: ignore[assignment]
             keys.map_record(map_id), ["status", "blob_classes", "blob_landmarks"]
         )
@@ -60,11 +57,10 @@ class MapCache:
             log.warning("map %s: %s", map_id, exc)
             return None
         loaded = LoadedMap(cmap, landmarks)
-        with self._lock:
-            if self.size:
-                self._maps[map_id] = loaded
-                while len(self._maps) > self.size:
-                    self._maps.popitem(last=False)
+        if self.size:
+            self._maps[map_id] = loaded
+            while len(self._maps) > self.size:
+                self._maps.popitem(last=False)
         return loaded
 
     def __contains__(self, map_id: str) -> bool:

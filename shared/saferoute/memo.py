@@ -30,6 +30,11 @@ _entries: OrderedDict[tuple[Hashable, ...], tuple[tuple[weakref.ref[Any], ...], 
 _lock = threading.Lock()
 
 
+def _frozen(value: object) -> None:
+    if isinstance(value, np.ndarray):
+        value.setflags(write=False)
+
+
 def derived(sources: tuple[Any, ...], key: tuple[Hashable, ...], compute: Callable[[], T]) -> T:
     """``compute()``, or its result from an earlier call with the same ``sources`` objects
     (compared by identity: the arrays the result is computed from) and ``key``."""
@@ -40,8 +45,10 @@ def derived(sources: tuple[Any, ...], key: tuple[Hashable, ...], compute: Callab
             _entries.move_to_end(k)
             return hit[1]  # type: ignore[no-any-return]
     value = compute()
-    if isinstance(value, np.ndarray):
-        value.setflags(write=False)
+    _frozen(value)
+    if isinstance(value, dict):
+        for v in value.values():
+            _frozen(v)
     with _lock:
         _entries[k] = (tuple(weakref.ref(s) for s in sources), value)
         _entries.move_to_end(k)
