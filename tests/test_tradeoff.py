@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from saferoute import cli
 from saferoute.classes import NEUTRAL
-from saferoute.dynamic import DynamicParams, predicted_approach, threats
+from saferoute.dynamic import DynamicParams, Engagement, predicted_approach, threats
 from saferoute.errors import InputError, NoRouteError
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap, save
@@ -24,7 +24,7 @@ from saferoute.replay import ReplayConfig, run_replay
 from saferoute.route import plan_alternatives, plan_route
 from saferoute.synthetic import city_classes
 from saferoute.tracks import Tracks
-from saferoute.tradeoff import path_length_m, supported_front, within_length
+from saferoute.tradeoff import PricedSearch, path_length_m, supported_front, within_length
 
 SQ2 = math.sqrt(2.0)
 
@@ -293,3 +293,65 @@ def test_potential_and_length_price_keep_the_search_exact(seed: int, lam: float)
     pot = first.potential.reshape(w.shape)[0:30:7, 0:34:5].ravel()
     reach = np.isfinite(exact)
     assert np.all(pot[reach] <= exact[reach] + 1e-9)
+
+
+def test_engagement_fires_for_new_threats_and_again_only_when_they_come_closer() -> None:
+    p = DynamicParams(trigger_m=6.0, hold_s=3.0, retrigger_m=1.0)
+    e = Engagement(p)
+    objs = np.array([7, 9])
+    fire, shaped = e.decide(objs, np.array([2.0, 20.0]), 0.0)
+    assert fire and shaped.tolist() == [True, False]  # 9 is far: no Gaussian
+    e.planned(objs[shaped], np.array([4.0]))  # the new path passes 7 at 4 m
+    # still 4 m, or 3.5 m: what the replan accepted (within retrigger_m): no new replan
+    assert e.decide(objs, np.array([4.0, 20.0]), 0.5)[0] is False
+    assert e.decide(objs, np.array([3.5, 20.0]), 1.0)[0] is False
+    # 2.5 m: more than retrigger_m closer than accepted: replan
+    assert e.decide(objs, np.array([2.5, 20.0]), 1.5)[0] is True
+    # 7 no longer a threat but engaged (hold_s): it keeps its Gaussian when 9 fires
+    fire, shaped = e.decide(objs, np.array([8.0, 1.0]), 2.0)
+    assert fire and shaped.tolist() == [True, True]
+    # past hold_s without being a threat: 7 is disengaged, a new threat when it returns
+    assert e.decide(objs, np.array([9.0, 20.0]), 6.0)[1].tolist() == [False, False]
+    e.planned(np.array([7]), np.array([4.0]))
+    assert e.decide(objs, np.array([30.0, 30.0]), 20.0)[0] is False
+    assert e.decide(objs, np.array([4.0, 30.0]), 21.0)[0] is True
+
+
+def test_hysteresis_stops_replanning_every_frame_round_a_walker_beside_the_path() -> None:
+    cmap = _flat_map()
+    g = cmap.grid
+    a = LatLon(*g.to_latlon(g.width / 2, g.height - 20.0))
+    b = LatLon(*g.to_latlon(g.width / 2, 20.0))
+    # a pedestrian walking north 2.5 m east of the line, whom the UAV overtakes
+    t = np.arange(0.0, 120.0, 0.5)
+    x0, y0 = g.pixel_to_xy(np.array(g.width / 2 + 5.0), np.array(g.height / 2 + 60.0))
+    lat, lon = g.to_latlon(*g.xy_to_pixel(np.full(t.size, float(x0)), float(y0) + 1.4 * t))
+    walker = Tracks.from_samples(["p1"] * t.size, t, lat, lon, kind="pedestrian")
+    cfg = ReplayConfig(speed_mps=8.0, t0_s=0.0, replan_allowance_pts=None)
+    every = replace(cfg, dynamic=DynamicParams(hold_s=0.0, retrigger_m=-math.inf))
+    old = run_replay(cmap, walker, a, b, "dynamic", every)
+    new = run_replay(cmap, walker, a, b, "dynamic", cfg)
+    assert old["replans"] >= 4  # the trigger fired again and again on the same walker
+    assert 1 <= new["replans"] <= old["replans"] // 2
+    assert new["min_distance_m"] >= 4.0 and new["detour_pct"] <= old["detour_pct"] + 0.5
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), slack=st.floats(1.02, 1.3))
+def test_a_second_budget_reuses_the_first_ones_searches_and_stays_bracketed(
+    seed: int, slack: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    w = rng.choice([5.0, 20.0, 100.0], size=(12, 14), p=[0.3, 0.3, 0.4])
+    s, g = (0, 0), (11, 13)
+    strict = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0) * slack
+    search = PricedSearch(w, s, g, 1.0, None)
+    within_length(w, s, g, 1.0, strict * 1.08, max_labels=0, search=search)
+    again = within_length(w, s, g, 1.0, strict, max_labels=0, search=search)
+    fresh = within_length(w, s, g, 1.0, strict, max_labels=0)
+    opt = brute_budgeted(w, s, g, strict)
+    assert again.best.length_m <= strict + 1e-9
+    assert again.lower_bound <= opt + 1e-6 <= again.best.cost + 2e-6
+    assert again.searches <= fresh.searches
+    with pytest.raises(InputError, match="another map or other ends"):
+        within_length(w, s, (10, 13), 1.0, strict, search=search)

@@ -65,6 +65,16 @@ class DynamicParams:
     """s_v: error of its velocity [m/s]: the predicted position's error grows by this a second."""
     confidence: float = 2.0
     """k: sigmas of the predicted position's error counted against the approach."""
+    hold_s: float = 3.0
+    """Hysteresis: an object that was a threat keeps its Gaussians in every replan for this
+    long after it last was one [s] (while it is in view), so that a replan around one group
+    of objects does not lead straight back to another it has just avoided."""
+    retrigger_m: float = 1.0
+    """Hysteresis: an object the current path was planned around triggers another replan
+    only when its predicted approach falls this much below the one the replan accepted [m]..."""
+    always_m: float = 0.0
+    """...or below this [m]: inside its uncertainty (a collision not ruled out at ``k``
+    sigmas) an object triggers a replan every frame, whatever the last replan accepted."""
 
 
 @dataclass(frozen=True)
@@ -131,6 +141,56 @@ def threats(
     """Which objects are predicted to come within ``params.trigger_m`` of the UAV."""
     d = predicted_approach(x, y, vx, vy, width_m, path_ahead, uav_speed_mps, params)
     return np.asarray(d < params.trigger_m, dtype=np.bool_)
+
+
+class Engagement:
+    """The proportionate trigger over one flight, with hysteresis (:class:`DynamicParams`).
+
+    A replan is made for threats (:func:`threats`) the current path was not planned around,
+    or around which it now comes ``retrigger_m`` closer than the replan accepted; it places
+    Gaussians on the threats and on every object that was one in the last ``hold_s``. Without
+    this, a replan around group A led back near group B (whose Gaussians it no longer had)
+    and the next one back near A: flights made 40-60 replans flipping between two paths, each
+    flip costing flown length, until the detour budget was spent and the UAV passed people
+    at 1-2 m (README, experiment).
+    """
+
+    def __init__(self, params: DynamicParams) -> None:
+        self.params = params
+        self._until: dict[int, float] = {}
+        """Object id -> the time until which it stays engaged [s]."""
+        self._accepted: dict[int, float] = {}
+        """Object id -> its predicted approach on the path last planned around it [m]."""
+
+    def decide(
+        self, objects: npt.NDArray[np.int64], approach_m: FloatArray, t_s: float
+    ) -> tuple[bool, npt.NDArray[np.bool_]]:
+        """Whether to replan now, and which of the objects in view (their indices in the
+        tracks, their predicted approaches [m] on the current path) get Gaussians."""
+        p = self.params
+        threat = approach_m < p.trigger_m
+        engaged = np.zeros(len(objects), dtype=np.bool_)
+        fire = False
+        for k, key in enumerate(objects.tolist()):
+            if self._until.get(key, -math.inf) < t_s:
+                self._accepted.pop(key, None)  # disengaged: a new threat when it returns
+            elif not threat[k]:
+                engaged[k] = True
+            if threat[k]:
+                self._until[key] = t_s + p.hold_s
+                accepted = self._accepted.get(key)
+                if (
+                    accepted is None
+                    or approach_m[k] < accepted - p.retrigger_m
+                    or approach_m[k] < p.always_m
+                ):
+                    fire = True
+        return fire, threat | engaged
+
+    def planned(self, objects: npt.NDArray[np.int64], approach_m: FloatArray) -> None:
+        """The replanned path passes these objects at these predicted approaches [m]."""
+        for key, a in zip(objects.tolist(), approach_m.tolist(), strict=True):
+            self._accepted[key] = a
 
 
 def _first_crossing(

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,7 +29,7 @@ from saferoute.errors import NoRouteError
 from saferoute.lines import densify, simplify
 from saferoute.planner import Landmarks, PlanResult, plan
 from saferoute.route import SIMPLIFY_TOLERANCE
-from saferoute.tradeoff import within_length
+from saferoute.tradeoff import PricedSearch, within_length
 
 FloatArray = npt.NDArray[np.float64]
 OCTILE_SLACK = math.sqrt(4.0 - 2.0 * math.sqrt(2.0))
@@ -178,6 +179,9 @@ class Replanner:
                 # not even the straight line fits: refused without a search
                 raise NoRouteError("no length left in the detour budget for a local path")
 
+            # both bounds below search between the same ends: the second reuses the first's
+            search = PricedSearch(w, s, g, self.gsd_m, lm)
+
             def within(limit_m: float) -> PlanResult:
                 return within_length(
                     w,
@@ -189,6 +193,7 @@ class Replanner:
                     gap=REPLAN_GAP,
                     max_searches=REPLAN_SEARCHES,
                     max_labels=0,
+                    search=search,
                 ).best.result
 
             # the route flown is the simplified path, up to 8.2 % shorter than the pixel path
@@ -201,8 +206,12 @@ class Replanner:
             except NoRouteError:
                 fits = False
             if not fits:
-                res = within(local_max)
-                local = shaped(res)
+                kept = _fitting(search, local_max / self.gsd_m, shaped)
+                if kept is not None:
+                    res, local = kept
+                else:
+                    res = within(local_max)
+                    local = shaped(res)
         local = local + np.array([r0, c0], dtype=np.float64)
         # points every pixel, so that checks against the path ahead see every leg's middle
         local = densify(local)
@@ -210,6 +219,26 @@ class Replanner:
             local[-1] = global_path[-1]  # the goal itself, not its pixel centre
         path = np.vstack([local, global_path[j + 1 :]])
         return Replan(path, local, j, time.perf_counter() - t0, res.expanded)
+
+
+def _fitting(
+    search: PricedSearch, limit_px: float, shaped: Callable[[PlanResult], FloatArray]
+) -> tuple[PlanResult, FloatArray] | None:
+    """A path already found whose simplified form is at most ``limit_px`` long and costs at
+    most ``REPLAN_GAP`` more than the bound those paths prove for that limit (all that a
+    search within it would promise), or None: the least risky such path, without a search."""
+    found = sorted(search.found.values(), key=lambda c: c.cost)
+    if not found:
+        return None
+    limit_m = limit_px * search.gsd_m
+    bound = max(c.cost + c.lam * (c.length_m - limit_m) for c in found)
+    for c in found:
+        if c.cost > (1 + REPLAN_GAP) * bound:
+            break
+        local = shaped(c.result)
+        if _length(local) <= limit_px:
+            return c.result, local
+    return None
 
 
 def _length(path: FloatArray) -> float:

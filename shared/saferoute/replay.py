@@ -4,8 +4,9 @@ Three strategies: ``straight`` (the straight line), ``static`` (the global safe 
 section 2, as the mission's waypoints) and ``dynamic`` (the same path, replanned during the
 flight around the objects the camera sees, section 3). Every frame (``1 / fps`` s): the
 objects inside the camera footprint are seen and scored (:mod:`saferoute.metrics`); with
-``dynamic``, Gaussians are placed around them and, when they touch the path ahead, the path is
-replanned locally (:mod:`saferoute.replan`); then the UAV advances ``speed x dt`` along its
+``dynamic``, the objects predicted to come close get Gaussians and the path is replanned
+locally (:mod:`saferoute.replan`), in proportion and with hysteresis
+(:class:`saferoute.dynamic.Engagement`); then the UAV advances ``speed x dt`` along its
 current path.
 """
 
@@ -19,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from saferoute.camera import Camera, in_rectangle
-from saferoute.dynamic import Blobs, DynamicParams, place, threats
+from saferoute.dynamic import Blobs, DynamicParams, Engagement, place, predicted_approach
 from saferoute.errors import InputError, NoRouteError
 from saferoute.geo import LatLon
 from saferoute.lines import densify
@@ -72,6 +73,8 @@ class ReplayConfig:
             )
         if not 0 <= self.detour_cap_pct <= 500:
             raise InputError(f"detour cap must be 0-500 %, got {self.detour_cap_pct!r}")
+        if not (0.2 <= self.fps <= 60):
+            raise InputError(f"fps must be between 0.2 and 60 frames/s, got {self.fps!r}")
 
     def default_budget_pct(self, static_detour_pct: float) -> float | None:
         """The dynamic strategy's whole-flight budget for a static route of this detour.
@@ -87,8 +90,6 @@ class ReplayConfig:
         if self.replan_allowance_pts is None:
             return None
         return min(static_detour_pct + self.replan_allowance_pts, self.detour_cap_pct)
-        if not (0.2 <= self.fps <= 60):
-            raise InputError(f"fps must be between 0.2 and 60 frames/s, got {self.fps!r}")
 
 
 @dataclass
@@ -212,6 +213,7 @@ def run_replay(  # noqa: PLR0913, PLR0915
     path = global_path.copy()
     gidx = np.arange(len(path))  # for each vertex of the current path: global index reached
     replanner = None
+    engagement = Engagement(cfg.dynamic)
     if strategy == "dynamic":
         replanner = Replanner(
             weights, gsd, grid.x0, grid.y0, landmarks, cfg.window_m, cfg.dynamic.gain
@@ -265,20 +267,22 @@ def run_replay(  # noqa: PLR0913, PLR0915
         replanned = False
         if replanner is not None and fov.any():
             ahead_xy = to_xy(np.vstack([pos[None, :], path[seg + 1 :]]))
-            # in proportion: only objects predicted to come close count (dynamic.threats)
-            near = np.flatnonzero(fov)[
-                threats(
-                    snap.x[fov],
-                    snap.y[fov],
-                    snap.vx[fov],
-                    snap.vy[fov],
-                    snap.width_m[fov],
-                    ahead_xy,
-                    cfg.speed_mps,
-                    cfg.dynamic,
-                )
-            ]
-            if near.size:
+            # in proportion: only objects predicted to come close count, with hysteresis
+            # (dynamic.threats, dynamic.Engagement)
+            seen = np.flatnonzero(fov)
+            approach = predicted_approach(
+                snap.x[seen],
+                snap.y[seen],
+                snap.vx[seen],
+                snap.vy[seen],
+                snap.width_m[seen],
+                ahead_xy,
+                cfg.speed_mps,
+                cfg.dynamic,
+            )
+            fire, shaped = engagement.decide(snap.obj[seen], approach, t)
+            near = seen[shaped]
+            if fire:
                 blobs = place(
                     snap.x[near],
                     snap.y[near],
@@ -320,6 +324,19 @@ def run_replay(  # noqa: PLR0913, PLR0915
                     )
                     seg, pos = 0, path[0].copy()
                     replanned = True
+                    engagement.planned(
+                        snap.obj[near],
+                        predicted_approach(
+                            snap.x[near],
+                            snap.y[near],
+                            snap.vx[near],
+                            snap.vy[near],
+                            snap.width_m[near],
+                            to_xy(path),
+                            cfg.speed_mps,
+                            cfg.dynamic,
+                        ),
+                    )
         if on_frame is not None:
             vc, vr = snap.velocity_px(gsd)
             on_frame(

@@ -65,13 +65,15 @@ class Candidate:
     length_m: float
 
 
-class _Solver:
-    """Exact searches on ``w + lam`` between two pixels.
+class PricedSearch:
+    """Exact searches on ``w + lam`` between two pixels, each price searched once.
 
     The first search at ``lam = 0`` keeps its potential (costs from the start, exact where it
     settled them); every later search runs from the goal back to the start with that
     potential plus ``lam`` x the distance as its heuristic, a far tighter bound than the
-    landmarks alone (the path is reversed; costs are symmetric)."""
+    landmarks alone (the path is reversed; costs are symmetric). Every result is kept
+    (:attr:`found`), so that budgets tried one after another between the same two pixels
+    (:func:`within_length` with ``search``) share their searches."""
 
     def __init__(
         self,
@@ -83,8 +85,15 @@ class _Solver:
     ) -> None:
         self.w, self.start, self.goal, self.gsd_m, self.landmarks = w, start, goal, gsd_m, landmarks
         self.potential: FloatArray | None = None
+        self.found: dict[float, Candidate] = {}
+        """The candidates found so far, by length price."""
+        self.searches = 0
+        """Searches made (a price asked again is not searched again)."""
 
     def __call__(self, lam: float) -> Candidate:
+        known = self.found.get(lam)
+        if known is not None:
+            return known
         w, gsd = self.w, self.gsd_m
         if lam == 0:
             r = plan(w, self.start, self.goal, gsd, self.landmarks, keep_potential=True)
@@ -103,7 +112,10 @@ class _Solver:
                 potential=self.potential,
             )
             r = replace(back, path=back.path[::-1].copy())
-        return Candidate(r, lam, path_cost(w, r.path, gsd), path_length_m(r.path, gsd))
+        c = Candidate(r, lam, path_cost(w, r.path, gsd), path_length_m(r.path, gsd))
+        self.found[lam] = c
+        self.searches += 1
+        return c
 
 
 def _length_price(w: FloatArray) -> float:
@@ -148,13 +160,15 @@ def within_length(  # noqa: PLR0913
     gap: float = BUDGET_GAP,
     max_searches: int = MAX_SEARCHES,
     max_labels: int = MAX_LABELS,
+    search: PricedSearch | None = None,
 ) -> Budgeted:
     """The least-risk path from ``start`` to ``goal`` whose length is at most ``limit_m``.
 
     Lagrangian bisection until the best path is within ``gap`` of the bound (or after
     ``max_searches`` searches), then, if more is left, the gap-closing search of
     :mod:`saferoute.constrained` down to ``gap`` (0: exact) with up to ``max_labels`` labels
-    (0: none).
+    (0: none). ``search``: the searches of an earlier budget between the same two pixels
+    on the same ``w``, reused (their paths bound and bracket this budget too).
 
     Raises
     ------
@@ -163,23 +177,39 @@ def within_length(  # noqa: PLR0913
     """
     if not (math.isfinite(limit_m) and limit_m > 0):
         raise InputError(f"the length limit must be a positive number of metres, got {limit_m}")
-    solve = _Solver(w, start, goal, gsd_m, landmarks)
+    if search is None:
+        solve = PricedSearch(w, start, goal, gsd_m, landmarks)
+    elif search.w is w and search.start == start and search.goal == goal:
+        solve = search
+    else:
+        raise InputError("the search given is for another map or other ends")
+    before = solve.searches
     c0 = solve(0.0)
     if c0.length_m <= limit_m:
-        return Budgeted(c0, limit_m, c0.cost, 1)
-    bound, bound_lam = c0.cost, 0.0
-    n = 1
+        return Budgeted(c0, limit_m, c0.cost, max(1, solve.searches - before))
+    # what earlier budgets found between the same ends bounds and brackets this one too
+    known = list(solve.found.values())
+    bound, bound_lam = max((c.cost + c.lam * (c.length_m - limit_m), c.lam) for c in known)
+    fits = [c for c in known if c.length_m <= limit_m]
+    best: Candidate | None = min(fits, key=lambda c: c.cost) if fits else None
     lo, hi = 0.0, max(c0.cost / c0.length_m, 1e-12)  # the min-risk path's mean weight
+    c_long, c_short = c0, best
+    if best is not None:
+        c_short = min(fits, key=lambda c: c.lam)
+        c_long = max(
+            (c for c in known if c.length_m > limit_m and c.lam < c_short.lam),
+            key=lambda c: c.lam,
+        )
+        lo, hi = c_long.lam, c_short.lam
     top = _length_price(w)
-    best: Candidate | None = None
-    c_long = c0
+    grown = 0
     while best is None:
         c = solve(hi)
-        n += 1
+        grown += 1
         if c.cost + c.lam * (c.length_m - limit_m) > bound:
             bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
         if c.length_m <= limit_m:
-            best = c
+            best = c_short = c
         elif hi >= top:
             raise NoRouteError(
                 f"no route is short enough: the shortest passable path is {c.length_m:.0f} m, "
@@ -188,18 +218,27 @@ def within_length(  # noqa: PLR0913
         else:
             # x4 twice, then straight to the shortest path (an infeasible budget costs 4
             # searches, not a dozen)
-            lo, hi, c_long = hi, (hi * 4.0 if n < 3 else top), c
+            lo, hi, c_long = hi, (hi * 4.0 if grown < 2 else top), c
     # the bracket: the last too-long path (price lo) and the last fitting one (price hi);
     # the next price is where their two lines C + lam L cross, the best bound the two allow
     # (Handler and Zang): a search there either finds a point below both lines, which
     # narrows the bracket, or proves that the bound is the Lagrangian dual's optimum
-    long_c, short_c = c_long, best
-    while n < max_searches and best.cost - bound > gap * bound and hi - lo > 1e-9 * hi:
+    long_c, short_c = c_long, c_short
+    assert short_c is not None
+    steps = 0  # prices tried (a price already searched for another budget costs nothing)
+    while (
+        solve.searches - before < max_searches
+        and steps < 2 * max_searches
+        and best.cost - bound > gap * bound
+        and hi - lo > 1e-9 * hi
+    ):
         mid = (short_c.cost - long_c.cost) / (long_c.length_m - short_c.length_m)
         if not lo < mid < hi:
-            mid = math.sqrt(lo * hi) if lo > 0 else 0.5 * (lo + hi)
+            # the lines cross at a price already searched (a tie, up to rounding): the
+            # bound there is the best the two allow, the dual optimum
+            break
         c = solve(mid)
-        n += 1
+        steps += 1
         if c.cost + c.lam * (c.length_m - limit_m) > bound:
             bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
         line = short_c.cost + mid * short_c.length_m
@@ -234,7 +273,7 @@ def within_length(  # noqa: PLR0913
             best = Candidate(
                 r, best.lam, path_cost(w, cl.path, gsd_m), path_length_m(cl.path, gsd_m)
             )
-    return Budgeted(best, limit_m, min(bound, best.cost), n, labels)
+    return Budgeted(best, limit_m, min(bound, best.cost), solve.searches - before, labels)
 
 
 def supported_front(
@@ -255,7 +294,7 @@ def supported_front(
     """
     if not (isinstance(k, int) and 1 <= k <= 10):
         raise InputError(f"alternatives must be a whole number from 1 to 10, got {k!r}")
-    solve = _Solver(w, start, goal, gsd_m, landmarks)
+    solve = PricedSearch(w, start, goal, gsd_m, landmarks)
     with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
         if k == 1:
             return [solve(0.0)]
