@@ -9,6 +9,9 @@ counts of missions running, finished and failed, and the batch's end once every 
 ended (``finished``; ``failed`` when none finished). So reading a batch's progress is one
 ``HMGET`` whatever its size, and the counts are exactly the missions' states: nothing else
 writes them, and a mission ends once.
+
+:func:`submit` is the whole submission (the API's route only validates and converts): room
+made for the missions, the batch filed, then its missions filed into it and routed.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from dataclasses import dataclass
 
 from redis import Redis
 
-from services.core import keys, records, tenants
+from services.core import keys, missions, records, tenants
+from services.core.missions import MissionSpec, MissionView
 from services.core.settings import Settings
 from services.core.status import TERMINAL, Status, as_status, number, text
 
@@ -33,6 +37,33 @@ _STATUS_FIELDS = (
     "started_at",
     "finished_at",
 )
+
+
+@dataclass(frozen=True)
+class Submitted:
+    batch_id: str
+    mission_ids: list[str]
+    """One per mission asked for, in order (duplicates included)."""
+    created: int
+    """Missions that did not exist before."""
+
+
+def submit(conn: Redis, settings: Settings, tenant: str, specs: list[MissionSpec]) -> Submitted:
+    """Submit ``specs`` (``tenant``'s, each idempotent like one mission) as one batch, whose
+    id is the content address of their ids: the same batch submitted again is the same batch.
+
+    Raises
+    ------
+    missions.QueueFullError, usage.StorageFullError
+        As :func:`services.core.missions.reserve`: nothing is filed, not even the batch.
+    """
+    ids = [s.mission_id for s in specs]
+    batch_id = tenants.scoped_id("bat", tenant, ids)
+    missions.reserve(conn, settings, specs)
+    file(conn, settings, batch_id, tenant, list(dict.fromkeys(ids)))
+    entered = missions.enter(conn, settings, specs, batch_id)
+    created = len({s.mission_id for s in entered if s.created})
+    return Submitted(batch_id, ids, created)
 
 
 def file(
@@ -103,3 +134,14 @@ def mission_ids(conn: Redis, batch_id: str) -> list[str]:
     raw: bytes | None = conn.hget(keys.batch_record(batch_id), "mission_ids")  # type: ignore[assignment]
     ids: list[str] = json.loads(raw) if raw else []
     return ids
+
+
+def missions_page(
+    conn: Redis, batch_id: str, tenant: str, cursor: int, n: int
+) -> tuple[list[MissionView], int | None]:
+    """The states of ``n`` of the batch's missions from position ``cursor`` (those still
+    there: an expired one is left out), and the position to continue from (None: the end)."""
+    ids = mission_ids(conn, batch_id)
+    chosen = ids[cursor : cursor + n]
+    page = [v for v in missions.views(conn, chosen, tenant, full=False) if v is not None]
+    return page, cursor + n if cursor + n < len(ids) else None

@@ -1,16 +1,18 @@
 """Missions: idempotent submission, waiting for maps, status and listing.
 
 Idempotency: a mission id is the content address of its canonical request (map spec
-included), and ``HSETNX <record> request`` claims it atomically: of any number of identical
-submissions, on any API process, exactly one creates the record and enqueues the job; the
-others answer with the same id. Batches do this for all missions in one pipeline round trip,
+included), and filing its record (:func:`services.core.records.file_many`, one script per
+mission) claims it atomically: of any number of identical submissions, on any API process,
+exactly one creates the record and enqueues the job; the others answer with the same id.
+Batches (:mod:`services.core.batches`) file all their missions in one pipeline round trip,
 and enqueue all their jobs in another.
 
-Waiting for a map: a mission whose map is not cached joins the map's ``waiting`` set. Both the
-submitter (after re-reading the map's status) and the mapper (after storing the map) try to
-remove it from that set; only the one whose SREM/SPOP removed it enqueues the plan job. So a
-mission is never lost between "map not ready yet" and "map just finished", and never planned
-twice; and the map is built once, whatever the number of missions waiting for it.
+Waiting for a map: a mission whose map is not cached is parked on the map's ``waiting`` set
+(:func:`services.core.records.park`). Both the submitter (after re-reading the map's status)
+and the mapper (after storing the map) try to remove it from that set; only the one whose
+SREM/SPOP removed it enqueues the plan job. So a mission is never lost between "map not ready
+yet" and "map just finished", and never planned twice; and the map is built once, whatever
+the number of missions waiting for it.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ from typing import Any
 
 from redis import Redis
 
-from services.core import batches, jobs, keys, maps, metrics, records, tenants, usage
-from services.core.records import HEAL_AFTER_S, Index
+from services.core import jobs, keys, maps, metrics, records, tenants, usage
+from services.core.records import Index
 from services.core.settings import Settings
 from services.core.sources import MapSpec
 from services.core.status import (
@@ -96,8 +98,15 @@ class MissionView:
 
 
 def index(mission_id: str) -> Index:
-    """Where a mission is listed by status (its tenant's per-status sorted sets)."""
-    return Index(mission_id, keys.missions_by_status("{tenant}", ""))
+    """Where a mission is listed: its tenant's missions, all and by status, numbered by
+    :data:`keys.MISSION_SEQ`; its tenant among those the janitor sweeps."""
+    return Index(
+        mission_id,
+        keys.missions_by_status("{tenant}", ""),
+        listing=keys.missions_of("{tenant}"),
+        seq=keys.MISSION_SEQ,
+        tenants=keys.TENANTS,
+    )
 
 
 Job = tuple[str, list[Any], str, dict[str, Any]]
@@ -139,20 +148,30 @@ def enqueue_plans(conn: Redis, settings: Settings, by_map: dict[str, list[str]])
 # ---------------------------------------------------------------------------- submission
 
 
-def submit(
-    conn: Redis, settings: Settings, specs: list[MissionSpec], batch_id: str = ""
-) -> list[Submitted]:
-    """Create (or find) the missions of ``specs`` and start whatever they need; with
-    ``batch_id``, file that batch (:mod:`services.core.batches`) first and every mission joins
-    it, so its counts move with each mission's end.
+def submit(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> list[Submitted]:
+    """Create (or find) the missions of ``specs`` and start whatever they need: room made
+    (:func:`reserve`), then filed and routed (:func:`enter`).
+
+    Raises
+    ------
+    QueueFullError, usage.StorageFullError
+        See :func:`reserve` (nothing is created).
+    """
+    reserve(conn, settings, specs)
+    return enter(conn, settings, specs)
+
+
+def reserve(conn: Redis, settings: Settings, specs: list[MissionSpec]) -> None:
+    """Refuse ``specs`` when they do not fit, else charge their maps' bytes to their tenants:
+    the step before anything of theirs (their batch included) is filed.
 
     Raises
     ------
     QueueFullError
         Back-pressure: the plans queue, plus the missions waiting for one of these maps,
-        would exceed ``max_queued_jobs`` (nothing is created).
+        would exceed ``max_queued_jobs``.
     usage.StorageFullError
-        The tenant's stored-bytes quota (nothing is created).
+        The tenant's stored-bytes quota.
     """
     pending = _pending(conn, {s.map.map_id for s in specs})
     if pending + len(specs) > settings.max_queued_jobs:
@@ -161,16 +180,22 @@ def submit(
             f"{settings.max_queued_jobs}); {len(specs)} more do not fit: retry later"
         )
     usage.charge_maps(conn, settings, [(s.tenant, s.map) for s in specs])
+
+
+def enter(
+    conn: Redis, settings: Settings, specs: list[MissionSpec], batch_id: str = ""
+) -> list[Submitted]:
+    """File the missions of ``specs`` (room made: :func:`reserve`), each joining the batch
+    ``batch_id`` if given (filed first, by :mod:`services.core.batches`, so its counts move
+    with each mission's end), and enqueue or park the new ones and the stranded old ones."""
     by_id: dict[str, MissionSpec] = {}
     for spec in specs:
         by_id.setdefault(spec.mission_id, spec)
     order = list(by_id)
-    if batch_id:
-        batches.file(conn, settings, batch_id, specs[0].tenant, order)
     created = file_records(conn, settings, [by_id[mid] for mid in order], now(), batch_id)
     new = [mid for mid, c in zip(order, created, strict=True) if c]
     old = [mid for mid, c in zip(order, created, strict=True) if not c]
-    heal = _stale(conn, old)
+    heal = _stranded(conn, old)
     _route(conn, settings, new, heal, by_id)
     with conn.pipeline(transaction=False) as pipe:
         if new:
@@ -190,72 +215,24 @@ def file_records(
     batch_id: str = "",
 ) -> list[bool]:
     """File each mission's record with its index entries, atomically per mission (each one
-    joining batch ``batch_id`` if given); whether each was new. (Enqueueing is the next step:
-    see :func:`submit`.)"""
-    create = conn.register_script(_CREATE)
-    with conn.pipeline(transaction=False) as pipe:
-        for spec in specs:
-            mid = spec.mission_id
-            create(
-                keys=[
-                    keys.mission_record(mid),
-                    keys.MISSION_SEQ,
-                    keys.missions_of(spec.tenant),
-                    keys.missions_by_status(spec.tenant, QUEUED),
-                    keys.TENANTS,
-                    keys.LIVE,
-                ],
-                args=[
-                    keys.canonical_json(spec.request()),
-                    spec.map.map_id,
-                    spec.map.to_json(),
-                    created_at,
-                    spec.tenant,
-                    settings.record_ttl_s,
-                    mid,
-                    batch_id,
-                ],
-                client=pipe,
-            )
-        return [bool(c) for c in pipe.execute()]
-
-
-# The whole record and its index entries in one step, or nothing: a crash (of the API or of
-# Redis) never leaves half a record that no retry would complete. Returns the new sequence
-# number, or 0 when the mission exists already. (Its later moves: services.core.records.)
-# ARGV[8]: the batch filing it ('' none); a mission that exists joins that batch once (an
-# ended one is counted in it at once, a running one as running), so a batch filed again
-# after a crash mid-filing completes its count and never counts a mission twice.
-_CREATE = (
-    records.BATCH_COUNT
-    + """
-local batch = ARGV[8]
-if redis.call('HSETNX', KEYS[1], 'request', ARGV[1]) == 0 then
-  if batch == '' then return 0 end
-  local bs = redis.call('HGET', KEYS[1], 'batches')
-  if bs then
-    for b in string.gmatch(bs, '[^,]+') do if b == batch then return 0 end end
-    bs = bs .. ',' .. batch
-  else bs = batch end
-  redis.call('HSET', KEYS[1], 'batches', bs)
-  local st = redis.call('HGET', KEYS[1], 'status')
-  local runs = tonumber(redis.call('HGET', KEYS[1], 'runs') or 0)
-  if st == 'finished' or st == 'failed' then count_end(batch, st, false)
-  elseif runs > 0 then batch_start(batch) end
-  return 0
-end
-local seq = redis.call('INCR', KEYS[2])
-redis.call('HSET', KEYS[1], 'map_id', ARGV[2], 'map_spec', ARGV[3], 'status', 'queued',
-           'stage', 'queued', 'created_at', ARGV[4], 'seq', seq, 'tenant', ARGV[5])
-if batch ~= '' then redis.call('HSET', KEYS[1], 'batches', batch) end
-redis.call('EXPIRE', KEYS[1], ARGV[6])
-redis.call('ZADD', KEYS[3], seq, ARGV[7])
-redis.call('ZADD', KEYS[4], seq, ARGV[7])
-redis.call('SADD', KEYS[5], ARGV[5])
-redis.call('ZADD', KEYS[6], ARGV[4], KEYS[1])
-return seq
-"""
-)
+    joining batch ``batch_id`` if given: :func:`services.core.records.file_many`); whether
+    each was new. (Enqueueing is the next step: see :func:`enter`.)"""
+    filings = [
+        records.Filing(
+            keys.mission_record(spec.mission_id),
+            {
+                "request": keys.canonical_json(spec.request()),
+                "map_id": spec.map.map_id,
+                "map_spec": spec.map.to_json(),
+                tenants.FIELD: spec.tenant,
+            },
+            index(spec.mission_id),
+        )
+        for spec in specs
+    ]
+    return records.file_many(
+        conn, filings, settings.record_ttl_s, created_at=created_at, batch=batch_id
+    )
 
 
 def _pending(conn: Redis, map_ids: set[str]) -> int:
@@ -267,38 +244,17 @@ def _pending(conn: Redis, map_ids: set[str]) -> int:
         return sum(int(n) for n in pipe.execute())
 
 
-def _stale(conn: Redis, old: list[str]) -> list[str]:
+def _stranded(conn: Redis, mission_ids: list[str]) -> list[str]:
     """Of existing missions, those whose submitter died before enqueueing them."""
-    if not old:
-        return []
-    with conn.pipeline(transaction=False) as pipe:
-        for mid in old:
-            pipe.hmget(keys.mission_record(mid), ["status", "created_at", "map_id", "job"])
-        rows = pipe.execute()
-    candidates = [
-        (mid, row[2].decode(), (row[3] or mid.encode()).decode())
-        for mid, row in zip(old, rows, strict=True)
-        if row[0] in (None, QUEUED.encode())
-        and row[2] is not None
-        and now() - float(row[1] or 0) > HEAL_AFTER_S
-    ]
-    if not candidates:
-        return []
-    with conn.pipeline(transaction=False) as pipe:
-        for mid, map_id, job_id in candidates:
-            pipe.exists(jobs.AllowlistJob.key_for(job_id))
-            pipe.sismember(keys.map_waiting(map_id), mid)
-        flags = pipe.execute()
-    return [
-        mid for i, (mid, _, _) in enumerate(candidates) if not flags[2 * i] and not flags[2 * i + 1]
-    ]
+    found = records.stranded_among(conn, [keys.mission_record(m) for m in mission_ids])
+    return [records.job_id_of(r) for r in found]
 
 
 def heal_stranded(conn: Redis, settings: Settings, limit: int = 10_000) -> list[str]:
     """Give a job to every queued mission that has none and waits for no map (its submitter
     died, or Redis went away, between filing it and enqueueing it); for the janitor.
 
-    Returns the ids healed. Only missions older than :data:`HEAL_AFTER_S` qualify, so a
+    Returns the ids healed. Only missions older than :data:`records.HEAL_AFTER_S` qualify, so a
     submission still in flight on another API process is never doubled.
     """
     tenant_names = sorted(t.decode() for t in conn.smembers(keys.TENANTS))  # type: ignore[union-attr]
@@ -306,7 +262,7 @@ def heal_stranded(conn: Redis, settings: Settings, limit: int = 10_000) -> list[
     for tenant in tenant_names:
         ids: list[bytes] = conn.zrange(keys.missions_by_status(tenant, QUEUED), 0, limit - 1)  # type: ignore[assignment]
         old += [m.decode() for m in ids]
-    heal = _stale(conn, old)
+    heal = _stranded(conn, old)
     if not heal:
         return []
     with conn.pipeline(transaction=False) as pipe:
@@ -369,20 +325,24 @@ def _route(
 
 
 def _park(conn: Redis, parked: dict[str, list[str]], ttl_s: int) -> list[str]:
-    """Join the maps' waiting sets; returns the missions whose map finished meanwhile and that
-    this call claimed back (so it, not the mapper, enqueues them)."""
+    """Park the missions on their maps' builds (:func:`services.core.records.park`); returns
+    those whose map finished meanwhile and that this call claimed back (so it, not the
+    mapper, enqueues them). A mission no longer queued (a run took it: it was never stranded)
+    is left as it is."""
     with conn.pipeline(transaction=False) as pipe:
         for map_id, mids in parked.items():
             for mid in mids:
-                pipe.hset(keys.mission_record(mid), "stage", WAITING_STAGE)
-            pipe.sadd(keys.map_waiting(map_id), *mids)
-            pipe.expire(keys.map_waiting(map_id), ttl_s)
-        pipe.execute()
-    claimed: list[str] = []
+                record = keys.mission_record(mid)
+                records.park(pipe, record, keys.map_waiting(map_id), mid, WAITING_STAGE, ttl_s)
+        answers = iter(pipe.execute())
+    waiting: dict[str, list[str]] = {}
     for map_id, mids in parked.items():
+        waiting[map_id] = [mid for mid in mids if next(answers)]
+    claimed: list[str] = []
+    for map_id, mids in waiting.items():
         # read the status only after joining the set: the mapper sets FINISHED before it
         # drains the set, so either it sees our members or we see FINISHED (or both)
-        if maps.is_ready(conn, map_id):
+        if mids and maps.is_ready(conn, map_id):
             with conn.pipeline(transaction=False) as pipe:
                 for mid in mids:
                     pipe.srem(keys.map_waiting(map_id), mid)

@@ -4,7 +4,11 @@ A record is a Redis hash ``sr:<kind>:<id>`` (its id is also its RQ job's id). It
 moves ``queued -> running -> finished | failed`` and nothing else:
 
 - **file** creates it ``queued`` in one Lua script (whole or not at all; a crash never
-  leaves a record without its tenant or TTL);
+  leaves a record without its tenant or TTL), with its index entries and its batch
+  (:class:`Index`, ``batch``): of any number of identical filings, exactly one creates it;
+- **park** keeps a queued record queued while it waits on a set (a mission on its map's
+  build), its stage and its membership written in one step; refused once a run has taken
+  the record (queued is the state before any run token), so it never touches a later state;
 - **start** (a job's run begins) moves ``queued | running -> running`` and hands the run a
   fresh *token*; a later run of the same job (a retry, a re-delivery after its worker died)
   takes over with a new token, which fences the earlier run off;
@@ -22,8 +26,13 @@ batches a mission belongs to (:data:`BATCH_COUNT`) updated in the same step. Rea
 pure: :func:`view` never writes; the janitor (:mod:`services.core.janitor`) is the only
 healer.
 
-For other modules (and the throughput runner): :func:`file`, :func:`start`, :func:`end`,
-:func:`fail`, :func:`view`, :func:`live_state` and :class:`Index`.
+A queued record that nothing will run -- no job, waiting on no set, older than
+:data:`HEAL_AFTER_S` -- is *stranded* (:func:`stranded`): its submitter died between filing it
+and enqueueing its job; resubmitting it, or the janitor, gives it one.
+
+For other modules (and the throughput runner): :func:`file`, :func:`file_many`,
+:func:`park`, :func:`start`, :func:`end`, :func:`fail`, :func:`view`, :func:`live_state`,
+:func:`stranded` and :class:`Index`.
 """
 
 from __future__ import annotations
@@ -61,10 +70,17 @@ its job from the janitor, or the next identical submission, once it is this old 
 class Index:
     """Per-status sorted sets a record is listed in (its tenant's missions): ``member`` is the
     record's id there, and the set of status ``s`` is ``prefix`` with ``{tenant}`` replaced by
-    the record's own tenant, then ``s`` appended -- so a transition needs no read first."""
+    the record's own tenant, then ``s`` appended -- so a transition needs no read first.
+
+    Filing also uses the rest: the record gets the next number of counter ``seq`` (its field
+    ``seq``, its score in every set of the index), and is listed in ``listing`` (``{tenant}``
+    filled in likewise) whatever its status; its tenant joins the set ``tenants``."""
 
     member: str
     prefix: str
+    listing: str = ""
+    seq: str = ""
+    tenants: str = ""
 
 
 def job_id_of(record: str) -> str:
@@ -152,24 +168,67 @@ return 1
 """
 )
 
-# Filing. KEYS: record, live set ('': not watched). ARGV: ttl (0: none), created_at, statuses
-# to file again over (comma-separated), field/value pairs. Returns 1 when this call filed the
-# record. Filed again, a record keeps its ``runs`` (every run under its id).
-_FILE = """
+# Filing. KEYS: record, live set ('' not watched), the index's counter and tenants set (''
+# none). ARGV: ttl (0: none), created_at, statuses to file again over (comma-separated), batch
+# ('' none), index member ('' none), index per-status prefix, index listing ('' none),
+# field/value pairs. Returns 1 when this call filed the record. Filed again, a record keeps
+# its ``runs`` (every run under its id). A record that exists (and is not filed again) joins
+# ``batch`` once -- an ended one counted in it at once, a started one as running -- so a
+# batch filed again after a crash mid-filing completes its count, never counting one twice.
+_FILE = (
+    BATCH_COUNT
+    + """
 local st = redis.call('HGET', KEYS[1], 'status')
+local batch = ARGV[4]
 local runs = false
 if st then
   local again = false
   for s in string.gmatch(ARGV[3], '[^,]+') do if s == st then again = true end end
-  if not again then return 0 end
+  if not again then
+    if batch == '' then return 0 end
+    local bs = redis.call('HGET', KEYS[1], 'batches')
+    if bs then
+      for b in string.gmatch(bs, '[^,]+') do if b == batch then return 0 end end
+      bs = bs .. ',' .. batch
+    else bs = batch end
+    redis.call('HSET', KEYS[1], 'batches', bs)
+    local started = tonumber(redis.call('HGET', KEYS[1], 'runs') or 0) > 0
+    if st == 'finished' or st == 'failed' then count_end(batch, st, false)
+    elseif started then batch_start(batch) end
+    return 0
+  end
   runs = redis.call('HGET', KEYS[1], 'runs')
   redis.call('DEL', KEYS[1])
 end
 redis.call('HSET', KEYS[1], 'status', 'queued', 'stage', 'queued', 'created_at', ARGV[2])
 if runs then redis.call('HSET', KEYS[1], 'runs', runs) end
-for i = 4, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
+for i = 8, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
+if batch ~= '' then redis.call('HSET', KEYS[1], 'batches', batch) end
 if tonumber(ARGV[1]) > 0 then redis.call('EXPIRE', KEYS[1], ARGV[1]) end
 if KEYS[2] ~= '' then redis.call('ZADD', KEYS[2], ARGV[2], KEYS[1]) end
+if ARGV[5] ~= '' then
+  local tenant = redis.call('HGET', KEYS[1], 'tenant') or ''
+  local function named(p) return (string.gsub(p, '{tenant}', function() return tenant end)) end
+  local seq = 0
+  if KEYS[3] ~= '' then
+    seq = redis.call('INCR', KEYS[3])
+    redis.call('HSET', KEYS[1], 'seq', seq)
+  end
+  redis.call('ZADD', named(ARGV[6]) .. 'queued', seq, ARGV[5])
+  if ARGV[7] ~= '' then redis.call('ZADD', named(ARGV[7]), seq, ARGV[5]) end
+  if KEYS[4] ~= '' then redis.call('SADD', KEYS[4], tenant) end
+end
+return 1
+"""
+)
+
+# Parking. KEYS: record, the set it waits on. ARGV: its member there, stage, ttl of the set.
+# Returns 1 when the record (still queued) now waits on the set.
+_PARK = """
+if redis.call('HGET', KEYS[1], 'status') ~= 'queued' then return 0 end
+redis.call('HSET', KEYS[1], 'stage', ARGV[2], 'waits_on', KEYS[2])
+redis.call('SADD', KEYS[2], ARGV[1])
+redis.call('EXPIRE', KEYS[2], ARGV[3])
 return 1
 """
 
@@ -181,6 +240,26 @@ def _flat(fields: dict[str, Any]) -> list[Any]:
     return out
 
 
+@dataclass(frozen=True)
+class Filing:
+    """A record to file: its key, its fields and where it is listed (None: nowhere)."""
+
+    record: str
+    fields: dict[str, Any]
+    index: Index | None = None
+
+
+def _filing_call(
+    filing: Filing, ttl_s: int, created_at: float, again: str, batch: str, watched: bool
+) -> tuple[list[str], list[Any]]:
+    ix = filing.index
+    live = keys.LIVE if watched else ""
+    keys_ = [filing.record, live, ix.seq if ix else "", ix.tenants if ix else ""]
+    member, prefix, listing = (ix.member, ix.prefix, ix.listing) if ix else ("", "", "")
+    args = [ttl_s, created_at, again, batch, member, prefix, listing, *_flat(filing.fields)]
+    return keys_, args
+
+
 def file(
     conn: Redis,
     record: str,
@@ -189,19 +268,50 @@ def file(
     *,
     again_when: frozenset[str] = frozenset(),
     watched: bool = True,
+    index: Index | None = None,
 ) -> bool:
     """Create ``record`` queued with ``fields`` unless it exists; whether this call did.
 
     A record whose status is in ``again_when`` is filed afresh: a failed check (its map may
     be back), or any ended upload (asking again means doing again). A queued or running one
     is never duplicated. ``watched=False``: not in the janitor's ``sr:live`` (a batch: it has
-    no job of its own, its missions' moves move it).
+    no job of its own, its missions' moves move it). ``index``: where it is listed.
     """
-    script = conn.register_script(_FILE)
     again = ",".join(sorted(again_when))
-    live = keys.LIVE if watched else ""
-    created = script(keys=[record, live], args=[ttl_s, now(), again, *_flat(fields)])
-    return bool(created)
+    keys_, args = _filing_call(Filing(record, fields, index), ttl_s, now(), again, "", watched)
+    return bool(conn.register_script(_FILE)(keys=keys_, args=args))
+
+
+def file_many(
+    conn: Redis,
+    filings: Sequence[Filing],
+    ttl_s: int,
+    *,
+    created_at: float | None = None,
+    batch: str = "",
+    watched: bool = True,
+) -> list[bool]:
+    """:func:`file` for many records in one round trip (never filed again: missions); each
+    filing atomic on its own. With ``batch``, every record joins that batch (filed with it, or
+    joining it once if it exists: see :data:`_FILE`). Whether each was filed by this call."""
+    script = conn.register_script(_FILE)
+    at = now() if created_at is None else created_at
+    with conn.pipeline(transaction=False) as pipe:
+        for filing in filings:
+            keys_, args = _filing_call(filing, ttl_s, at, "", batch, watched)
+            script(keys=keys_, args=args, client=pipe)
+        return [bool(c) for c in pipe.execute()]
+
+
+def park(
+    client: Redis | Pipeline, record: str, waiting: str, member: str, stage: str, ttl_s: int
+) -> Any:
+    """A queued record waits on set ``waiting`` (as ``member``), with ``stage`` to show: 1
+    when it does; 0 when it is not queued any more (a run took it, it ended or expired), and
+    then it is not added. Whoever removes it from the set (SREM/SPOP: one of them) gives it
+    its job; until then it is not :func:`stranded`. On a pipeline, queued."""
+    script = client.register_script(_PARK)
+    return script(keys=[record, waiting], args=[member, stage, ttl_s], client=client)
 
 
 def _move(
@@ -218,7 +328,7 @@ def _move(
     script = client.register_script(_MOVE) if isinstance(client, Redis) else None
     keys_ = [record, keys.LIVE, keys.METRIC_COUNTERS]
     member, prefix = (index.member, index.prefix) if index else ("", "")
-    args = [mode, token, status, ttl_s, member, prefix, counter or "", *_flat(fields)]
+    args: list[Any] = [mode, token, status, ttl_s, member, prefix, counter or "", *_flat(fields)]
     if script is not None:
         return script(keys=keys_, args=args)
     return client.eval(_MOVE, len(keys_), *keys_, *args)
@@ -380,10 +490,35 @@ def view(conn: Redis, record: str, tenant: str) -> RecordView | None:
 
 
 def stranded(conn: Redis, record: str) -> bool:
-    """Whether a queued record has no job and is old enough that its submitter must have died
-    between filing it and enqueueing its job (resubmitting, or the janitor, enqueues it)."""
-    row: list[bytes | None] = conn.hmget(record, ["status", "created_at", "job"])  # type: ignore[assignment]
-    status, created_at, job = row
-    if status != QUEUED.encode() or now() - float(created_at or 0) < HEAL_AFTER_S:
-        return False
-    return jobs.fetch(conn, job.decode() if job else job_id_of(record)) is None
+    """Whether a queued record is stranded (see :func:`stranded_among`)."""
+    return bool(stranded_among(conn, [record]))
+
+
+def stranded_among(conn: Redis, records: Sequence[str]) -> list[str]:
+    """Of ``records``, the queued ones nothing will run: no job, waiting on no set (a parked
+    record still in its set is waited for), and older than :data:`HEAL_AFTER_S`, so that
+    their submitter must have died between filing them and enqueueing their job
+    (resubmitting, or the janitor, enqueues it). Two round trips however many."""
+    if not records:
+        return []
+    with conn.pipeline(transaction=False) as pipe:
+        for r in records:
+            pipe.hmget(r, ["status", "created_at", "job", "waits_on"])
+        rows: list[list[bytes | None]] = pipe.execute()
+    old = [
+        (r, row)
+        for r, row in zip(records, rows, strict=True)
+        if row[0] == QUEUED.encode() and now() - float(row[1] or 0) >= HEAL_AFTER_S
+    ]
+    if not old:
+        return []
+    with conn.pipeline(transaction=False) as pipe:
+        for r, (_, _, job, _) in old:
+            pipe.exists(jobs.AllowlistJob.key_for(job.decode() if job else job_id_of(r)))
+        for r, (_, _, _, waits_on) in old:
+            if waits_on:
+                pipe.sismember(waits_on, job_id_of(r))
+        answers = iter(pipe.execute())
+    has_job = [bool(next(answers)) for _ in old]
+    waited = [bool(row[3]) and bool(next(answers)) for _, row in old]
+    return [r for (r, _), j, w in zip(old, has_job, waited, strict=True) if not j and not w]

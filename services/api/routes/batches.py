@@ -11,7 +11,7 @@ from services.api.deps import RedisDep, SettingsDep, TenantDep
 from services.api.errors import invalid
 from services.api.routes.missions import summary
 from services.api.schemas import BatchAccepted, BatchRequest, BatchView, MissionSummary
-from services.core import batches, missions, tenants
+from services.core import batches
 
 router = APIRouter(prefix="/batches", tags=["batches"])
 
@@ -37,14 +37,8 @@ def create_batch(
         for i, m in enumerate(req.missions)
     ]
     convert.admit(conn, settings, tenant, specs)
-    ids = [s.mission_id for s in specs]
-    batch_id = tenants.scoped_id("bat", tenant, ids)
-    submitted = missions.submit(conn, settings, specs, batch_id)
-    return BatchAccepted(
-        batch_id=batch_id,
-        mission_ids=ids,
-        created=len({s.mission_id for s in submitted if s.created}),
-    )
+    done = batches.submit(conn, settings, tenant, specs)
+    return BatchAccepted(batch_id=done.batch_id, mission_ids=done.mission_ids, created=done.created)
 
 
 @router.get("/{batch_id}", response_model=BatchView)
@@ -65,10 +59,8 @@ def get_batch(
     page: list[MissionSummary] = []
     next_cursor = None
     if missions_:
-        ids = batches.mission_ids(conn, batch_id)
-        chosen = ids[cursor : cursor + missions_]
-        page = [summary(v) for v in missions.views(conn, chosen, tenant, full=False) if v]
-        next_cursor = cursor + missions_ if cursor + missions_ < len(ids) else None
+        views, next_cursor = batches.missions_page(conn, batch_id, tenant, cursor, missions_)
+        page = [summary(v) for v in views]
     return BatchView(
         batch_id=batch_id,
         status=state.status,
