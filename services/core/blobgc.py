@@ -7,7 +7,10 @@ A collection (:func:`collect`, run by the janitor every ``blobs_gc_interval_s``)
 1. lists the store (every digest, with when it was stored);
 2. marks every digest that any ``sr:*`` hash or string names -- a field value holding a
    64-hex digest anywhere (``blob_route``, the ``files`` JSON, a request's ``sha256``...), so
-   a new kind of record that names its blobs by digest is covered with no list to keep;
+   a new kind of record that names its blobs by digest is covered with no list to keep --
+   and the blobs those blobs name: the tiles of each tiled map a record names by its index
+   (field :data:`services.core.tiledmaps.FIELD`), read from the index blob. An index that
+   cannot be read because the store is away stops the collection (nothing is deleted);
 3. deletes each unmarked blob stored more than ``blobs_gc_grace_s`` ago that is not
    *fresh*: :func:`services.core.blobs.put` marks each digest fresh in Redis before writing
    it, and keeps the mark for the grace period when the bytes were stored already -- for
@@ -34,7 +37,7 @@ from dataclasses import dataclass
 
 from redis import Redis
 
-from services.core import blobs, keys, usage
+from services.core import blobs, keys, tiledmaps, usage
 from services.core.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -63,25 +66,39 @@ class Collected:
     deleted_bytes: int
 
 
-def named_digests(conn: Redis) -> set[str]:
-    """Every digest a record (an ``sr:*`` hash or string) names."""
+def named_digests(conn: Redis, store: blobs.BlobStore) -> set[str]:
+    """Every digest a record (an ``sr:*`` hash or string) names, and the tiles of every
+    tiled map one names (their digests are in its index blob, in ``store``)."""
     found: set[str] = set()
+    indexes: set[str] = set()
     for kind, read in (("hash", "hvals"), ("string", "get")):
         batch: list[bytes] = []
         for key in conn.scan_iter(match=f"{keys.PREFIX}:*", count=1000, _type=kind):
             batch.append(key)
             if len(batch) >= 500:
-                found |= _digests_in(conn, batch, read)
+                found |= _digests_in(conn, batch, read, indexes)
                 batch = []
-        found |= _digests_in(conn, batch, read)
+        found |= _digests_in(conn, batch, read, indexes)
+    for index in sorted(indexes):
+        try:
+            found.update(tiledmaps.tile_digests(store, index))
+        except (blobs.BlobMissingError, ValueError) as exc:  # no index: no tiles to keep
+            log.warning("blob collection: a record names tiled map %s: %s", index, exc)
     return found
 
 
-def _digests_in(conn: Redis, names: list[bytes], read: str) -> set[str]:
+def _digests_in(conn: Redis, names: list[bytes], read: str, indexes: set[str]) -> set[str]:
+    """The digests the values of records ``names`` hold; adds the tiled maps' indexes among
+    them to ``indexes``."""
     with conn.pipeline(transaction=False) as pipe:
         for name in names:
             getattr(pipe, read)(name)
+            if read == "hvals":
+                pipe.hget(name, tiledmaps.FIELD)
         values = pipe.execute()
+    if read == "hvals":
+        indexes.update(v.decode() for v in values[1::2] if v is not None)
+        values = values[::2]
     found: set[str] = set()
     for value in values:
         for v in value if isinstance(value, list) else [value]:
@@ -99,7 +116,7 @@ def collect(conn: Redis, settings: Settings) -> Collected:
     # the scan began is not in `named`, and its blob, written or marked at most a grace
     # period before the filing, is then younger than the grace period at that instant.
     scan_start = time.time()
-    named = named_digests(conn)
+    named = named_digests(conn, store)
     doom = conn.register_script(_DOOM)
     deleted = deleted_bytes = 0
     for digest, stored_at, size in stored:

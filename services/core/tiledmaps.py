@@ -5,17 +5,27 @@ index *is* the list of blobs to fetch, identical tiles are stored once, and a wo
 only the tiles its search touches: each one memory-mapped from the blob's local file (with
 S3, the local cache file it is downloaded into once per host), shared by every process on
 the host through the page cache.
+
+A record names a tiled map by its index's digest in field :data:`FIELD`. The tiles' digests
+are written only inside the index blob, so the blob collection
+(:mod:`services.core.blobgc`) reads the index of every tiled map a record names
+(:func:`tile_digests`) and keeps its tiles with it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+from redis import Redis
 
 from saferoute import tiles
 from saferoute.mapfile import ClassMap
+from services.core import blobs
 from services.core.blobs import BlobStore
 from services.core.settings import Settings
+
+FIELD = "blob_tiles"
+"""The field of a record (a map's) that names a tiled map: its index blob's digest."""
 
 
 def is_tiled(settings: Settings, pixels: int) -> bool:
@@ -23,18 +33,38 @@ def is_tiled(settings: Settings, pixels: int) -> bool:
     return pixels > settings.max_map_pixels
 
 
-def put(store: BlobStore, cmap: ClassMap, tile_px: int = tiles.TILE_PX) -> str:
-    """Store ``cmap`` as tile blobs and an index blob; the index's digest."""
-    index, blobs = tiles.split(cmap, tile_px)
-    for sha, data in blobs.items():
-        if store.put(data) != sha:  # the store's digest is the tile's hash, by construction
-            raise RuntimeError(f"the blob store filed tile {sha} under another digest")
-    return store.put(index.to_json())
+def put(conn: Redis, settings: Settings, cmap: ClassMap, tile_px: int = tiles.TILE_PX) -> str:
+    """Store ``cmap`` as tile blobs and an index blob (:func:`services.core.blobs.put`: each
+    marked fresh, so a collection keeps them until the record naming the index is filed);
+    the index's digest, for the record's :data:`FIELD`."""
+    index, data = tiles.split(cmap, tile_px)
+    stored = blobs.put(conn, settings, data)
+    if any(stored[sha] != sha for sha in data):  # the store's digest is the tile's hash
+        raise RuntimeError("the blob store filed a tile under another digest")
+    return blobs.put(conn, settings, {"index": index.to_json()})["index"]
+
+
+def tile_digests(store: BlobStore, index_digest: str) -> tuple[str, ...]:
+    """The digests of the tiles of the tiled map whose index blob is ``index_digest``.
+
+    Raises
+    ------
+    blobs.BlobMissingError, ValueError
+        The index is not stored, or is not a tile index (``saferoute.errors.DataError``), or
+        ``index_digest`` is not a digest.
+    blobs.BlobStoreUnavailableError
+        The store cannot be reached.
+    """
+    return _index(store, index_digest).tiles
+
+
+def _index(store: BlobStore, index_digest: str) -> tiles.TileIndex:
+    return tiles.TileIndex.from_json(store.get(index_digest), f"tile index {index_digest}")
 
 
 def open_map(store: BlobStore, index_digest: str) -> tiles.TiledMap:
     """The tiled map whose index blob is ``index_digest``; tiles are fetched when read."""
-    index = tiles.TileIndex.from_json(store.get(index_digest), f"tile index {index_digest}")
+    index = _index(store, index_digest)
 
     def fetch(sha: str, n: int) -> npt.NDArray[np.uint8]:
         return np.memmap(store.path(sha), dtype=np.uint8, mode="r", shape=(n,))

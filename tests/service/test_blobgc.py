@@ -9,11 +9,15 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from redis import Redis
 
 from s3server import WeedS3
-from services.core import blobgc, blobs, janitor, keys, records, tenants, usage
+from saferoute.geo import BBox, Grid
+from saferoute.mapfile import ClassMap
+from saferoute.synthetic import city_classes
+from services.core import blobgc, blobs, janitor, keys, records, tenants, tiledmaps, usage
 from services.core.settings import Settings
 
 GRACE_S = 1
@@ -99,6 +103,36 @@ def test_a_blob_named_by_a_live_record_is_kept_also_when_shared_with_an_expired_
     assert _stored(settings, shared), "live records name it"
     assert not _stored(settings, own)
     assert done.deleted == 1 and done.named == 1
+
+
+def test_the_tiles_of_a_tiled_map_a_record_names_are_kept_and_go_with_it(
+    quiet_redis: Redis, settings: Settings, unique: bytes
+) -> None:
+    """A tiled map's record names only its index blob; the tiles are named inside it."""
+    conn = quiet_redis
+    grid = Grid.for_bbox(BBox(60.160, 24.920, 60.1615, 24.9235), 2.0)
+    seed = int.from_bytes(unique[:4], "big")
+    cmap = ClassMap(city_classes(grid.height, grid.width, seed=seed, block_px=20), grid)
+    index = tiledmaps.put(conn, settings, cmap, tile_px=32)
+    tiles = set(tiledmaps.tile_digests(blobs.store(settings), index))
+    assert len(tiles) >= 4
+    record = keys.map_record(f"map-{uuid.uuid4().hex}")
+    assert records.file(conn, record, {tiledmaps.FIELD: index}, 3600)
+    _past_grace()
+    done = blobgc.collect(conn, settings)
+    lost = [t for t in tiles if not _stored(settings, t)]
+    assert not lost, f"{len(lost)} of {len(tiles)} tiles of a live map were collected"
+    assert _stored(settings, index) and done.named == len(tiles) + 1
+    reader = blobs.store(settings)
+    if settings.blobs_s3_url:  # another host, with an empty cache
+        reader = blobs.S3Blobs(settings.blobs_s3_url, Path(str(settings.blobs_dir) + "-read"))
+    tmap = tiledmaps.open_map(reader, index)
+    assert np.array_equal(tmap.to_classmap().classes, cmap.classes), "the whole map reads"
+    # the record gone, the map's blobs are garbage: index and tiles
+    conn.delete(record)
+    done = blobgc.collect(conn, settings)
+    assert done.deleted == len(tiles) + 1
+    assert not _stored(settings, index) and not any(_stored(settings, t) for t in tiles)
 
 
 def test_a_blob_written_just_before_its_record_is_filed_survives_a_collection_between(

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from redis import Redis
 
 from s3server import WeedS3
 from saferoute import cityroute, tiles
@@ -21,11 +22,18 @@ def _cmap() -> ClassMap:
     return ClassMap(city_classes(grid.height, grid.width, seed=4, block_px=40), grid)
 
 
-def _check(store: blobs.BlobStore, cmap: ClassMap) -> None:
-    digest = tiledmaps.put(store, cmap, tile_px=64)
+def _settings(conn: Redis, **kw: object) -> Settings:
+    url = conn.connection_pool.connection_kwargs
+    return Settings(redis_url=f"redis://{url['host']}:{url['port']}/0", **kw)  # type: ignore[arg-type]
+
+
+def _check(conn: Redis, settings: Settings, cmap: ClassMap) -> None:
+    store = blobs.store(settings)
+    digest = tiledmaps.put(conn, settings, cmap, tile_px=64)
     tmap = tiledmaps.open_map(store, digest)
     assert tmap.index.tile_rows * tmap.index.tile_cols == len(tmap.index.tiles)
     assert all(store.exists(sha) for sha in tmap.index.tiles), "every tile is its own blob"
+    assert tiledmaps.tile_digests(store, digest) == tmap.index.tiles
     assert isinstance(tmap.tile(0, 0), np.memmap), "tiles are mapped, not read"
     assert np.array_equal(tmap.to_classmap().classes, cmap.classes)
     far = _ll(cmap, cmap.grid.height - 4, cmap.grid.width - 4)
@@ -39,13 +47,20 @@ def _ll(cmap: ClassMap, r: int, c: int) -> LatLon:
     return LatLon(float(lat), float(lon))
 
 
-def test_a_tiled_map_is_stored_as_tile_blobs_and_planned_on(tmp_path: Path) -> None:
-    _check(blobs.LocalBlobs(tmp_path / "blobs"), _cmap())
+def test_a_tiled_map_is_stored_as_tile_blobs_and_planned_on(
+    quiet_redis: Redis, tmp_path: Path
+) -> None:
+    _check(quiet_redis, _settings(quiet_redis, blobs_dir=tmp_path / "blobs"), _cmap())
 
 
-def test_tiled_maps_on_a_real_s3_server(s3_server: WeedS3, tmp_path: Path) -> None:
+def test_tiled_maps_on_a_real_s3_server(
+    quiet_redis: Redis, s3_server: WeedS3, tmp_path: Path
+) -> None:
     cmap = _cmap()
-    digest = tiledmaps.put(blobs.S3Blobs(s3_server.url, tmp_path / "w", retry_s=5), cmap, 64)
+    writer = _settings(
+        quiet_redis, blobs_dir=tmp_path / "w", blobs_s3_url=s3_server.url, blobs_retry_s=5
+    )
+    digest = tiledmaps.put(quiet_redis, writer, cmap, 64)
     # another host: an empty cache, tiles downloaded as they are read
     reader = blobs.S3Blobs(s3_server.url, tmp_path / "r", retry_s=5)
     tmap = tiledmaps.open_map(reader, digest)
