@@ -94,7 +94,7 @@ def _digests_in(conn: Redis, names: list[bytes], read: str, indexes: set[str]) -
         for name in names:
             getattr(pipe, read)(name)
             if read == "hvals":
-                pipe.hget(name, tiledmaps.FIELD)
+                pipe.hget(name.decode(), tiledmaps.FIELD)
         values = pipe.execute()
     if read == "hvals":
         indexes.update(v.decode() for v in values[1::2] if v is not None)
