@@ -246,7 +246,7 @@ def test_thin_diagonal_path_cannot_be_crossed_diagonally(width: str) -> None:
 def test_helsinki_class_shares(helsinki_map: ClassMap) -> None:
     shares = helsinki_map.meta["class_shares"]
     assert helsinki_map.grid.shape == (3334, 2026)  # 1.0 x 1.65 km at 0.5 m/px
-    # data.md says buildings cover about 32 %; the union of building polygons is 29.8 % and
+    # buildings are said to cover about 32 %; the union of building polygons is 29.8 % and
     # roads over buildings take a little of it back.
     assert 0.26 <= shares["safe"] <= 0.33
     assert 0.25 <= shares["danger"] <= 0.35
@@ -342,7 +342,7 @@ def test_helsinki_at_quarter_metre(helsinki_pbf: Path, helsinki_map: ClassMap) -
 def test_karhula_builds(karhula_pbf: Path) -> None:
     cmap = mapbuild.build_from_file(karhula_pbf, gsd_m=1.0)
     shares = cmap.meta["class_shares"]
-    assert 0.05 <= shares["safe"] <= 0.09  # data.md: buildings cover 7 %
+    assert 0.05 <= shares["safe"] <= 0.09  # the extract's description: buildings cover 7 %
     assert cmap.meta["features"]["road"] > 300
     # The motorway through Karhula is danger along its whole length.
     extract = osm.read_extract(karhula_pbf, keys=mapbuild.CLASS_KEYS)

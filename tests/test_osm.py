@@ -114,8 +114,8 @@ def test_helsinki_holds_the_buildings_and_roads_of_the_centre(
     features = helsinki_features
     highways = [f for f in features if f.kind == "line" and "highway" in f.tags]
     buildings = [f for f in features if f.kind == "area" and f.tags.get("building", "no") != "no"]
-    assert 2500 <= len(highways) <= 2800  # data.md: about 2 650 highway ways
-    assert 400 <= len(buildings) <= 600  # data.md: about 500 buildings
+    assert 2500 <= len(highways) <= 2800  # the extract's description: about 2 650 highway ways
+    assert 400 <= len(buildings) <= 600  # the extract's description: about 500 buildings
     names = {f.tags.get("name") for f in buildings}
     assert {"Helsingin päärautatieasema", "Stockmann"} <= names
     primary = {f.tags.get("name") for f in highways if f.tags["highway"] == "primary"}
@@ -148,7 +148,7 @@ def test_karhula_cut_ways_keep_their_known_parts(karhula_pbf: Path) -> None:
     extract = osm.read_extract(karhula_pbf)
     assert extract.extent == BBox(60.52, 26.9299999, 60.5399999, 26.9699999)
     buildings = [f for f in extract.features if f.kind == "area" and "building" in f.tags]
-    assert 2100 <= len(buildings) <= 2250  # data.md: 2 219 (a few cut at the edge)
+    assert 2100 <= len(buildings) <= 2250  # about 2 219 (a few cut at the edge)
     assert any(f.tags.get("highway") == "motorway" for f in extract.features)
     assert all(shapely.is_valid(f.geometry) or f.kind == "line" for f in extract.features)
 

@@ -1,4 +1,4 @@
-"""Simulator, dynamic costs, replanning and metrics (method.md sections 3-5)."""
+"""Simulator, dynamic costs, replanning and metrics (the paper's sections 3-5)."""
 
 from __future__ import annotations
 

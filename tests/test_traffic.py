@@ -165,7 +165,7 @@ def test_another_seed_gives_other_traffic(run_csv: Path, helsinki_pbf: Path) -> 
 def test_karhula_traffic_is_fast(karhula_pbf: Path) -> None:
     r = traffic.simulate(karhula_pbf, duration_s=120, vehicles=40, pedestrians=10, seed=5)
     speeds = r.mean_speeds_mps()
-    assert speeds["car"] > 8.0  # suburban roads and a motorway (data.md: about 15 m/s)
+    assert speeds["car"] > 8.0  # suburban roads and a motorway (about 15 m/s expected)
     assert speeds["pedestrian"] < 2.0
 
 

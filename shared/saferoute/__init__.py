@@ -30,7 +30,7 @@ modules:
 - :mod:`saferoute.traffic` -- simulated city traffic with SUMO;
 - :mod:`saferoute.dynamic`, :mod:`saferoute.replan`, :mod:`saferoute.camera`,
   :mod:`saferoute.replay`, :mod:`saferoute.metrics`, :mod:`saferoute.frames`,
-  :mod:`saferoute.experiment` -- replaying flights over traffic (method.md sections 3-5);
+  :mod:`saferoute.experiment` -- replaying flights over traffic (the paper's sections 3-5);
 - :mod:`saferoute.errors` -- the domain exceptions; :mod:`saferoute.fileio` -- atomic files;
 - :mod:`saferoute.samples`, :mod:`saferoute.synthetic` -- real sample extracts and synthetic
   rasters for examples, tests and benchmarks;

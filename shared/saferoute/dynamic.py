@@ -1,4 +1,4 @@
-"""Dynamic costs: raising the weight map around moving objects (method.md section 3).
+"""Dynamic costs: raising the weight map around moving objects (the paper's local, dynamic path).
 
 For each object seen, oriented 2-D Gaussians are placed on the map:
 
@@ -169,7 +169,7 @@ def place(
     fps: float,
     params: DynamicParams,
 ) -> Blobs:
-    """Where to put each object's Gaussians (method.md section 3)."""
+    """Where to put each object's Gaussians (the paper's local, dynamic path)."""
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path_ahead, axis=0).T))])
     keep = cum <= params.horizon_m
     keep[: min(2, keep.size)] = True

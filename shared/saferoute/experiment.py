@@ -1,4 +1,4 @@
-"""The paper's experiment: 9 start/goal pairs x speeds x three strategies (method.md 5).
+"""The paper's experiment: 9 start/goal pairs x speeds x three strategies (its safety metric).
 
 Pairs come from a CSV (``start_lat,start_lon,goal_lat,goal_lon``) or are chosen by this rule,
 so that they cross busy roads:

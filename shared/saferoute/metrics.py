@@ -1,4 +1,4 @@
-"""Safety metrics of a flight (method.md section 5).
+"""Safety metrics of a flight (the paper's safety metric).
 
 ``C_g = sum over every object seen in the FOV, every frame, of alpha x exp(-D)`` with ``D``
 the ground distance [m] between the UAV and the object. Because it sums over frames it

@@ -1,4 +1,4 @@
-"""Replay a flight over recorded or simulated traffic (method.md section 4).
+"""Replay a flight over recorded or simulated traffic (the paper's simulated flights).
 
 Three strategies: ``straight`` (the straight line), ``static`` (the global safe path of
 section 2, as the mission's waypoints) and ``dynamic`` (the same path, replanned during the

@@ -1,4 +1,4 @@
-"""Class maps from a static-map imagery provider, the paper's way (method.md section 1).
+"""Class maps from a static-map imagery provider, the paper's way (its weight map).
 
 - :mod:`~saferoute.imagery.providers` -- the built-in provider table and its layer styles;
 - :mod:`~saferoute.imagery.grid` -- Web Mercator pixels and the grid of image centres;

@@ -1,5 +1,5 @@
 """A class map (and the satellite mosaic) from an imagery provider: grid, fetch, stitch,
-classify -- the paper's pipeline (method.md section 1).
+classify -- the paper's pipeline for its weight map.
 
 The provider's images are Web Mercator; the class map is on the same local grid as the OSM
 path (:meth:`saferoute.geo.Grid.for_bbox`), so ``saferoute plan`` and the service use it

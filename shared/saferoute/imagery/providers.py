@@ -1,6 +1,6 @@
 """Imagery providers: the built-in table, their layer styles and the URLs they are asked.
 
-A provider gives three layers of the same area (method.md section 1):
+A provider gives three layers of the same area (the paper's geo-registered weight map):
 
 - ``roads`` -- a map styled to show roads only, black on white;
 - ``buildings`` -- a map styled to show buildings (red) and water (blue) only, on white;

@@ -19,7 +19,7 @@ Modules:
 
 Conventions: ``x`` east and ``y`` north [m]; velocity ``(vx, vy)`` [m/s]; heading [rad] from
 north, clockwise, in ``[0, 2 pi)``, so that a point ``D`` metres ahead is
-``(x + D sin(heading), y + D cos(heading))`` (method.md section 3). An object slower than
+``(x + D sin(heading), y + D cos(heading))`` (the paper's dynamic path). An object slower than
 ``still_mps`` (0.3 m/s by default) stands still: speed and velocity 0, heading NaN.
 """
 
