@@ -129,6 +129,15 @@ def main(argv: list[str] | None = None) -> int:
             msn_rec = sum(int(conn.memory_usage(k) or 0) for k in msn_keys) / max(len(msn_keys), 1)
             largest = max((int(conn.memory_usage(k) or 0), k.decode()) for k in conn.scan_iter())
             blob_bytes = sum(f.stat().st_size for f in (tmp / "blobs").rglob("*") if f.is_file())
+            statuses: dict[str, int] = {}
+            errors: dict[str, int] = {}
+            for k in msn_keys:
+                status, error = (
+                    v.decode() if v else "" for v in conn.hmget(k, ["status", "error"])
+                )
+                statuses[status] = statuses.get(status, 0) + 1
+                if error:
+                    errors[error[:160]] = errors.get(error[:160], 0) + 1
             fields: dict[str, int] = {}
             for k in msn_keys:
                 for f in conn.hkeys(k):
@@ -153,6 +162,9 @@ def main(argv: list[str] | None = None) -> int:
         f"grew {grown / 1e6:.2f} MB"
     )
     print(f"  per mission (all growth / missions) {grown / max(finished, 1):.0f} bytes")
+    print(f"  {len(msn_keys)} mission records by status: {statuses}")
+    for error, n in sorted(errors.items(), key=lambda kv: -kv[1])[:3]:
+        print(f"    {n} failed: {error}")
     print(
         f"  mean MEMORY USAGE: map record {map_rec:.0f} bytes, mission record {msn_rec:.0f} bytes"
     )
