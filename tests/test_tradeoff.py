@@ -296,7 +296,7 @@ def test_potential_and_length_price_keep_the_search_exact(seed: int, lam: float)
 
 
 def test_engagement_fires_for_new_threats_and_again_only_when_they_come_closer() -> None:
-    p = DynamicParams(trigger_m=6.0, hold_s=3.0, retrigger_m=1.0)
+    p = DynamicParams(trigger_m=6.0, hold_s=3.0, retrigger_m=1.0, release_m=12.0)
     e = Engagement(p)
     objs = np.array([7, 9])
     fire, shaped = e.decide(objs, np.array([2.0, 20.0]), 0.0)
@@ -310,8 +310,13 @@ def test_engagement_fires_for_new_threats_and_again_only_when_they_come_closer()
     # 7 no longer a threat but engaged (hold_s): it keeps its Gaussian when 9 fires
     fire, shaped = e.decide(objs, np.array([8.0, 1.0]), 2.0)
     assert fire and shaped.tolist() == [True, True]
+    # ... but not once it is predicted to pass beyond release_m
+    assert e.decide(objs, np.array([15.0, 1.0]), 2.5)[1].tolist() == [False, True]
+    # inside its uncertainty (below always_m = 0) an accepted object fires every frame
+    e.planned(objs, np.array([-3.0, 1.0]))
+    assert e.decide(objs, np.array([-3.0, 1.0]), 3.0)[0] is True
     # past hold_s without being a threat: 7 is disengaged, a new threat when it returns
-    assert e.decide(objs, np.array([9.0, 20.0]), 6.0)[1].tolist() == [False, False]
+    assert e.decide(objs, np.array([9.0, 20.0]), 7.0)[1].tolist() == [False, False]
     e.planned(np.array([7]), np.array([4.0]))
     assert e.decide(objs, np.array([30.0, 30.0]), 20.0)[0] is False
     assert e.decide(objs, np.array([4.0, 30.0]), 21.0)[0] is True

@@ -72,6 +72,9 @@ class DynamicParams:
     retrigger_m: float = 1.0
     """Hysteresis: an object the current path was planned around triggers another replan
     only when its predicted approach falls this much below the one the replan accepted [m]..."""
+    release_m: float = 12.0
+    """Hysteresis: ...and only while their predicted approach stays under this [m] (a car
+    that has driven off costs no more length)."""
     always_m: float = 0.0
     """...or below this [m]: inside its uncertainty (a collision not ruled out at ``k``
     sigmas) an object triggers a replan every frame, whatever the last replan accepted."""
@@ -147,8 +150,10 @@ class Engagement:
     """The proportionate trigger over one flight, with hysteresis (:class:`DynamicParams`).
 
     A replan is made for threats (:func:`threats`) the current path was not planned around,
-    or around which it now comes ``retrigger_m`` closer than the replan accepted; it places
-    Gaussians on the threats and on every object that was one in the last ``hold_s``. Without
+    around which it now comes ``retrigger_m`` closer than the replan accepted, or that are
+    predicted inside their uncertainty (``always_m``); it places Gaussians on the threats
+    and on every object that was one in the last ``hold_s`` and is predicted within
+    ``release_m``. Without
     this, a replan around group A led back near group B (whose Gaussians it no longer had)
     and the next one back near A: flights made 40-60 replans flipping between two paths, each
     flip costing flown length, until the detour budget was spent and the UAV passed people
@@ -174,7 +179,7 @@ class Engagement:
         for k, key in enumerate(objects.tolist()):
             if self._until.get(key, -math.inf) < t_s:
                 self._accepted.pop(key, None)  # disengaged: a new threat when it returns
-            elif not threat[k]:
+            elif not threat[k] and approach_m[k] < p.release_m:
                 engaged[k] = True
             if threat[k]:
                 self._until[key] = t_s + p.hold_s
