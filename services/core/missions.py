@@ -139,9 +139,9 @@ def enqueue_plans(conn: Redis, settings: Settings, by_map: dict[str, list[str]])
         for name, args, job_id, _ in planned:
             if name == jobs.PLAN_CHUNK:
                 for mid in args[0]:
-                    pipe.hset(keys.mission_record(mid), "job", job_id)
+                    records.name_job(pipe, keys.mission_record(mid), job_id)
             else:
-                pipe.hdel(keys.mission_record(job_id), "job")
+                records.name_job(pipe, keys.mission_record(job_id), None)
         jobs.enqueue_many(jobs.queue(conn, keys.QUEUE_PLANS), planned, pipe)
 
 
@@ -320,7 +320,7 @@ def _route(
     for mid in ready:
         if mid in healed:  # one job each, unique: two janitors healing at once enqueue one
             ((name, args, job_id, opts),) = plan_jobs(settings, by_id[mid].map.map_id, [mid])
-            conn.hdel(keys.mission_record(mid), "job")
+            records.name_job(conn, keys.mission_record(mid), None)
             jobs.enqueue_unique(q, name, args, job_id, opts)
 
 

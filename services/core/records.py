@@ -9,9 +9,13 @@ moves ``queued -> running -> finished | failed`` and nothing else:
 - **park** keeps a queued record queued while it waits on a set (a mission on its map's
   build), its stage and its membership written in one step; refused once a run has taken
   the record (queued is the state before any run token), so it never touches a later state;
+- **name_job** notes which job runs a live record (a chunk of missions runs under the
+  chunk's id), and never touches an expired or ended one;
 - **start** (a job's run begins) moves ``queued | running -> running`` and hands the run a
   fresh *token*; a later run of the same job (a retry, a re-delivery after its worker died)
   takes over with a new token, which fences the earlier run off;
+- **note**: the run holding the token writes its own bookkeeping before it acts (an
+  upload's ``attempted``); refused once it is fenced off, so a fenced-off run does not act;
 - **end** moves ``running -> finished | failed`` only for the run holding the current token
   (compare-and-set): a work horse whose parent died and that outlived the janitor's verdict
   or a retry's takeover has its late write refused;
@@ -31,8 +35,8 @@ A queued record that nothing will run -- no job, waiting on no set, older than
 and enqueueing its job; resubmitting it, or the janitor, gives it one.
 
 For other modules (and the throughput runner): :func:`file`, :func:`file_many`,
-:func:`park`, :func:`start`, :func:`end`, :func:`fail`, :func:`view`, :func:`live_state`,
-:func:`stranded` and :class:`Index`.
+:func:`park`, :func:`name_job`, :func:`start`, :func:`note`, :func:`end`, :func:`fail`,
+:func:`view`, :func:`live_state`, :func:`stranded` and :class:`Index`.
 """
 
 from __future__ import annotations
@@ -233,6 +237,30 @@ return 1
 """
 
 
+# Naming the job that runs a record (a chunk of missions runs under the chunk's id). KEYS:
+# record. ARGV: the job's id ('': the record's own, the field removed). Returns 1 when the
+# record was live: an expired one is not brought back as a stub hash (no tenant, no TTL), an
+# ended one keeps the job it ended under.
+_NAME_JOB = """
+local st = redis.call('HGET', KEYS[1], 'status')
+if not st or st == 'finished' or st == 'failed' then return 0 end
+if ARGV[1] == '' then redis.call('HDEL', KEYS[1], 'job')
+else redis.call('HSET', KEYS[1], 'job', ARGV[1]) end
+return 1
+"""
+
+
+# A run's own bookkeeping, before it acts (an upload marks that bytes may reach the vehicle).
+# KEYS: record. ARGV: token, field/value pairs. Returns 1 when the run holding the token wrote
+# them; 0 (nothing written) when it was fenced off, the record ended or expired.
+_NOTE = """
+if redis.call('HGET', KEYS[1], 'status') ~= 'running' then return 0 end
+if redis.call('HGET', KEYS[1], 'token') ~= ARGV[1] then return 0 end
+for i = 2, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
+return 1
+"""
+
+
 def _flat(fields: dict[str, Any]) -> list[Any]:
     out: list[Any] = []
     for k, v in fields.items():
@@ -314,6 +342,14 @@ def park(
     return script(keys=[record, waiting], args=[member, stage, ttl_s], client=client)
 
 
+def name_job(client: Redis | Pipeline, record: str, job_id: str | None) -> Any:
+    """The live ``record`` runs under job ``job_id`` (a chunk's), or under its own id (None);
+    1 when it is live, 0 (nothing written) when it expired or ended. Read by
+    :func:`job_of`. On a pipeline, queued."""
+    script = client.register_script(_NAME_JOB)
+    return script(keys=[record], args=[job_id or ""], client=client)
+
+
 def _move(
     client: Redis | Pipeline,
     record: str,
@@ -359,6 +395,14 @@ def start(
         return None
     flat: list[bytes] = moved
     return Run(token, dict(zip(flat[::2], flat[1::2], strict=True)))
+
+
+def note(conn: Redis, record: str, token: str, fields: dict[str, Any]) -> bool:
+    """The run holding ``token`` writes ``fields`` on its running record, before it acts;
+    false when it is fenced off (another run took over, a verdict came first) or the record
+    expired: the run then must not act (nothing is written, no stub hash is made)."""
+    script = conn.register_script(_NOTE)
+    return bool(script(keys=[record], args=[token, *_flat(fields)]))
 
 
 def end(
@@ -498,27 +542,34 @@ def stranded_among(conn: Redis, records: Sequence[str]) -> list[str]:
     """Of ``records``, the queued ones nothing will run: no job, waiting on no set (a parked
     record still in its set is waited for), and older than :data:`HEAL_AFTER_S`, so that
     their submitter must have died between filing them and enqueueing their job
-    (resubmitting, or the janitor, enqueues it). Two round trips however many."""
+    (resubmitting, or the janitor, enqueues it). Two round trips however many.
+
+    A mission parked before records named their set (no ``waits_on``: it joined its map's
+    waiting set with a plain SADD) is looked for in the set of its ``map_id``: still there, it
+    is waited for, and healing it too would plan it twice."""
     if not records:
         return []
     with conn.pipeline(transaction=False) as pipe:
         for r in records:
-            pipe.hmget(r, ["status", "created_at", "job", "waits_on"])
+            pipe.hmget(r, ["status", "created_at", "job", "waits_on", "map_id"])
         rows: list[list[bytes | None]] = pipe.execute()
-    old = [
-        (r, row)
-        for r, row in zip(records, rows, strict=True)
-        if row[0] == QUEUED.encode() and now() - float(row[1] or 0) >= HEAL_AFTER_S
-    ]
+    old: list[tuple[str, bytes | None, str | None]] = []  # record, job, set it may wait on
+    for r, (status, created_at, job, waits_on, map_id) in zip(records, rows, strict=True):
+        if status != QUEUED.encode() or now() - float(created_at or 0) < HEAL_AFTER_S:
+            continue
+        waits = waits_on.decode() if waits_on else None
+        if waits is None and map_id:
+            waits = keys.map_waiting(map_id.decode())
+        old.append((r, job, waits))
     if not old:
         return []
     with conn.pipeline(transaction=False) as pipe:
-        for r, (_, _, job, _) in old:
+        for r, job, _ in old:
             pipe.exists(jobs.AllowlistJob.key_for(job.decode() if job else job_id_of(r)))
-        for r, (_, _, _, waits_on) in old:
-            if waits_on:
-                pipe.sismember(waits_on, job_id_of(r))
+        for r, _, waits in old:
+            if waits:
+                pipe.sismember(waits, job_id_of(r))
         answers = iter(pipe.execute())
     has_job = [bool(next(answers)) for _ in old]
-    waited = [bool(row[3]) and bool(next(answers)) for _, row in old]
-    return [r for (r, _), j, w in zip(old, has_job, waited, strict=True) if not j and not w]
+    waited = [w is not None and bool(next(answers)) for _, _, w in old]
+    return [r for (r, _, _), j, w in zip(old, has_job, waited, strict=True) if not j and not w]

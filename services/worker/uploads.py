@@ -158,7 +158,8 @@ def upload_mission(upload_id: str) -> None:
                 except ReadbackMismatch:
                     result = None  # it does not hold this mission: send it
             if result is None:
-                conn.hset(record, ATTEMPTED, "1")
+                if not records.note(conn, record, run.token, {ATTEMPTED: "1"}):
+                    return  # fenced off (a retry took over, or a verdict): send nothing
                 report(0.05, "connect", force=True)
                 result = send_mission(url, items, fence, progress=progress)
     except TransferError as exc:

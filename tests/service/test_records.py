@@ -162,3 +162,67 @@ def test_a_record_is_stranded_only_when_nothing_will_run_it(quiet_redis: Redis) 
     assert healed == [parked.mission_id]
     assert conn.sismember(waiting, parked.mission_id)
     assert not records.stranded(conn, rec[parked.mission_id])
+
+
+def test_naming_a_job_never_brings_back_an_expired_or_ended_record(quiet_redis: Redis) -> None:
+    conn, settings = quiet_redis, _settings(quiet_redis)
+    live, ended, expired = (_spec(i) for i in range(3))
+    assert missions.file_records(conn, settings, [live, ended, expired], time.time()) == [True] * 3
+    _run(conn, ended.mission_id)
+    conn.delete(keys.mission_record(expired.mission_id))  # its TTL ran out meanwhile
+    ids = [live.mission_id, ended.mission_id, expired.mission_id]
+    missions.enqueue_plans(conn, settings, {MAP.map_id: ids})
+    ((_, _, chunk_id, _),) = missions.plan_jobs(settings, MAP.map_id, ids)
+    assert conn.hget(keys.mission_record(live.mission_id), "job") == chunk_id.encode()
+    assert not conn.exists(keys.mission_record(expired.mission_id)), "no stub hash"
+    assert conn.hget(keys.mission_record(ended.mission_id), "job") is None, "terminal: untouched"
+    # planned alone again (a retry), the live one runs under its own id
+    missions.enqueue_plans(conn, settings, {MAP.map_id: [live.mission_id, expired.mission_id]})
+    missions.enqueue_plans(conn, settings, {MAP.map_id: [live.mission_id]})
+    assert conn.hget(keys.mission_record(live.mission_id), "job") is None
+    assert not conn.exists(keys.mission_record(expired.mission_id)), "no stub hash"
+
+
+def test_a_mission_parked_by_older_code_without_waits_on_is_waited_for(
+    quiet_redis: Redis,
+) -> None:
+    conn, settings = quiet_redis, _settings(quiet_redis)
+    spec = _spec(0)
+    past = time.time() - records.HEAL_AFTER_S - 5
+    assert missions.file_records(conn, settings, [spec], past) == [True]
+    record, waiting = keys.mission_record(spec.mission_id), keys.map_waiting(MAP.map_id)
+    # parked as the code before records.park did: its stage, and a plain SADD to its map's set
+    conn.hset(record, "stage", missions.WAITING_STAGE)
+    conn.sadd(waiting, spec.mission_id)
+    assert conn.hget(record, "waits_on") is None
+    assert not records.stranded(conn, record), "the map's build will drain it"
+    assert missions.heal_stranded(conn, settings) == []
+    assert conn.llen(jobs.queue(conn, keys.QUEUE_PLANS).key) == 0, "not planned twice"
+    # its drainer died between SPOP and enqueueing: stranded, and healed once
+    conn.srem(waiting, spec.mission_id)
+    assert records.stranded(conn, record)
+    assert missions.heal_stranded(conn, settings) == [spec.mission_id]
+    assert conn.sismember(waiting, spec.mission_id), "parked again on the unbuilt map"
+    assert conn.hget(record, "waits_on") == waiting.encode()
+
+
+def test_a_runs_note_is_written_only_while_it_holds_the_record(quiet_redis: Redis) -> None:
+    """An upload marks ``attempted`` before it sends (services/worker/uploads.py): a run that
+    was fenced off, or whose record ended or expired, writes nothing and must not send."""
+    conn = quiet_redis
+    record = keys.upload_record("upl-" + "1" * 32)
+    assert records.file(conn, record, {tenants.FIELD: TENANT}, 600)
+    first = records.start(conn, record)
+    assert first is not None
+    assert records.note(conn, record, first.token, {"attempted": "1"})
+    assert conn.hget(record, "attempted") == b"1"
+    retry = records.start(conn, record)  # a retry took over: the first run is fenced off
+    assert retry is not None
+    conn.hdel(record, "attempted")
+    assert not records.note(conn, record, first.token, {"attempted": "1"})
+    assert conn.hget(record, "attempted") is None
+    assert records.end(conn, record, retry.token, FINISHED, {})
+    assert not records.note(conn, record, retry.token, {"attempted": "1"}), "ended"
+    conn.delete(record)  # expired
+    assert not records.note(conn, record, retry.token, {"attempted": "1"})
+    assert not conn.exists(record), "no stub hash"
