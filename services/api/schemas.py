@@ -15,6 +15,7 @@ from saferoute.fence import MAX_BUFFER_M, MIN_BUFFER_M
 from saferoute.geo import MAX_GSD_M, MIN_GSD_M, BBox
 from saferoute.mission import MAX_ALTITUDE_M, MAX_SPEED_MPS
 from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M
+from saferoute.population import RiskModel
 from services.core.settings import Source
 from services.core.status import Status
 
@@ -171,7 +172,7 @@ class MissionRequest(Strict):
     lateral_m: Margin = Field(
         default=DEFAULT_LATERAL_M, description="metres kept beside obstacles too tall to fly over"
     )
-    risk: Literal["classes", "people", "blend"] = Field(
+    risk: RiskModel = Field(
         default="classes",
         description="weights: the class map's, people exposed per metre flown, or the "
         "classes scaled by the density",
