@@ -123,3 +123,12 @@ def test_default_box_is_shared_by_nearby_missions(service: Service) -> None:
     assert done["status"] == "finished", done
     s, w, n, e = done["request"]["map"]["bbox"]
     assert s < START["lat"] < n and w < START["lon"] < e
+
+
+def test_the_api_accepts_exactly_the_librarys_risk_models() -> None:
+    """Declared once (saferoute.population): a model the library gains is accepted at once."""
+    from saferoute.population import RISK_MODELS
+    from services.api.schemas import MissionRequest
+
+    schema = MissionRequest.model_json_schema()["properties"]["risk"]
+    assert tuple(schema["enum"]) == RISK_MODELS
