@@ -355,7 +355,11 @@ class Settings(BaseSettings):
             try:
                 provider = get_provider(self.imagery_provider, self.imagery_url_template)
             except InputError as exc:
-                raise ValueError(f"SAFEROUTE_IMAGERY_*: {exc}") from None
+                # the template may hold an access token (a path part, a query parameter)
+                why, tpl = str(exc), self.imagery_url_template
+                if tpl:
+                    why = why.replace(repr(tpl), "(the template)").replace(tpl, "(the template)")
+                raise ValueError(f"SAFEROUTE_IMAGERY_*: {why}") from None
             if provider.needs_key and self.imagery_key is None:
                 raise ValueError(f"imagery provider {provider.name} needs SAFEROUTE_IMAGERY_KEY")
         return self

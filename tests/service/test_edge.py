@@ -224,6 +224,15 @@ def test_settings_errors_never_echo_the_values() -> None:
         {"SAFEROUTE_API_KEYS": f"BAD NAME {raw_key}:{'a' * 64}"},
         {"SAFEROUTE_VEHICLES": f'{{"v": "udpout:{raw_key}"}}'},
         {"SAFEROUTE_VEHICLES": f"not json {raw_key}"},
+        # an imagery template holding its access token
+        {
+            "SAFEROUTE_IMAGERY_PROVIDER": "xyz",
+            "SAFEROUTE_IMAGERY_URL_TEMPLATE": f"https://tiles.example/{raw_key}/{{q}}",
+        },
+        {
+            "SAFEROUTE_IMAGERY_PROVIDER": "xyz",
+            "SAFEROUTE_IMAGERY_URL_TEMPLATE": f"ftp://tiles.example/{{layer}}/{{z}}/{{x}}/{{y}}?k={raw_key}",
+        },
     ]
     for case in cases:
         api = subprocess.run(
