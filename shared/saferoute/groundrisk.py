@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 import shapely
 
-from saferoute import memo, population, sora
+from saferoute import distance, memo, population, sora
 from saferoute.classes import NODATA
 from saferoute.constraints import Flight
 from saferoute.errors import InputError, NoRouteError
@@ -82,8 +82,65 @@ class Assessment:
         return out[: shape[0], : shape[1]]
 
     def touched(self, near: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
-        """Cells with at least one pixel of ``near``."""
-        return _block_sum(near.astype(np.float64), self.k) > 0
+        """Cells with at least one pixel of ``near`` (a mask of the map, or of a window of it
+        that starts on a cell's corner: the cells of that window)."""
+        h, w = near.shape
+        k = self.k
+        padded = np.zeros((-(-h // k) * k, -(-w // k) * k), dtype=np.bool_)
+        padded[:h, :w] = near
+        blocks = padded.reshape(padded.shape[0] // k, k, -1, k)
+        return np.asarray(blocks.any(axis=(1, 3)), dtype=np.bool_)
+
+    def reach(
+        self,
+        mask: npt.NDArray[np.bool_],
+        box: tuple[tuple[int, int], tuple[int, int]],
+        near_px: float,
+        far_px: float,
+    ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+        """The cells with a pixel within ``near_px`` of a ``mask`` pixel, and those with a
+        pixel farther than that but within ``far_px``; ``box``: the rows and columns (first,
+        last) of a box holding every ``mask`` pixel.
+
+        Only a window around the box is measured (exact distances, :mod:`saferoute.distance`,
+        so the same cells as the whole map's): the pixels within ``near_px`` of it when every
+        pixel of the map is within ``far_px`` of a mask pixel (all the farther pixels are of
+        the second kind), else those within ``far_px``.
+        """
+        shape = mask.shape
+        (r0, r1), (c0, c1) = box
+        cells = (-(-shape[0] // self.k), -(-shape[1] // self.k))
+        inside = mask[r0 : r1 + 1, c0 : c1 + 1]
+        first = int(np.argmax(inside))
+        pr, pc = divmod(first, inside.shape[1])
+        if not inside[pr, pc]:
+            return np.zeros(cells, np.bool_), np.zeros(cells, np.bool_)
+        pr, pc = pr + r0, pc + c0
+        # the farthest pixel from (pr, pc) is a corner; the distances are exact, compared as
+        # distance_px computes them (the square root of an integer)
+        corners = [(r, c) for r in (0, shape[0] - 1) for c in (0, shape[1] - 1)]
+        farthest = max(math.sqrt((r - pr) ** 2 + (c - pc) ** 2) for r, c in corners)
+        everywhere = farthest <= far_px  # no pixel is farther than that from the mask pixel
+        pad = near_px if everywhere else far_px
+        win = distance.window(*box, pad, shape)
+        dist = distance.distance_px(mask[win])
+        # the whole cells over the window: outside it no pixel is within near_px, and every
+        # pixel is within far_px when everywhere is
+        over = distance.window(*box, pad, shape, align=self.k)
+        inner = tuple(
+            slice(w.start - o.start, w.stop - o.start) for w, o in zip(win, over, strict=True)
+        )
+        size = (over[0].stop - over[0].start, over[1].stop - over[1].start)
+        near_px_over = np.zeros(size, np.bool_)
+        near_px_over[inner] = dist <= near_px
+        ring_px_over = np.full(size, everywhere, np.bool_)
+        ring_px_over[inner] = (dist > near_px) & (dist <= far_px)
+        cr, cc = (slice(o.start // self.k, -(-o.stop // self.k)) for o in over)
+        near = np.zeros(cells, np.bool_)
+        near[cr, cc] = self.touched(near_px_over)
+        ring = np.full(cells, everywhere, np.bool_)
+        ring[cr, cc] = self.touched(ring_px_over)
+        return near, ring
 
 
 def _block_sum(a: npt.NDArray[np.float64], k: int) -> npt.NDArray[np.float64]:
@@ -95,21 +152,17 @@ def _block_sum(a: npt.NDArray[np.float64], k: int) -> npt.NDArray[np.float64]:
     return out
 
 
-def _distance_px(sources: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
-    """Euclidean distance [px] from every pixel to the nearest ``sources`` pixel."""
-    if not sources.any():
-        return np.full(sources.shape, np.inf, dtype=np.float32)
-    free = np.where(sources, 0, 1).astype(np.uint8)
-    return np.asarray(cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE), np.float32)
-
-
-def _route_mask(
+def route_mask(
     waypoints: npt.NDArray[np.float64], shape: tuple[int, int]
-) -> npt.NDArray[np.bool_]:
+) -> tuple[npt.NDArray[np.bool_], tuple[tuple[int, int], tuple[int, int]]]:
+    """The pixels of ``shape`` the route's legs cross (8-connected lines between the rounded
+    ``(row, col)`` waypoints), and the rows and columns (first, last) of a box holding them."""
     mask = np.zeros(shape, dtype=np.uint8)
     pts = np.round(waypoints[:, ::-1]).astype(np.int32)  # (col, row) for OpenCV
     cv2.polylines(mask, [pts], False, 1, 1, cv2.LINE_8)
-    return mask.astype(bool)
+    lo = np.clip(pts.min(axis=0), 0, np.array(shape[::-1]) - 1)
+    hi = np.clip(pts.max(axis=0), 0, np.array(shape[::-1]) - 1)
+    return mask.view(np.bool_), ((int(lo[1]), int(hi[1])), (int(lo[0]), int(hi[0])))
 
 
 @dataclass
@@ -149,6 +202,11 @@ class GroundRisk:
     def ground_buffer_m(self, flight: Flight) -> float:
         return flight.altitude_m if self.buffer_m is None else self.buffer_m
 
+    def adjacent_m(self) -> float:
+        """How far beyond the reach the adjacent area extends [m] (SORA: 3 minutes of
+        flight, 5-35 km)."""
+        return min(max(ADJACENT_TIME_S * self.uas.max_speed_mps, ADJACENT_MIN_M), ADJACENT_MAX_M)
+
     # ------------------------------------------------------------------ constraint
 
     def _too_dense(self, cmap: ClassMap, flight: Flight) -> tuple[Assessment, npt.NDArray[Any]]:
@@ -165,7 +223,7 @@ class GroundRisk:
         grid, bad = self._too_dense(cmap, flight)
         bad_px = grid.to_pixels(bad, cmap.grid.shape)
         reach_px = self.reach_m(flight) / cmap.grid.gsd_m
-        out: npt.NDArray[np.bool_] = _distance_px(bad_px) <= reach_px
+        out: npt.NDArray[np.bool_] = distance.distance_px(bad_px) <= reach_px
         return out
 
     def apply(
@@ -237,9 +295,10 @@ class GroundRisk:
         g = cmap.grid
         grid = Assessment.of(cmap, self.cell_m)
         reach_m = self.reach_m(flight)
-        dist = _distance_px(_route_mask(waypoints, g.shape))
-        near = dist <= reach_m / g.gsd_m
-        touched = grid.touched(near)
+        extent_m = self.adjacent_m()
+        touched, ring = grid.reach(
+            *route_mask(waypoints, g.shape), reach_m / g.gsd_m, (reach_m + extent_m) / g.gsd_m
+        )
         cells = grid.at(cmap, flight.departure)
         masked = np.where(touched, cells, -1.0)
         r, c = np.unravel_index(int(np.argmax(masked)), masked.shape)
@@ -281,7 +340,7 @@ class GroundRisk:
                 "max_density_per_km2": round(best[1], 1),
             },
             "igrc_by_hour": [t[0] for t in hours],
-            "adjacent_area": self._adjacent(cmap, waypoints, dist, reach_m, grid, cells),
+            "adjacent_area": self._adjacent(cmap, waypoints, ring, reach_m, extent_m, cells),
             "max_igrc": self.max_igrc,
             "risk_model": self.risk_model,
         }
@@ -293,16 +352,12 @@ class GroundRisk:
         self,
         cmap: ClassMap,
         waypoints: npt.NDArray[np.float64],
-        dist: npt.NDArray[np.float32],
+        ring_cells: npt.NDArray[np.bool_],
         reach_m: float,
-        grid: Assessment,
+        extent_m: float,
         cells: npt.NDArray[np.float64],
     ) -> dict[str, Any]:
         g = cmap.grid
-        extent_m = min(
-            max(ADJACENT_TIME_S * self.uas.max_speed_mps, ADJACENT_MIN_M), ADJACENT_MAX_M
-        )
-        ring_px = (dist > reach_m / g.gsd_m) & (dist <= (reach_m + extent_m) / g.gsd_m)
         line = (
             shapely.LineString(waypoints[:, ::-1])
             if len(waypoints) > 1
@@ -316,10 +371,9 @@ class GroundRisk:
             "extent_m": extent_m,
             "map_covers_share": round(covered, 4),
         }
-        if not ring_px.any():
+        if not ring_cells.any():
             out["note"] = "the map does not reach beyond the ground risk buffer: not assessed"
             return out
-        ring_cells = grid.touched(ring_px)
         out["max_density_per_km2"] = round(float(cells[ring_cells].max()), 1)
         out["mean_density_per_km2"] = round(float(cells[ring_cells].mean()), 1)
         if covered < 0.999:

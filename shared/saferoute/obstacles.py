@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import re
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ from rasterio.warp import Resampling, reproject
 from saferoute import memo
 from saferoute.classes import NODATA
 from saferoute.constraints import Flight
+from saferoute.distance import Window, covers, distance_px, window
 from saferoute.errors import DataError, InputError
 from saferoute.geo import Grid
 from saferoute.lines import densify
@@ -81,6 +82,8 @@ DEFAULT_CLEARANCE_M = 10.0
 """Vertical distance kept above every obstacle top [m]."""
 DEFAULT_LATERAL_M = 5.0
 """Horizontal distance kept from every obstacle too tall to fly over [m]."""
+NEAREST_PAD_PX = 64
+"""Pad of the first window :func:`nearest_too_tall` looks in around the line [px]."""
 
 _LENGTH = re.compile(r"~?\s*(\d+(?:\.\d+)?)\s*(m|metres?|meters?|ft|feet|')?")
 _FEET = re.compile(r"(\d+(?:\.\d+)?)\s*(?:'|ft)\s*(\d+(?:\.\d+)?)\s*(?:\"|in)")
@@ -374,7 +377,7 @@ def check_margins(clearance_m: float, lateral_m: float) -> None:
 def tops(
     cmap: ClassMap,
     start: tuple[int, int] | None,
-    window: tuple[slice, slice] = (slice(None), slice(None)),
+    window: Window = (slice(None), slice(None)),
 ) -> npt.NDArray[np.float64] | None:
     """Obstacle tops above the take-off point's ground [m] (``None``: no obstacles layer), on
     the whole map or a ``window`` of it.
@@ -393,12 +396,10 @@ def tops(
     return top
 
 
-def _disc_distance(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
-    """Exact Euclidean distance [px] of every pixel to the nearest ``True`` pixel."""
-    if not mask.any():
-        return np.full(mask.shape, np.inf, np.float32)
-    d = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return np.asarray(d, dtype=np.float32)
+def _tops(cmap: ClassMap, start: tuple[int, int] | None, window: Window) -> npt.NDArray[np.float64]:
+    top = tops(cmap, start, window)
+    assert top is not None, "the caller checked the map has an obstacles layer"
+    return top
 
 
 @dataclass(frozen=True)
@@ -451,7 +452,7 @@ class ObstacleConstraint:
             tall = self.too_tall_at(cmap, altitude_m, start)
             if tall is None or not tall.any():
                 return tall
-            return _disc_distance(tall) * cmap.grid.gsd_m <= self.lateral_m
+            return distance_px(tall) * cmap.grid.gsd_m <= self.lateral_m
 
         return memo.derived(sources, key, compute)
 
@@ -519,11 +520,56 @@ def corridor(
 ) -> npt.NDArray[np.bool_]:
     """Pixels within ``lateral_px`` of a pixel a polyline of continuous ``(row, col)`` points
     crosses: the same pixel-centre distances the envelope is made of."""
+    line = np.zeros(shape, bool)
+    line[_line_pixels(shape, points)] = True
+    return distance_px(line) <= lateral_px
+
+
+def _line_pixels(
+    shape: tuple[int, int], points: npt.NDArray[np.float64]
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Rows and columns of the pixels of ``shape`` a polyline of ``(row, col)`` points crosses
+    (its points a quarter pixel apart, rounded)."""
     pts = np.rint(densify(np.asarray(points, dtype=np.float64), 0.25)).astype(np.int64)
     ok = (pts[:, 0] >= 0) & (pts[:, 0] < shape[0]) & (pts[:, 1] >= 0) & (pts[:, 1] < shape[1])
-    line = np.zeros(shape, bool)
-    line[pts[ok, 0], pts[ok, 1]] = True
-    return _disc_distance(line) <= lateral_px
+    return pts[ok, 0], pts[ok, 1]
+
+
+def nearest_too_tall(
+    top: Callable[[Window], npt.NDArray[np.float64]],
+    shape: tuple[int, int],
+    points: npt.NDArray[np.float64],
+    limit_m: float,
+) -> tuple[tuple[int, int], float] | None:
+    """The pixel whose obstacle ``top`` is above ``limit_m`` nearest to a polyline of
+    ``(row, col)`` points (the first in row-major order among equals) and its distance [px]
+    from the line's pixels; ``None`` when no pixel is that tall, or the line is off the map.
+
+    ``top(window)`` gives the tops on a window of the map. The search looks at growing
+    windows around the line, each computed exactly (:mod:`saferoute.distance`): a pixel
+    outside a window is farther than its pad, so a pixel found within the pad is the one the
+    whole map's distances give.
+    """
+    rows, cols = _line_pixels(shape, points)
+    if not len(rows):
+        return None
+    box = (int(rows.min()), int(rows.max())), (int(cols.min()), int(cols.max()))
+    pad = float(NEAREST_PAD_PX)
+    while True:
+        win = window(*box, pad, shape)
+        tall = top(win) > limit_m
+        if tall.any():
+            line = np.zeros(tall.shape, bool)
+            line[rows - win[0].start, cols - win[1].start] = True
+            dist = np.where(tall, distance_px(line), np.inf)
+            j = int(np.argmin(dist))
+            r, c = np.unravel_index(j, dist.shape)
+            d = float(dist[r, c])
+            if d <= pad or covers(win, shape):
+                return (int(r) + win[0].start, int(c) + win[1].start), d
+        elif covers(win, shape):
+            return None
+        pad *= 4
 
 
 def clearance(
@@ -541,8 +587,7 @@ def clearance(
     corridor of ``lateral_m`` around it; ``highest``: that obstacle; ``nearest_too_tall``: the
     closest obstacle too tall to fly over with ``clearance_m`` (distance from the line [m]).
     """
-    top = tops(cmap, start)
-    if top is None:
+    if "obstacles" not in cmap.layers:
         raise InputError("the map has no obstacles layer; build it again with saferoute map")
     heights = cmap.layers["obstacles"].values
     gsd = cmap.grid.gsd_m
@@ -551,7 +596,7 @@ def clearance(
     pad = math.ceil(lateral_px) + 2
     lo = np.maximum(np.floor(points.min(axis=0)).astype(int) - pad, 0)
     hi = np.minimum(np.ceil(points.max(axis=0)).astype(int) + pad + 1, cmap.grid.shape)
-    win = top[lo[0] : hi[0], lo[1] : hi[1]]
+    win = _tops(cmap, start, (slice(lo[0], hi[0]), slice(lo[1], hi[1])))
     inside = corridor(win.shape, points - lo, lateral_px)
     i = int(np.argmax(np.where(inside, win, -np.inf)))
     hr, hc = np.unravel_index(i, win.shape)
@@ -564,17 +609,19 @@ def clearance(
             "at": _where(cmap, h_rc),
         },
     }
-    tall = top + clearance_m > altitude_m
     out["nearest_too_tall"] = None
-    if tall.any():
-        line = corridor(cmap.grid.shape, points, 0.0)
-        dist = _disc_distance(line)
-        j = int(np.argmin(np.where(tall, dist, np.inf)))
-        rc = np.unravel_index(j, tall.shape)
-        t_rc = (int(rc[0]), int(rc[1]))
+    found = nearest_too_tall(
+        lambda w: _tops(cmap, start, w) + clearance_m,
+        cmap.grid.shape,
+        points,
+        altitude_m,
+    )
+    if found is not None:
+        t_rc, dist_px = found
+        at_px = (slice(t_rc[0], t_rc[0] + 1), slice(t_rc[1], t_rc[1] + 1))
         out["nearest_too_tall"] = {
-            "distance_m": round(float(dist[t_rc]) * gsd, 1),
-            "top_m": round(float(top[t_rc]), 2),
+            "distance_m": round(dist_px * gsd, 1),
+            "top_m": round(float(_tops(cmap, start, at_px)[0, 0]), 2),
             "height_m": round(float(heights[t_rc]), 2),
             "at": _where(cmap, t_rc),
         }
