@@ -1,25 +1,27 @@
-"""A finished mission's files: the ones that carry the plan's context stored with the route,
-the others rendered when they are first asked for.
+"""A finished mission's files, each rendered when it is first asked for.
 
-The worker stores each route's document (``services.worker.tasks.route_document``: the
-mission, its receipt, the pixel path, the exclusion fences and the zones drawn) and the
-formats of :data:`EAGER` -- GeoJSON and KML (the alternatives and the zones), the ``.plan``
-(the corridor and the zones' exclusion fences). The formats of :data:`LAZY` are rendered by
-:func:`digest` from the stored route document on their first request -- the PNG over the
-mission's map, read from the blob store -- stored in the blob store and named in the record
-(field ``file:<route>:<ext>``, only while the mission is finished); later requests, on any
-API process, serve the stored bytes.
+The worker stores each route's document only (``services.worker.tasks.route_document``: the
+mission, its receipt, the pixel path, the exclusion fences and the zones drawn). Every format
+of ``export.FORMATS`` is rendered by :func:`digest` from the stored route document on its
+first request -- the ``.plan`` with the corridor and the zones' exclusion fences, GeoJSON and
+KML with the zones and (the primary's) the alternatives, read from their own route documents,
+the PNG over the mission's map, read from the blob store -- stored in the blob store and named
+in the record (field ``file:<route>:<ext>``, only while the mission is finished); later
+requests, on any API process, serve the stored bytes.
 
 Why (measured on the benchmark's 0.9 Mpx map, one mission): rendering every format took ~90
 ms and storing them ~40 ms (a write and fsync per file) against ~10-20 ms for the A*; the
 F3548 operational intent and the Flight Blender declaration alone ~40 and ~25 ms, the DJI
-KMZ ~10 ms, the PNG ~45 ms (its zlib encoding 33 ms). Most clients fetch one or two formats
-of a mission. Blobs are content addressed: two first requests at once store one blob.
+KMZ ~10 ms, the PNG ~45 ms (its zlib encoding 33 ms); the ``.plan``, GeoJSON and KML, kept
+with the route until then, ~14 ms and their storing ~5 ms of a worker's ~75 ms per mission.
+Most clients fetch one or two formats of a mission. Blobs are content addressed: two first
+requests at once store one blob.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -27,6 +29,7 @@ import shapely.geometry
 from redis import Redis
 
 from saferoute import export, mapfile
+from saferoute.fence import DEFAULT_BUFFER_M, FencePolygon, corridor
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
@@ -34,8 +37,11 @@ from saferoute.zones.model import ZoneShape
 from services.core import blobs, keys, maps, tenants, usage
 from services.core.settings import Settings
 
-LAZY: frozenset[str] = frozenset({".waypoints", ".oi.json", ".fb.json", ".kmz", ".png"})
-EAGER: tuple[str, ...] = tuple(f for f in export.FORMATS if f not in LAZY)
+LAZY: frozenset[str] = frozenset(export.FORMATS)
+"""Every format: rendered on its first request."""
+CONTEXT: frozenset[str] = frozenset({".plan", ".geojson", ".kml"})
+"""The formats that carry the plan's context: the corridor and the exclusion fences (the
+``.plan``), the zones and the alternatives (GeoJSON, KML)."""
 
 
 def mission_of(doc: dict[str, Any]) -> Mission:
@@ -58,6 +64,14 @@ def zones_of(doc: dict[str, Any]) -> list[ZoneShape]:
     ]
 
 
+def exclusions_of(doc: dict[str, Any]) -> list[FencePolygon]:
+    """The exclusion fences of the blocking zones near a stored route document's corridor."""
+    return [
+        FencePolygon(tuple(LatLon(lat, lon) for lat, lon in ring), inclusion=False)
+        for ring in doc.get("exclusions", [])
+    ]
+
+
 def map_of(conn: Redis, settings: Settings, map_id: str) -> ClassMap:
     """The class map (with its layers) a route was planned on, from the blob store."""
     state = maps.read(conn, map_id)
@@ -70,9 +84,25 @@ def map_of(conn: Redis, settings: Settings, map_id: str) -> ClassMap:
         raise FilesGoneError(f"the map {map_id} this route was planned on is gone") from None
 
 
-def render(conn: Redis, settings: Settings, doc: dict[str, Any], ext: str) -> bytes:
-    """File ``ext`` (one of :data:`LAZY`) of a stored route document."""
+def render(
+    conn: Redis,
+    settings: Settings,
+    doc: dict[str, Any],
+    ext: str,
+    others: Sequence[dict[str, Any]] = (),
+) -> bytes:
+    """File ``ext`` (one of :data:`LAZY`) of a stored route document; ``others``: the route
+    documents of the alternatives its GeoJSON and KML carry (the primary's)."""
     mission = mission_of(doc)
+    if ext in CONTEXT:
+        fence = [*corridor(mission.waypoints, DEFAULT_BUFFER_M), *exclusions_of(doc)]
+        return export.to_bytes(
+            mission,
+            ext,
+            fence=fence,
+            alternatives=[mission_of(o) for o in others],
+            zones=zones_of(doc),
+        )
     if ext != ".png":
         return export.to_bytes(mission, ext)
     cmap = map_of(conn, settings, doc["map_id"])
@@ -99,11 +129,18 @@ class FilesGoneError(LookupError):
 
 
 def digest(
-    conn: Redis, settings: Settings, mission_id: str, route: int, ext: str, route_doc: str
+    conn: Redis,
+    settings: Settings,
+    mission_id: str,
+    route: int,
+    ext: str,
+    route_doc: str,
+    others: Sequence[str] = (),
 ) -> str:
     """The digest of file ``ext`` (one of :data:`LAZY`) of route ``route`` (0: the primary)
     of a finished mission whose route document is blob ``route_doc``; rendered and stored on
-    its first request.
+    its first request. ``others``: the route documents' blobs of the alternatives (the
+    primary's GeoJSON and KML carry them).
 
     Raises
     ------
@@ -121,9 +158,10 @@ def digest(
     store = blobs.store(settings)
     try:
         doc = json.loads(store.get(route_doc))
+        alts = [json.loads(store.get(d)) for d in others] if ext in CONTEXT else []
     except blobs.BlobMissingError:
         raise FilesGoneError(f"the route of {mission_id} is gone") from None
-    data = render(conn, settings, doc, ext)
+    data = render(conn, settings, doc, ext, alts)
     put = blobs.put(conn, settings, {ext: data})[ext]  # before the record names it
     conn.register_script(_ADD_FILE)(keys=[record], args=[name, put])
     if tenant is not None:  # the record holds these bytes too (a larger charge, same object)

@@ -25,13 +25,11 @@ from rq import get_current_job
 from rq.job import Job
 from rq.timeouts import BaseTimeoutException
 
-from saferoute import export, missionfile
+from saferoute import missionfile
 from saferoute.check import check_mission
 from saferoute.errors import SafeRouteError
-from saferoute.fence import DEFAULT_BUFFER_M, FencePolygon, corridor
+from saferoute.fence import FencePolygon
 from saferoute.geo import LatLon
-from saferoute.mapfile import ClassMap
-from saferoute.mission import Mission
 from saferoute.route import Route
 from saferoute.zones import ZoneShape
 from services.core import (
@@ -43,7 +41,6 @@ from services.core import (
     metrics,
     records,
     replays,
-    routefiles,
     tenants,
     usage,
 )
@@ -126,10 +123,9 @@ def _plan_one(
 ) -> LoadedMap | None:
     """One mission of a job: start its record (one round trip: the script hands back its
     fields), plan (:func:`services.worker.planning.plan`: the request in, the routes with
-    their receipts out), store the route documents and the files that carry the plan's
-    context (the others are rendered on first request: :mod:`services.core.routefiles`), end
-    it with the usage charge and the metrics (one round trip). Returns the map, loaded for
-    the job's next mission."""
+    their receipts out), store the route documents (the files are rendered from them on
+    first request: :mod:`services.core.routefiles`), end it with the usage charge and the
+    metrics (one round trip). Returns the map, loaded for the job's next mission."""
     t0 = time.perf_counter()
     record = keys.mission_record(mission_id)
     idx = index(mission_id)
@@ -154,16 +150,13 @@ def _plan_one(
         # passable path...): a retry would fail the same way, so this is the mission's answer
         _failed(conn, record, run, str(exc), idx, "missions_failed")
         return loaded
-    stored, nbytes = [], 0
+    docs = {}
     for i, route in enumerate(planned.routes):
         shapes, exclusions = planned.for_files(loaded.cmap, i)
-        # the primary's GeoJSON/KML carry the alternatives as features of their own
-        others = [r.mission for r in planned.routes[1:]] if i == 0 else []
-        files = render_files(route, loaded.cmap, exclusions, others, shapes)
         doc = route_document(route, map_id, exclusions, shapes)
-        digests, n = _store(conn, settings, {"route": keys.canonical_json(doc).encode(), **files})
-        stored.append(digests)
-        nbytes += n
+        docs[str(i)] = keys.canonical_json(doc).encode()
+    digests, nbytes = _store(conn, settings, docs)  # the files: on first request (routefiles)
+    stored = [{"route": digests[str(i)]} for i in range(len(planned.routes))]
     route = planned.routes[0]
     route_digest = stored[0].pop("route")
     finished_at = now()
@@ -239,26 +232,6 @@ def route_document(
             {"geometry": shapely.geometry.mapping(z.shape), "properties": z.properties}
             for z in shapes
         ],
-    }
-
-
-def render_files(
-    route: Route,
-    cmap: ClassMap,
-    exclusions: Sequence[FencePolygon] = (),
-    others: Sequence[Mission] = (),
-    shapes: Sequence[ZoneShape] = (),
-) -> dict[str, bytes]:
-    """The formats that carry the plan's context (:data:`services.core.routefiles.EAGER`):
-    the ``.plan`` with the corridor and the ``exclusions``, GeoJSON/KML with the ``others``
-    (alternatives) and the zones."""
-    m = route.mission
-    fence = [*corridor(m.waypoints, DEFAULT_BUFFER_M), *exclusions]
-    return {
-        ext: export.to_bytes(
-            m, ext, cmap, route.pixel_path, fence=fence, alternatives=others, zones=shapes
-        )
-        for ext in routefiles.EAGER
     }
 
 

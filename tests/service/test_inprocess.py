@@ -16,7 +16,7 @@ from rq.serializers import JSONSerializer
 
 from inprocess import InProcess, in_process
 from service_helpers import BBOX, GOAL, START, mission_body, weights_for
-from services.core import blobs, janitor, jobs, keys, missions, records, tenants
+from services.core import blobs, janitor, jobs, keys, missions, records, routefiles, tenants
 from services.core.status import FAILED, FINISHED, RUNNING
 
 pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
@@ -46,10 +46,10 @@ def test_a_mission_runs_end_to_end_with_its_bytes_outside_redis(svc: InProcess) 
     plan = _get(svc, f"/v1/missions/{mid}/route.plan")
     assert plan.status_code == 200 and json.loads(plan.content)["fileType"] == "Plan"
     record = svc.conn.hgetall(keys.mission_record(mid))
-    files = json.loads(record[b"files"])
-    assert hashlib.sha256(plan.content).hexdigest() == files[".plan"], "content addressed"
+    stored = record[routefiles.field(0, ".plan").encode()].decode()  # on its first request
+    assert hashlib.sha256(plan.content).hexdigest() == stored, "content addressed"
     blobs_dir = svc.settings.blobs_dir
-    assert blobs_dir is not None and (blobs_dir / files[".plan"][:2] / files[".plan"]).is_file()
+    assert blobs_dir is not None and (blobs_dir / stored[:2] / stored).is_file()
     state = _get(svc, f"/v1/maps/{done['map_id']}").json()
     assert state["sizes"]["landmarks_bytes"] > 100_000
     # Redis keeps small records only: the map's landmark table and the route are blobs

@@ -29,6 +29,7 @@ from inprocess import InProcess, in_process
 from readers import MavsdkImporter, kml_errors
 from saferoute import export
 from saferoute.export import preview
+from saferoute.fence import DEFAULT_BUFFER_M, corridor
 from service_helpers import GOAL, REPO, START, mission_body
 from services.core import janitor, jobs, keys, routefiles
 
@@ -205,20 +206,31 @@ def test_a_worker_killed_mid_chunk_loses_nothing(svc: InProcess, tmp_path: Path)
 
 
 def test_files_are_rendered_on_their_first_request(svc: InProcess) -> None:
-    """The worker stores the route document and the files that carry the plan's context;
-    each of the others is rendered on its first GET, stored and named in the record, and
-    served from the store after -- the library's own rendering of the route."""
-    r = svc.client.post("/v1/missions", json=mission_body("lazy"), headers=svc.headers["alpha"])
+    """The worker stores the route documents only; each file is rendered on its first GET,
+    stored and named in the record, and served from the store after -- the library's own
+    rendering of the route, the primary's GeoJSON and KML with the alternatives, its .plan
+    with the corridor."""
+    body = mission_body("lazy", alternatives=3)
+    r = svc.client.post("/v1/missions", json=body, headers=svc.headers["alpha"])
     mid = r.json()["mission_id"]
     svc.run_jobs()
     record = keys.mission_record(mid)
-    files = json.loads(svc.conn.hget(record, "files") or b"")
-    assert set(files) == set(routefiles.EAGER), "the context's files with the route"
-    assert set(routefiles.EAGER) | routefiles.LAZY == set(export.FORMATS)
+    assert json.loads(svc.conn.hget(record, "files") or b"") == {}, "the route document only"
+    assert set(export.FORMATS) == routefiles.LAZY
     doc = json.loads(
         svc.client.get(f"/v1/missions/{mid}/route.json", headers=svc.headers["alpha"]).content
     )
     mission = routefiles.mission_of(doc)
+    view = svc.client.get(f"/v1/missions/{mid}", headers=svc.headers["alpha"]).json()
+    assert len(view["alternatives"]) == 3, view
+    alts = [
+        routefiles.mission_of(
+            svc.client.get(
+                f"/v1/missions/{mid}/alternatives/{i}/route.json", headers=svc.headers["alpha"]
+            ).json()
+        )
+        for i in (1, 2)
+    ]
     got: dict[str, bytes] = {}
     for ext in sorted(routefiles.LAZY):
         assert svc.conn.hget(record, routefiles.field(0, ext)) is None, "not rendered yet"
@@ -230,6 +242,14 @@ def test_files_are_rendered_on_their_first_request(svc: InProcess) -> None:
         assert again.content == first.content, "served from the store"
         got[ext] = first.content
     assert got[".waypoints"] == export.to_bytes(mission, ".waypoints")
+    fence = corridor(mission.waypoints, DEFAULT_BUFFER_M)
+    assert got[".plan"] == export.to_bytes(mission, ".plan", fence=fence)
+    for ext in (".geojson", ".kml"):
+        assert got[ext] == export.to_bytes(mission, ext, alternatives=alts), ext
+    alt_kml = svc.client.get(
+        f"/v1/missions/{mid}/alternatives/1/route.kml", headers=svc.headers["alpha"]
+    )
+    assert alt_kml.content == export.to_bytes(alts[0], ".kml"), "an alternative: alone"
     for ext in (".oi.json", ".fb.json"):  # the same document as the library's (keys)
         assert set(json.loads(got[ext])) == set(json.loads(export.to_bytes(mission, ext)))
     assert got[".kmz"].startswith(b"PK"), "a zip"

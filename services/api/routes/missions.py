@@ -233,7 +233,8 @@ def _route_file(
     if digest is None and f".{fmt}" in routefiles.LAZY:
         try:  # rendered on its first request (services.core.routefiles)
             route_doc = routes.files[i][alternatives.ROUTE]
-            digest = routefiles.digest(conn, settings, mission_id, i, f".{fmt}", route_doc)
+            others = [f[alternatives.ROUTE] for f in routes.files[1:]] if i == 0 else []
+            digest = routefiles.digest(conn, settings, mission_id, i, f".{fmt}", route_doc, others)
         except routefiles.FilesGoneError as exc:
             raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
     if digest is None:
