@@ -50,10 +50,14 @@ from services.core.settings import Settings
 log = logging.getLogger(__name__)
 
 STUCK_EXIT_CODE = 70
-"""The exit code of a worker whose job was stuck past its timeout + 60 s (EX_SOFTWARE)."""
+"""The exit code of a worker whose job was stuck past its timeout + ``stuck_grace_s``
+(EX_SOFTWARE)."""
 
 
 class SafeRouteWorker(SimpleWorker):
+    stuck_grace_s: float = 60.0
+    """How long past its timeout a job runs before the heartbeat thread ends the process."""
+
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
         # a forking worker's (monitoring interval + 60 s), not SimpleWorker's (the job's
         # whole timeout + 60 s): our thread renews it while the job runs
@@ -76,7 +80,8 @@ class SafeRouteWorker(SimpleWorker):
     def _heartbeats(self, job: Job, execution: Execution, done: threading.Event) -> None:
         t0 = time.monotonic()
         while not done.wait(self.job_monitoring_interval):
-            if job.timeout and job.timeout > 0 and time.monotonic() - t0 > job.timeout + 60:
+            overtime = time.monotonic() - t0 - self.stuck_grace_s
+            if job.timeout and job.timeout > 0 and overtime > job.timeout:
                 log.error("job %s is stuck past its timeout: ending this worker", job.id)
                 os._exit(STUCK_EXIT_CODE)  # the janitor retries or fails the job
             try:
@@ -90,7 +95,7 @@ def make_worker(settings: Settings, queue_name: str, connection: Redis | None = 
         raise ValueError(f"unknown queue {queue_name!r}; accepted: {', '.join(QUEUES)}")
     conn = connection if connection is not None else connect(settings, for_worker=True)
     cls: type[BaseWorker] = Worker if queue_name == QUEUE_MAPS else SafeRouteWorker
-    return cls(
+    worker = cls(
         [jobs.queue(conn, queue_name)],
         name=f"{queue_name}.{socket.gethostname()}.{os.getpid()}",
         connection=conn,
@@ -100,6 +105,9 @@ def make_worker(settings: Settings, queue_name: str, connection: Redis | None = 
         maintenance_interval=settings.maintenance_interval_s,
         job_monitoring_interval=settings.job_monitoring_interval_s,
     )
+    if isinstance(worker, SafeRouteWorker):
+        worker.stuck_grace_s = settings.stuck_grace_s
+    return worker
 
 
 def run(worker: BaseWorker, burst: bool = False) -> None:

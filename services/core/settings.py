@@ -179,6 +179,9 @@ class Settings(BaseSettings):
     job_monitoring_interval_s: int = Field(default=10, ge=1)
     """How often a worker renews its running job's heartbeat; RQ declares the job abandoned
     this + 60 s after the last one."""
+    stuck_grace_s: int = Field(default=60, ge=1)
+    """A job still running this long past its timeout (stuck where the timeout's alarm cannot
+    reach it, in native code) ends its worker (:mod:`services.core.runner`)."""
     janitor_interval_s: int = Field(default=10, ge=1)
     """How often the janitor sweeps the registries (abandoned jobs, stranded missions)."""
     abandoned_final_s: int = Field(default=120, ge=30)
