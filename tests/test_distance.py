@@ -15,8 +15,11 @@ from hypothesis import strategies as st
 from scipy.ndimage import distance_transform_edt
 
 from saferoute import obstacles
+from saferoute.classes import NEUTRAL
 from saferoute.distance import covers, distance_px, window
+from saferoute.geo import BBox, Grid
 from saferoute.groundrisk import Assessment, route_mask
+from saferoute.mapfile import ClassMap, Layer
 
 SEEDS = st.integers(0, 2**32 - 1)
 
@@ -91,6 +94,57 @@ def test_nearest_too_tall_is_the_whole_maps(seed: int) -> None:
     rc = np.unravel_index(j, shape)
     assert got == ((int(rc[0]), int(rc[1])), float(dist[rc]))
     assert all(w[0].stop <= shape[0] and w[1].stop <= shape[1] for w in asked)
+
+
+def _buildings(rng: np.random.Generator, shape: tuple[int, int]) -> npt.NDArray[np.float32]:
+    tops = np.zeros(shape, np.float32)
+    for _ in range(int(rng.integers(0, 40))):
+        r, c = int(rng.integers(0, shape[0])), int(rng.integers(0, shape[1]))
+        hr, hc = int(rng.integers(1, 25)), int(rng.integers(1, 25))
+        tops[r : r + hr, c : c + hc] = np.float32(rng.choice([12.0, 25.0, rng.uniform(5, 90)]))
+    return tops
+
+
+@given(SEEDS)
+@settings(max_examples=60, deadline=None)
+def test_clearance_is_the_whole_maps(seed: int) -> None:
+    """The obstacle section of a receipt: the corridor's highest obstacle (flat roofs: many
+    ties, the first in row-major order wins) and the nearest too-tall one, against every
+    pixel of the map measured; with a terrain layer now and then."""
+    rng = np.random.default_rng(seed)
+    grid = Grid.for_bbox(BBox(60.0, 25.0, 60.0 + rng.uniform(0.0005, 0.003), 25.004), 1.0)
+    shape = grid.shape
+    layers = {"obstacles": Layer(_buildings(rng, shape), "m")}
+    if rng.random() < 0.3:
+        layers["terrain"] = Layer(rng.uniform(0, 20, shape).astype(np.float32), "m")
+    cmap = ClassMap(np.full(shape, NEUTRAL, np.uint8), grid, layers=layers)
+    points = np.clip(_route(rng, shape), 0, None)
+    start = (
+        min(int(round(points[0, 0])), shape[0] - 1),
+        min(int(round(points[0, 1])), shape[1] - 1),
+    )
+    altitude, clearance_m = float(rng.uniform(15, 90)), float(rng.choice([0.0, 10.0]))
+    lateral_m = float(rng.choice([0.0, 5.0, rng.uniform(0, 80)]))
+    got = obstacles.clearance(cmap, points, altitude, clearance_m, lateral_m, start)
+    top = obstacles.tops(cmap, start)
+    assert top is not None
+    dist = distance_px(obstacles.corridor(shape, points, 0.0))
+    inside = dist <= lateral_m / grid.gsd_m
+    hr, hc = np.unravel_index(int(np.argmax(np.where(inside, top, -np.inf))), shape)
+    assert got["min_clearance_m"] == round(altitude - float(top[hr, hc]), 2)
+    assert got["highest"]["at"] == obstacles._where(cmap, (int(hr), int(hc)))
+    tall = top + clearance_m > altitude
+    if not tall.any():
+        assert got["nearest_too_tall"] is None
+    else:
+        near = np.where(tall, dist, np.inf)
+        rc = np.unravel_index(int(np.argmin(near)), shape)
+        assert got["nearest_too_tall"]["at"] == obstacles._where(cmap, (int(rc[0]), int(rc[1])))
+        assert got["nearest_too_tall"]["distance_m"] == round(float(near[rc]) * grid.gsd_m, 1)
+    if "terrain" in layers:
+        rise = layers["terrain"].values - float(layers["terrain"].values[start])
+        k = np.unravel_index(int(np.argmax(np.where(inside, rise, -np.inf))), shape)
+        assert got["terrain"]["at"] == obstacles._where(cmap, (int(k[0]), int(k[1])))
 
 
 @pytest.mark.parametrize("seed", range(6))

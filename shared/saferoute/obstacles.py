@@ -36,6 +36,7 @@ import shapely
 from affine import Affine
 from rasterio.errors import RasterioError
 from rasterio.warp import Resampling, reproject
+from scipy.spatial import cKDTree
 
 from saferoute import memo
 from saferoute.classes import NODATA
@@ -535,41 +536,115 @@ def _line_pixels(
     return pts[ok, 0], pts[ok, 1]
 
 
+def _line_distance(
+    shape: tuple[int, int], pixels: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]], pad: float
+) -> tuple[Window, npt.NDArray[np.float64]]:
+    """The window of ``shape`` within ``pad`` of the line's ``pixels`` and the distance [px]
+    of each of its pixels to them (exact: the whole map's distances there)."""
+    rows, cols = pixels
+    box = (int(rows.min()), int(rows.max())), (int(cols.min()), int(cols.max()))
+    win = window(*box, pad, shape)
+    line = np.zeros((win[0].stop - win[0].start, win[1].stop - win[1].start), bool)
+    line[rows - win[0].start, cols - win[1].start] = True
+    return win, distance_px(line)
+
+
 def nearest_too_tall(
     top: Callable[[Window], npt.NDArray[np.float64]],
     shape: tuple[int, int],
     points: npt.NDArray[np.float64],
     limit_m: float,
+    pad_px: float = NEAREST_PAD_PX,
+    first: tuple[Window, npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
+    everywhere: Callable[[], tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]] | None = None,
 ) -> tuple[tuple[int, int], float] | None:
     """The pixel whose obstacle ``top`` is above ``limit_m`` nearest to a polyline of
     ``(row, col)`` points (the first in row-major order among equals) and its distance [px]
     from the line's pixels; ``None`` when no pixel is that tall, or the line is off the map.
 
-    ``top(window)`` gives the tops on a window of the map. The search looks at growing
-    windows around the line, each computed exactly (:mod:`saferoute.distance`): a pixel
-    outside a window is farther than its pad, so a pixel found within the pad is the one the
-    whole map's distances give.
+    ``top(window)`` gives the tops on a window of the map; ``everywhere()`` the rows and
+    columns of every pixel above ``limit_m``, row-major (default: from ``top``). First the
+    window ``pad_px`` around the line is measured (``first``: that window, its distances and
+    tops, when the caller has them; :mod:`saferoute.distance`: the whole map's exact
+    distances there). Every pixel outside it is at least ``pad_px + 1`` from the line, so a
+    nearest pixel found closer than that is the whole map's. Else the too-tall pixels are
+    few near the line: each one that may be nearer than the nearest found (or than one
+    known) is measured to every pixel of the line.
     """
-    rows, cols = _line_pixels(shape, points)
+    pixels = _line_pixels(shape, points)
+    if not len(pixels[0]):
+        return None
+    pad = math.floor(pad_px)
+    if first is None:
+        win, dist = _line_distance(shape, pixels, pad)
+        tops_w = top(win)
+    else:
+        win, dist, tops_w = first
+    tall = tops_w > limit_m
+    best = math.inf
+    if tall.any():
+        masked = np.where(tall, dist, np.inf)
+        r, c = np.unravel_index(int(np.argmin(masked)), masked.shape)
+        best = float(masked[r, c])
+        if best < pad + 1 or covers(win, shape):
+            return (int(r) + win[0].start, int(c) + win[1].start), best
+    elif covers(win, shape):
+        return None
+    if everywhere is None:
+        rows, cols = np.nonzero(top((slice(0, shape[0]), slice(0, shape[1]))) > limit_m)
+    else:
+        rows, cols = everywhere()
+    return _nearest_of(pixels, rows, cols, best)
+
+
+def _nearest_of(
+    pixels: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]],
+    rows: npt.NDArray[np.int64],
+    cols: npt.NDArray[np.int64],
+    bound: float,
+) -> tuple[tuple[int, int], float] | None:
+    """The first (row-major) of the pixels ``rows, cols`` (row-major) nearest to the line's
+    ``pixels``, and its distance, exactly as :func:`saferoute.distance.distance_px` gives it;
+    ``bound``: a distance one of them is known to be within (``inf``: none known)."""
     if not len(rows):
         return None
-    box = (int(rows.min()), int(rows.max())), (int(cols.min()), int(cols.max()))
-    pad = float(NEAREST_PAD_PX)
-    while True:
-        win = window(*box, pad, shape)
-        tall = top(win) > limit_m
-        if tall.any():
-            line = np.zeros(tall.shape, bool)
-            line[rows - win[0].start, cols - win[1].start] = True
-            dist = np.where(tall, distance_px(line), np.inf)
-            j = int(np.argmin(dist))
-            r, c = np.unravel_index(j, dist.shape)
-            d = float(dist[r, c])
-            if d <= pad or covers(win, shape):
-                return (int(r) + win[0].start, int(c) + win[1].start), d
-        elif covers(win, shape):
-            return None
-        pad *= 4
+    lr, lc = pixels
+    # a pixel farther from the line's box than the bound (Chebyshev) cannot be the nearest
+    off = np.maximum(
+        np.maximum(np.maximum(lr.min() - rows, rows - lr.max()), 0),
+        np.maximum(np.maximum(lc.min() - cols, cols - lc.max()), 0),
+    )
+    if not math.isfinite(bound):
+        i = int(np.argmin(off))  # a pixel, and its distance: within that
+        bound = math.sqrt(int(np.min((lr - rows[i]) ** 2 + (lc - cols[i]) ** 2)))
+    near = off <= bound
+    rows, cols = rows[near], cols[near]
+    line = np.column_stack([lr, lc]).astype(np.float64)
+    # integer coordinates: the squared distances are exact, their square roots those of
+    # distance_px; np.argmin takes the first of equals, in row-major order
+    d, _ = cKDTree(line).query(np.column_stack([rows, cols]).astype(np.float64))
+    i = int(np.argmin(d))
+    return (int(rows[i]), int(cols[i])), float(d[i])
+
+
+def _too_tall_pixels(
+    cmap: ClassMap, start: tuple[int, int] | None, altitude_m: float, clearance_m: float
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Rows and columns (row-major) of the pixels whose obstacle top plus ``clearance_m`` is
+    above ``altitude_m`` (see :func:`tops`); kept per map and parameters
+    (:func:`saferoute.memo.derived`)."""
+    layer = cmap.layers["obstacles"]
+    terrain = cmap.layers.get("terrain")
+    sources = (layer.values,) if terrain is None else (layer.values, terrain.values)
+    origin = None if terrain is None else start
+    whole = (slice(0, cmap.grid.shape[0]), slice(0, cmap.grid.shape[1]))
+
+    def compute() -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        rows, cols = np.nonzero(_tops(cmap, start, whole) + clearance_m > altitude_m)
+        return rows.astype(np.int64), cols.astype(np.int64)
+
+    key = ("too tall pixels", altitude_m, clearance_m, origin)
+    return memo.derived(sources, key, compute)
 
 
 def clearance(
@@ -586,25 +661,29 @@ def clearance(
     :func:`tops`). ``min_clearance_m``: the altitude minus the highest obstacle top in the
     corridor of ``lateral_m`` around it; ``highest``: that obstacle; ``nearest_too_tall``: the
     closest obstacle too tall to fly over with ``clearance_m`` (distance from the line [m]).
+    Only the line's surroundings are measured, with the whole map's exact distances.
     """
     if "obstacles" not in cmap.layers:
         raise InputError("the map has no obstacles layer; build it again with saferoute map")
     heights = cmap.layers["obstacles"].values
-    gsd = cmap.grid.gsd_m
+    shape, gsd = cmap.grid.shape, cmap.grid.gsd_m
     lateral_px = lateral_m / gsd
-    # only the box around the line matters for the corridor
-    pad = math.ceil(lateral_px) + 2
-    lo = np.maximum(np.floor(points.min(axis=0)).astype(int) - pad, 0)
-    hi = np.minimum(np.ceil(points.max(axis=0)).astype(int) + pad + 1, cmap.grid.shape)
-    win = _tops(cmap, start, (slice(lo[0], hi[0]), slice(lo[1], hi[1])))
-    inside = corridor(win.shape, points - lo, lateral_px)
-    i = int(np.argmax(np.where(inside, win, -np.inf)))
-    hr, hc = np.unravel_index(i, win.shape)
+    pixels = _line_pixels(shape, points)
+    if not len(pixels[0]):
+        raise InputError("the line whose obstacle clearance is asked for is off the map")
+    # one window holds the corridor and is the nearest too-tall obstacle's first look
+    pad = max(NEAREST_PAD_PX, math.ceil(lateral_px) + 2)
+    win, dist = _line_distance(shape, pixels, pad)
+    lo = (win[0].start, win[1].start)
+    top_w = _tops(cmap, start, win)
+    inside = dist <= lateral_px
+    i = int(np.argmax(np.where(inside, top_w, -np.inf)))
+    hr, hc = np.unravel_index(i, top_w.shape)
     h_rc = (int(hr + lo[0]), int(hc + lo[1]))
     out: dict[str, Any] = {
-        "min_clearance_m": round(altitude_m - float(win[hr, hc]), 2),
+        "min_clearance_m": round(altitude_m - float(top_w[hr, hc]), 2),
         "highest": {
-            "top_m": round(float(win[hr, hc]), 2),
+            "top_m": round(float(top_w[hr, hc]), 2),
             "height_m": round(float(heights[h_rc]), 2),
             "at": _where(cmap, h_rc),
         },
@@ -612,9 +691,12 @@ def clearance(
     out["nearest_too_tall"] = None
     found = nearest_too_tall(
         lambda w: _tops(cmap, start, w) + clearance_m,
-        cmap.grid.shape,
+        shape,
         points,
         altitude_m,
+        pad,
+        (win, dist, top_w + clearance_m),
+        lambda: _too_tall_pixels(cmap, start, altitude_m, clearance_m),
     )
     if found is not None:
         t_rc, dist_px = found
@@ -635,7 +717,7 @@ def clearance(
             "take-off everywhere; on rising ground they are smaller",
         }
     else:
-        rise = terrain.values[lo[0] : hi[0], lo[1] : hi[1]] - float(terrain.values[start])
+        rise = terrain.values[win] - float(terrain.values[start])
         k = int(np.argmax(np.where(inside, rise, -np.inf)))
         kr, kc = np.unravel_index(k, rise.shape)
         max_rise = float(rise[kr, kc])
