@@ -28,7 +28,7 @@ import numpy as np
 import shapely.geometry
 from redis import Redis
 
-from saferoute import export, mapfile
+from saferoute import export, mapfile, timing
 from saferoute.fence import DEFAULT_BUFFER_M, FencePolygon, corridor
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
@@ -53,6 +53,7 @@ def mission_of(doc: dict[str, Any]) -> Mission:
         speed_mps=m["speed_mps"],
         receipt=doc.get("receipt") or {},
         name=m["name"],
+        departure=timing.parse_departure(m["departure"]) if m.get("departure") else None,
     )
 
 

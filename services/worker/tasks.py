@@ -224,6 +224,7 @@ def route_document(
             "altitude_m": m.altitude_m,
             "altitude_frame": "relative to home (MAVLink frame 3, GLOBAL_RELATIVE_ALT)",
             "speed_mps": m.speed_mps,
+            "departure": None if m.departure is None else m.departure.isoformat(),
         },
         "receipt": route.receipt.to_dict(),
         "pixel_path": np.asarray(route.pixel_path).tolist(),

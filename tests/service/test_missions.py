@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from concurrent.futures import ThreadPoolExecutor
-from datetime import timedelta
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import geojson_validator
@@ -183,6 +183,10 @@ def test_zones_and_alternatives_end_to_end(service: Service, tmp_path: Path) -> 
     assert len(mavsdk_import(tmp_path / "chosen.plan", "plan")) >= 3
     kml = service.http.get(f"/v1/missions/{mid}/alternatives/0/route.kml").content
     assert kml_errors(kml) == []
+    # the UTM files are timed from the mission's departure, not from when they were rendered
+    oi = parse_details(service.http.get(f"/v1/missions/{mid}/route.oi.json").text)
+    opens = oi.volumes[0].time_start.value.datetime + timedelta(seconds=TIME_BUFFER_S)
+    assert opens == datetime(2026, 6, 1, 9, 0, tzinfo=UTC), opens
     # the upload flies the chosen route, with the .plan's exclusion fences
     from test_uploads import _received
 
