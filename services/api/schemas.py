@@ -178,9 +178,9 @@ class MissionRequest(Strict):
         "classes scaled by the density",
     )
     uas: UasIn | None = None
-    max_igrc: Annotated[int, Field(strict=True, ge=1, le=10)] | None = Field(
-        default=None, description="plan only where the SORA 2.5 iGRC stays at most this"
-    )
+    max_igrc: (
+        Annotated[int, Field(strict=True, ge=sora.IGRC_RANGE[0], le=sora.IGRC_RANGE[1])] | None
+    ) = Field(default=None, description="plan only where the SORA 2.5 iGRC stays at most this")
     max_detour_pct: Annotated[float, Field(strict=True, ge=0.0, le=500.0)] | None = Field(
         default=None, description="the least-risk route at most this % longer than the line"
     )

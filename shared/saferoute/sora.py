@@ -44,6 +44,8 @@ TABLE: tuple[tuple[int | None, ...], ...] = (
     (7, 8, None, None, None),
 )
 """iGRC by density row (:data:`BAND_NAMES`) and column (:data:`COLUMNS`)."""
+IGRC_RANGE: tuple[int, int] = (1, 10)
+"""The iGRC values a limit may name (the small-UA class 1 up to the table's highest)."""
 
 SMALL_UA_MASS_KG = 0.25
 SMALL_UA_SPEED_MPS = 25.0
@@ -129,8 +131,11 @@ def max_density_for(max_igrc: int, uas: Uas) -> float:
     InputError
         ``max_igrc`` is not an integer from 1 to 10.
     """
-    if isinstance(max_igrc, bool) or not isinstance(max_igrc, int) or not 1 <= max_igrc <= 10:
-        raise InputError(f"the maximum iGRC must be an integer from 1 to 10, got {max_igrc!r}")
+    low, high = IGRC_RANGE
+    if isinstance(max_igrc, bool) or not isinstance(max_igrc, int) or not low <= max_igrc <= high:
+        raise InputError(
+            f"the maximum iGRC must be an integer from {low} to {high}, got {max_igrc!r}"
+        )
     if uas.small:
         return math.inf
     col = uas.column

@@ -44,22 +44,6 @@ from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
 from saferoute.zones.model import ZoneShape
 
-FORMATS: tuple[str, ...] = (
-    ".geojson",
-    ".kml",
-    ".waypoints",
-    ".plan",
-    ".png",
-    ".oi.json",
-    ".fb.json",
-    ".kmz",
-)
-"""Accepted file extensions, lower case (``.oi.json`` and ``.fb.json`` are two-part): the one
-list of formats (the CLI, the worker and the API's ``route.<format>`` downloads all take
-theirs from here)."""
-UTM_FORMATS = frozenset({".oi.json", ".fb.json"})
-"""The formats built from the 4D volumes of :mod:`.intent` (they take :class:`IntentOptions`)."""
-
 MEDIA_TYPES: dict[str, str] = {
     ".geojson": "application/geo+json",
     ".kml": "application/vnd.google-earth.kml+xml",
@@ -70,7 +54,13 @@ MEDIA_TYPES: dict[str, str] = {
     ".fb.json": "application/json",
     ".kmz": "application/vnd.google-earth.kmz",
 }
-"""The media type of each format, for serving it."""
+"""Each format with the media type it is served as: the one list of formats."""
+FORMATS: tuple[str, ...] = tuple(MEDIA_TYPES)
+"""Accepted file extensions, lower case (``.oi.json`` and ``.fb.json`` are two-part), in
+:data:`MEDIA_TYPES`' order (the CLI, the worker and the API's ``route.<format>`` downloads all
+take theirs from here)."""
+UTM_FORMATS = frozenset({".oi.json", ".fb.json"})
+"""The formats built from the 4D volumes of :mod:`.intent` (they take :class:`IntentOptions`)."""
 
 __all__ = [
     "FORMATS",
