@@ -45,6 +45,9 @@ class Child:
     restart: bool
     proc: subprocess.Popen[bytes] | None = None
     restarts: list[float] = field(default_factory=list)
+    exits: list[int] = field(default_factory=list)
+    """The exit code of each run that ended and was followed by a restart (or a give-up);
+    a negative code: killed by that signal."""
 
 
 def cores() -> int:
@@ -113,6 +116,7 @@ class Supervisor:
                 continue
             if not kid.restart:
                 return f"{kid.name} exited with code {code}"
+            kid.exits.append(code)
             t = time.monotonic()
             kid.restarts = [r for r in kid.restarts if t - r < RESTART_WINDOW_S] + [t]
             if len(kid.restarts) > self.max_restarts:

@@ -1,8 +1,9 @@
 """Fault injection: nothing accepted is lost while workers die and Redis restarts.
 
 The whole service runs for real (API, mapper, two plans workers, the janitor) on its own
-redis-server with AOF. While 240 missions are submitted, worker processes (each runs its jobs
-in its own process: services.core.runner) are SIGKILLed at random, mid-job or between jobs,
+redis-server with AOF and a blob folder of its own. While 240 missions are submitted, worker
+processes (each runs its jobs in its own process: services.core.runner) are SIGKILLed at
+random, mid-job or between jobs (MIN_KILLS at the least, MIN_MID_JOB_KILLS of them mid-job),
 and redis-server is SIGKILLed and restarted from its AOF twice. Invariants:
 
 - lost == 0: every accepted mission reaches exactly one final state (finished or failed with
@@ -12,7 +13,8 @@ and redis-server is SIGKILLed and restarted from its AOF twice. Invariants:
 - every finished route loads in the real readers (MAVSDK for .plan and .waypoints,
   pymavlink, the OGC KML schema, geojson-validator).
 
-The harness prints accepted / finished / failed (reasons) / lost / max time to final.
+The harness prints the kills, how long a killed worker took to serve again, the exit codes
+the supervisor saw, and accepted / finished / failed (reasons) / lost / max time to final.
 """
 
 from __future__ import annotations
@@ -26,12 +28,14 @@ import threading
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import geojson_validator
 import httpx
 import pytest
 from redis import Redis
+from redis.exceptions import RedisError
+from rq.utils import utcparse
 
 from readers import MavsdkImporter, kml_errors, pymavlink_load
 from service_helpers import BBOX, KEY_A, START, api_keys_setting, weights_for
@@ -47,6 +51,8 @@ BOUND_S = 300.0
 workers that keep dying (~2 min) plus the janitor's abandonment bound (120 s)."""
 MIN_KILLS = 20
 """SIGKILLs of workers (plans workers, the mapper) a run makes at the least."""
+MIN_MID_JOB_KILLS = 5
+"""Of them, SIGKILLs of a plans worker running a job (15 of 20 in a run here)."""
 TERMINAL = ("finished", "failed")
 PASSWORD = "fault-harness-redis-password"
 
@@ -59,10 +65,22 @@ def _goal(i: int) -> dict[str, float]:
     }
 
 
+class Serving(NamedTuple):
+    """A plans worker as RQ has it registered."""
+
+    state: str
+    born: float
+    """Its registration [epoch s]."""
+    jobs: frozenset[str]
+    """The jobs it is running."""
+
+
 class Chaos(threading.Thread):
     """Every 0.7-2 s SIGKILLs the mapper (5 %) or a plans worker: one running a job when
     there is one (its RQ state ``busy``: a kill mid-job), else an idle one that is serving;
-    never one still starting (killing those would only test restarts)."""
+    never one still starting (killing those would only test restarts), nor one running a
+    job a kill interrupted before (the retry of a killed job waits out the abandonment
+    bound once, as BOUND_S allows for, not again and again)."""
 
     def __init__(self, sup: Supervisor, rng: random.Random, redis_url: str) -> None:
         super().__init__(daemon=True)
@@ -70,56 +88,107 @@ class Chaos(threading.Thread):
         self.conn = Redis.from_url(redis_url, socket_timeout=1)  # reconnects by itself
         self.stop = threading.Event()
         self.kills: Counter[str] = Counter()
+        self.rounds = 0
+        self.blind = 0
+        """Rounds that found no plans worker serving (all restarting, or Redis away)."""
+        self.interrupted: set[str] = set()
+        """The jobs killed mid-job."""
+        self.killed_at: dict[str, float] = {}  # child name -> when its last run was killed
+        self.restarts_s: list[float] = []
+        """Per killed plans worker: from the kill to its successor's registration [s]."""
+        self.error: BaseException | None = None
 
-    def _states(self) -> dict[int, str]:
-        """pid -> RQ state of the plans workers that are serving."""
+    def _serving(self) -> dict[int, Serving]:
+        """pid -> the plans workers RQ has registered, read from its registry of the
+        queue's workers. (A scan of ``rq:worker:plans.*`` finds each worker's
+        ``...:executions`` set too, while it runs a job and up to 70 s after it died
+        mid-job: taken for a worker, its name hid every worker for that long.)"""
         try:
-            out = {}
-            for key in self.conn.scan_iter("rq:worker:plans.*", count=100):
-                state = self.conn.hget(key, "state")
-                if state is not None:
-                    out[int(key.decode().rsplit(".", 1)[1])] = state.decode()
-            return out
-        except Exception:  # noqa: BLE001 (Redis may be the one killed just now)
+            names = [m.decode() for m in self.conn.smembers(f"rq:workers:{keys.QUEUE_PLANS}")]
+            with self.conn.pipeline(transaction=False) as pipe:
+                for name in names:
+                    pipe.hmget(name, ["state", "birth"])
+                    pipe.smembers(f"{name}:executions")
+                rows = pipe.execute()
+        except RedisError:  # Redis may be the one killed just now
             return {}
+        out = {}
+        for name, (state, birth), runs in zip(names, rows[::2], rows[1::2], strict=True):
+            if state is not None and birth is not None:
+                jobs = frozenset(r.decode().rsplit(":", 1)[0] for r in runs)
+                born = utcparse(birth.decode()).timestamp()
+                out[int(name.rsplit(".", 1)[1])] = Serving(state.decode(), born, jobs)
+        return out
 
-    def _pick(self) -> tuple[Child, str] | None:
+    def _pick(self) -> tuple[Child, str, frozenset[str]] | None:
         """A plans worker running a job, looked for during up to a second (jobs are short),
         else a serving idle one; None while every one is still starting."""
         deadline = time.monotonic() + 1.0
         while True:
-            states = self._states()
+            serving = self._serving()
             live = [
-                k
+                (k, serving[k.proc.pid])
                 for k in self.sup.kids
                 if k.name.startswith("plans")
                 and k.proc is not None
                 and k.proc.poll() is None
-                and k.proc.pid in states
+                and k.proc.pid in serving
             ]
-            busy = [k for k in live if k.proc is not None and states[k.proc.pid] == "busy"]
+            for k, w in live:
+                if k.name in self.killed_at:  # its successor is serving
+                    self.restarts_s.append(w.born - self.killed_at.pop(k.name))
+            busy = [
+                (k, w)
+                for k, w in live
+                if w.state == "busy" and w.jobs and not w.jobs & self.interrupted
+            ]
             if busy:
-                return self.rng.choice(busy), "plans busy"
+                kid, w = self.rng.choice(busy)
+                return kid, "plans busy", w.jobs
             if time.monotonic() > deadline or self.stop.is_set():
-                return (self.rng.choice(live), "plans idle") if live else None
+                idle = [k for k, w in live if w.state != "busy"]
+                return (self.rng.choice(idle), "plans idle", frozenset()) if idle else None
             time.sleep(0.005)
 
+    def enough(self) -> bool:
+        total = sum(self.kills.values())
+        return total >= MIN_KILLS and self.kills["plans busy"] >= MIN_MID_JOB_KILLS
+
+    def summary(self) -> str:
+        return (
+            f"{dict(self.kills)} in {self.rounds} rounds, {self.blind} with no plans worker "
+            f"serving (at least {MIN_KILLS} kills, {MIN_MID_JOB_KILLS} mid-job)"
+        )
+
     def run(self) -> None:
+        try:
+            self._rounds()
+        except BaseException as exc:  # the harness fails with it, not with "too few kills"
+            self.error = exc
+            raise
+
+    def _rounds(self) -> None:
         while not self.stop.wait(self.rng.uniform(0.7, 2.0)):
+            self.rounds += 1
+            jobs: frozenset[str] = frozenset()
             if self.rng.random() < 0.05:
                 kid, what = next(k for k in self.sup.kids if k.name == "mapper"), "mapper"
             else:
                 picked = self._pick()
                 if picked is None:
+                    self.blind += 1
                     continue
-                kid, what = picked
+                kid, what, jobs = picked
             if kid.proc is None or kid.proc.poll() is not None:
                 continue
             try:
                 os.kill(kid.proc.pid, signal.SIGKILL)
-                self.kills[what] += 1
             except ProcessLookupError:
-                pass
+                continue
+            self.kills[what] += 1
+            self.interrupted |= jobs
+            if kid.name.startswith("plans"):
+                self.killed_at[kid.name] = time.time()
 
 
 @pytest.mark.slow
@@ -141,6 +210,8 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
         "REDIS_URL": redis.url,
         "SAFEROUTE_API_KEYS": api_keys_setting(),
         "SAFEROUTE_RATE_LIMIT_PER_MIN": "0",
+        # a blob folder of its own: its janitor collects what this Redis names no more
+        "SAFEROUTE_BLOBS_DIR": str(tmp_path / "blobs"),
         "PYTHONUNBUFFERED": "1",
     }
     py = sys.executable
@@ -186,10 +257,12 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
             sup.check()
             time.sleep(0.05)
         # chaos goes on after the last submission: 10 s, and until it has killed MIN_KILLS
-        # times (a fast run must not pass with less chaos than the harness promises)
+        # times, MIN_MID_JOB_KILLS of them mid-job (a fast run must not pass with less chaos
+        # than the harness promises)
         t_min = time.monotonic() + 10.0
-        while time.monotonic() < t_min or sum(chaos.kills.values()) < MIN_KILLS:
-            assert time.monotonic() < t_min + 120, f"chaos killed only {dict(chaos.kills)}"
+        while time.monotonic() < t_min or not chaos.enough():
+            assert chaos.error is None, f"the chaos thread failed: {chaos.error!r}"
+            assert time.monotonic() < t_min + 120, f"chaos killed only {chaos.summary()}"
             supervise_until(time.monotonic() + 0.5)
         chaos.stop.set()
         chaos.join()
@@ -202,7 +275,7 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
             supervise_until(time.monotonic() + 0.5)
         states = {m["mission_id"]: m for m in _listing(http)}
         _check_and_report(
-            http, redis, accepted, final_at, states, chaos, restarts, tmp_path, capsys
+            http, redis, accepted, final_at, states, chaos, sup, restarts, tmp_path, capsys
         )
         # through crashes and reconnects no process logged the Redis password or a key
         for log in logs.glob("*.log"):
@@ -266,6 +339,7 @@ def _check_and_report(
     final_at: dict[str, float],
     states: dict[str, dict[str, Any]],
     chaos: Chaos,
+    sup: Supervisor,
     restarts: list[float],
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
@@ -314,9 +388,16 @@ def _check_and_report(
 
     with capsys.disabled():
         print("\nfault harness (2 plans workers, mapper, janitor; redis-server with AOF)")
+        print(f"  kills: {chaos.summary()}")
+        print(f"  redis-server SIGKILLed and restarted {len(restarts)}x")
+        waits = sorted(chaos.restarts_s) or [float("nan")]
         print(
-            f"  kills: {dict(chaos.kills)}; redis-server SIGKILLed and restarted {len(restarts)}x"
+            f"  a killed plans worker's successor registered after median "
+            f"{waits[len(waits) // 2]:.1f} s, max {waits[-1]:.1f} s"
         )
+        # -9: the chaos; 1: RQ quits on a Redis error (here: redis-server killed mid-job)
+        exits = {k.name: dict(Counter(k.exits)) for k in sup.kids if k.exits}
+        print(f"  exit codes before each restart: {exits}")
         counts = f"finished {len(finished)} / failed {len(failed)} {dict(reasons)}"
         print(f"  accepted {len(accepted)} / {counts}")
         print(f"  lost {len(lost)} / max time to final {max(times):.1f} s (bound {BOUND_S:.0f} s)")
@@ -330,7 +411,7 @@ def _check_and_report(
     assert stored == len(finished), "each finished mission's result stored exactly once"
     assert bad_routes == [], bad_routes[:5]
     assert Settings().abandoned_final_s <= BOUND_S
-    assert sum(chaos.kills.values()) >= MIN_KILLS and len(restarts) == 2
+    assert chaos.enough() and len(restarts) == 2, chaos.summary()
 
 
 # ---------------------------------------------------------------------------- fencing, the
