@@ -25,6 +25,7 @@ from services.api.routes import (
     uploads,
     zones,
 )
+from services.core import mapcache
 from services.core.connection import connect
 from services.core.metrics import RedisCollector
 from services.core.settings import Settings, get_settings
@@ -51,6 +52,7 @@ def create_app(settings: Settings | None = None, host: str | None = None) -> Fas
     given, is checked at once too."""
     settings = settings or get_settings()
     settings.check_auth(host)
+    mapcache.for_api(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

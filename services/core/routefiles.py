@@ -26,12 +26,13 @@ import numpy as np
 import shapely.geometry
 from redis import Redis
 
-from saferoute import export, mapfile
+from saferoute import export
 from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
 from saferoute.zones.model import ZoneShape
-from services.core import blobs, keys, maps, tenants, usage
+from services.core import blobs, keys, tenants, usage
+from services.core.mapcache import CACHE
 from services.core.settings import Settings
 
 LAZY: frozenset[str] = frozenset({".waypoints", ".oi.json", ".fb.json", ".kmz", ".png"})
@@ -59,15 +60,12 @@ def zones_of(doc: dict[str, Any]) -> list[ZoneShape]:
 
 
 def map_of(conn: Redis, settings: Settings, map_id: str) -> ClassMap:
-    """The class map (with its layers) a route was planned on, from the blob store."""
-    state = maps.read(conn, map_id)
-    digest = None if state is None else state.blobs.get("classes")
-    if digest is None:
+    """The class map (with its layers) a route was planned on: the process's decoded copy
+    (:data:`services.core.mapcache.CACHE`), read from the blob store once."""
+    loaded = CACHE.get(conn, settings, map_id, landmarks=False)
+    if loaded is None:
         raise FilesGoneError(f"the map {map_id} this route was planned on is gone")
-    try:
-        return mapfile.from_bytes(blobs.store(settings).get(digest))
-    except blobs.BlobMissingError:
-        raise FilesGoneError(f"the map {map_id} this route was planned on is gone") from None
+    return loaded.cmap
 
 
 def render(conn: Redis, settings: Settings, doc: dict[str, Any], ext: str) -> bytes:

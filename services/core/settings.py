@@ -186,6 +186,9 @@ class Settings(BaseSettings):
     Checked at start against the two intervals above."""
     worker_map_cache: int = Field(default=4, ge=0)
     """Decoded maps (with landmarks) a plans / replays worker keeps in memory."""
+    api_map_cache_mb: int = Field(default=256, ge=0)
+    """Decoded class maps an API process keeps for its map pictures and route PNGs [MiB]
+    (~21 bytes a pixel with the obstacles and population; 0: decoded on every request)."""
 
     blobs_dir: Path | None = None
     """The blob store (class maps, landmark tables, route files, tracks, frames): a local

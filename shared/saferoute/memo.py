@@ -30,11 +30,6 @@ _entries: OrderedDict[tuple[Hashable, ...], tuple[tuple[weakref.ref[Any], ...], 
 _lock = threading.Lock()
 
 
-def _frozen(value: object) -> None:
-    if isinstance(value, np.ndarray):
-        value.setflags(write=False)
-
-
 def derived(sources: tuple[Any, ...], key: tuple[Hashable, ...], compute: Callable[[], T]) -> T:
     """``compute()``, or its result from an earlier call with the same ``sources`` objects
     (compared by identity: the arrays the result is computed from) and ``key``."""
@@ -45,10 +40,8 @@ def derived(sources: tuple[Any, ...], key: tuple[Hashable, ...], compute: Callab
             _entries.move_to_end(k)
             return hit[1]  # type: ignore[no-any-return]
     value = compute()
-    _frozen(value)
-    if isinstance(value, dict):
-        for v in value.values():
-            _frozen(v)
+    if isinstance(value, np.ndarray):
+        value.setflags(write=False)
     with _lock:
         _entries[k] = (tuple(weakref.ref(s) for s in sources), value)
         _entries.move_to_end(k)

@@ -29,7 +29,9 @@ from services.api.schemas import (
 )
 from services.core import maps, quotas, usage
 from services.core.blobs import BlobStore
+from services.core.mapcache import CACHE
 from services.core.maps import MapState
+from services.core.settings import Settings
 from services.core.status import FINISHED
 
 router = APIRouter(prefix="/maps", tags=["maps"])
@@ -117,8 +119,16 @@ def _stored(conn: RedisDep, store: BlobStore, map_id: str, name: str) -> bytes:
     return blob_bytes(store, digest)
 
 
-def _class_map(conn: RedisDep, store: BlobStore, map_id: str) -> ClassMap:
-    return mapfile.from_bytes(_stored(conn, store, map_id, "classes"))
+def _class_map(conn: RedisDep, settings: Settings, map_id: str) -> ClassMap:
+    """The decoded map: the process's copy (:data:`services.core.mapcache.CACHE`, shared
+    with the route files rendered on first request), read from the blob store once."""
+    s = _state(conn, map_id)
+    if s.status != FINISHED:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"map {map_id} is {s.status}, not finished")
+    loaded = CACHE.get(conn, settings, map_id, landmarks=False)
+    if loaded is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"the files of map {map_id} are gone")
+    return loaded.cmap
 
 
 def _blob(
@@ -179,20 +189,20 @@ def get_preview(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
     response_class=Response,
     responses={200: {"content": {"image/png": {}}}},
 )
-def get_weights(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
+def get_weights(map_id: MapId, conn: RedisDep, settings: SettingsDep) -> Response:
     """The weight map as a layer for a grey base (RGBA, one pixel per map pixel): danger red,
     safe green, neutral transparent, no data dark. Drawn in map pixels: see ``georef``."""
-    data = overlay_png(_class_map(conn, store, map_id).classes)
+    data = overlay_png(_class_map(conn, settings, map_id).classes)
     # a map never changes under its content-addressed id
     cache = {"Cache-Control": "private, max-age=86400, immutable"}
     return Response(data, media_type="image/png", headers=cache)
 
 
 @router.get("/{map_id}/georef", response_model=MapGeoref)
-def get_georef(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapGeoref:
+def get_georef(map_id: MapId, conn: RedisDep, settings: SettingsDep) -> MapGeoref:
     """How to draw over the map in its pixels: size, GSD, the grey base colour and affine
     transforms between (lon, lat) and continuous (col, row) (pixel centres at integers)."""
-    grid = _class_map(conn, store, map_id).grid
+    grid = _class_map(conn, settings, map_id).grid
     fit = affine_approximation(grid)
     bbox = grid.bbox()
     return MapGeoref(
@@ -240,10 +250,10 @@ def _population_legend() -> list[LegendEntry]:
 
 
 @router.get("/{map_id}/layers", response_model=MapLayers)
-def list_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapLayers:
+def list_layers(map_id: MapId, conn: RedisDep, settings: SettingsDep) -> MapLayers:
     """The companion layers of the map that can be drawn over it (``obstacles``,
     ``population``), each with its picture's URL, query parameters and legend."""
-    cmap = _class_map(conn, store, map_id)
+    cmap = _class_map(conn, settings, map_id)
     base = f"/v1/maps/{map_id}/layers"
     out = []
     if "obstacles" in cmap.layers:
@@ -288,13 +298,13 @@ def list_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapLayers:
     return MapLayers(map_id=map_id, layers=out)
 
 
-def _layer_map(conn: RedisDep, store: BlobsDep, map_id: str, name: str) -> ClassMap:
+def _layer_map(conn: RedisDep, settings: Settings, map_id: str, name: str) -> ClassMap:
     if name not in LAYERS:
         raise HTTPException(
             status.HTTP_404_NOT_FOUND,
             f"no layer {name!r}: the layers are {', '.join(LAYERS)}",
         )
-    cmap = _class_map(conn, store, map_id)
+    cmap = _class_map(conn, settings, map_id)
     have = population.has_population(cmap) if name == "population" else name in cmap.layers
     if not have:
         raise HTTPException(
@@ -313,7 +323,7 @@ def get_layer_png(
     map_id: MapId,
     name: str,
     conn: RedisDep,
-    store: BlobsDep,
+    settings: SettingsDep,
     hour: Annotated[int, Query(ge=0, le=23)] = 12,
     day: DayType = "weekday",
     altitude_m: Annotated[float, Query(gt=0, le=MAX_ALTITUDE_M)] = 50.0,
@@ -330,7 +340,7 @@ def get_layer_png(
     ``altitude_m`` may not enter -- obstacle top + ``clearance_m`` above the altitude, grown
     by ``lateral_m`` -- the planner's own rule.
     """
-    cmap = _layer_map(conn, store, map_id, name)
+    cmap = _layer_map(conn, settings, map_id, name)
     if name == "population":
         rgba = preview.population_rgba(population.density_at(cmap, day, hour))
     else:
