@@ -78,9 +78,9 @@ class Serving(NamedTuple):
 class Chaos(threading.Thread):
     """Every 0.7-2 s SIGKILLs the mapper (5 %) or a plans worker: one running a job when
     there is one (its RQ state ``busy``: a kill mid-job), else an idle one that is serving;
-    never one still starting (killing those would only test restarts), nor one running a
-    job a kill interrupted before (the retry of a killed job waits out the abandonment
-    bound once, as BOUND_S allows for, not again and again)."""
+    never one still starting (killing those would only test restarts), nor a worker or the
+    mapper running a job a kill interrupted before (the retry of a killed job or map build
+    waits out the abandonment bound once, as BOUND_S allows for, not again and again)."""
 
     def __init__(self, sup: Supervisor, rng: random.Random, redis_url: str) -> None:
         super().__init__(daemon=True)
@@ -98,13 +98,13 @@ class Chaos(threading.Thread):
         """Per killed plans worker: from the kill to its successor's registration [s]."""
         self.error: BaseException | None = None
 
-    def _serving(self) -> dict[int, Serving]:
-        """pid -> the plans workers RQ has registered, read from its registry of the
+    def _serving(self, queue: str = keys.QUEUE_PLANS) -> dict[int, Serving]:
+        """pid -> the workers of ``queue`` RQ has registered, read from its registry of the
         queue's workers. (A scan of ``rq:worker:plans.*`` finds each worker's
         ``...:executions`` set too, while it runs a job and up to 70 s after it died
         mid-job: taken for a worker, its name hid every worker for that long.)"""
         try:
-            names = [m.decode() for m in self.conn.smembers(f"rq:workers:{keys.QUEUE_PLANS}")]
+            names = [m.decode() for m in self.conn.smembers(f"rq:workers:{queue}")]
             with self.conn.pipeline(transaction=False) as pipe:
                 for name in names:
                     pipe.hmget(name, ["state", "birth"])
@@ -173,6 +173,10 @@ class Chaos(threading.Thread):
             jobs: frozenset[str] = frozenset()
             if self.rng.random() < 0.05:
                 kid, what = next(k for k in self.sup.kids if k.name == "mapper"), "mapper"
+                mapper = self._serving(keys.QUEUE_MAPS).get(kid.proc.pid if kid.proc else 0)
+                jobs = mapper.jobs if mapper is not None else frozenset()
+                if jobs & self.interrupted:  # the retry of a build a kill interrupted
+                    continue
             else:
                 picked = self._pick()
                 if picked is None:
