@@ -179,6 +179,9 @@ class Settings(BaseSettings):
     job_monitoring_interval_s: int = Field(default=10, ge=1)
     """How often a worker renews its running job's heartbeat; RQ declares the job abandoned
     this + 60 s after the last one."""
+    stuck_grace_s: int = Field(default=60, ge=1)
+    """A job still running this long past its timeout (stuck where the timeout's alarm cannot
+    reach it, in native code) ends its worker (:mod:`services.core.runner`)."""
     janitor_interval_s: int = Field(default=10, ge=1)
     """How often the janitor sweeps the registries (abandoned jobs, stranded missions)."""
     abandoned_final_s: int = Field(default=120, ge=30)
@@ -358,7 +361,11 @@ class Settings(BaseSettings):
             try:
                 provider = get_provider(self.imagery_provider, self.imagery_url_template)
             except InputError as exc:
-                raise ValueError(f"SAFEROUTE_IMAGERY_*: {exc}") from None
+                # the template may hold an access token (a path part, a query parameter)
+                why, tpl = str(exc), self.imagery_url_template
+                if tpl:
+                    why = why.replace(repr(tpl), "(the template)").replace(tpl, "(the template)")
+                raise ValueError(f"SAFEROUTE_IMAGERY_*: {why}") from None
             if provider.needs_key and self.imagery_key is None:
                 raise ValueError(f"imagery provider {provider.name} needs SAFEROUTE_IMAGERY_KEY")
         return self
