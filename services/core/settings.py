@@ -172,6 +172,9 @@ class Settings(BaseSettings):
     map_timeout_base_s: int = Field(default=300, ge=1)
     map_timeout_per_mpx_s: float = Field(default=60.0, ge=0)
     """Map build timeout: base + this per million pixels (reading, rasterizing, landmarks)."""
+    map_lock_ttl_s: float = Field(default=30.0, ge=1, le=600)
+    """TTL of a map's build lock [s], renewed every third of it while the build runs: how
+    long a build that died (or lost Redis) without releasing it blocks the map's retry."""
     job_retries: int = Field(default=2, ge=0, le=10)
     """Retries of a job whose worker died or raised unexpectedly (jobs are idempotent)."""
     worker_ttl_s: int = Field(default=30, ge=16)

@@ -4,8 +4,11 @@ Single flight, in three layers: the API enqueues the build as job ``<map id>`` w
 ``unique=True`` (one job however many requests); this task returns at once when the map is
 already stored (a job re-delivered after its first run finished); and it builds only while
 holding ``sr:map:<id>:lock`` (a re-delivered job whose first work horse is still alive waits
-for that one instead of building beside it). The record moves through the state machine of
-:mod:`services.core.records` (``runs`` counts builds); the map's bytes go to the blob store.
+for that one instead of building beside it). The lock is a lease (:mod:`services.core.leases`):
+a short TTL (``map_lock_ttl_s``) renewed while the build runs, so a build killed or cut off
+from Redis frees it within that TTL, and a build that lost it stops and stores nothing. The
+record moves through the state machine of :mod:`services.core.records` (``runs`` counts
+builds); the map's bytes go to the blob store.
 
 This module wires map completion to its listeners: importing :mod:`services.core.missions`
 registers the missions' callbacks (:data:`services.core.maps.ON_FINISHED`).
@@ -16,10 +19,10 @@ from __future__ import annotations
 import logging
 import tempfile
 import time
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
+from typing import Protocol
 
 from redis import Redis
 from rq import get_current_job
@@ -33,6 +36,7 @@ from saferoute.imagery.fetch import Fetcher
 from saferoute.planner import Landmarks
 from services.core import blobs, jobs, keys, maps, metrics, records
 from services.core import missions as _missions  # noqa: F401  (registers its map callbacks)
+from services.core.leases import Lease
 from services.core.settings import Settings, get_settings
 from services.core.sources import OSM_LAYERS, MapSpec, file_sha256, imagery_provider
 from services.core.status import FINISHED, Reporter
@@ -40,10 +44,9 @@ from services.mapper.render import preview_png
 
 log = logging.getLogger(__name__)
 
-_RELEASE = """
-if redis.call('GET', KEYS[1]) == ARGV[1] then return redis.call('DEL', KEYS[1]) end
-return 0
-"""
+
+class _Report(Protocol):
+    def __call__(self, fraction: float, stage: str, *, force: bool = False) -> None: ...
 
 
 def build_map(map_id: str) -> None:
@@ -58,14 +61,12 @@ def build_map(map_id: str) -> None:
         return
     spec = MapSpec.from_json(spec_text)  # type: ignore[arg-type]
     timeout = int(job.timeout or settings.map_timeout_base_s)
-    token = uuid.uuid4().hex
     deadline = time.monotonic() + timeout
     while not maps.is_ready(conn, map_id):
-        if conn.set(keys.map_lock(map_id), token, nx=True, ex=timeout + 60):
-            try:
-                _build(conn, settings, job, map_id, spec)
-            finally:
-                conn.eval(_RELEASE, 1, keys.map_lock(map_id), token)
+        lease = Lease(conn, keys.map_lock(map_id), settings.map_lock_ttl_s)
+        if lease.acquire():
+            with lease:
+                _build(conn, settings, job, map_id, spec, lease)
             break
         if time.monotonic() > deadline:
             raise TimeoutError(f"another build of map {map_id} holds its lock for too long")
@@ -74,13 +75,22 @@ def build_map(map_id: str) -> None:
         maps.finished(conn, settings, map_id)
 
 
-def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec) -> None:
+def _build(
+    conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec, lease: Lease
+) -> None:
     t0 = time.perf_counter()
     record = keys.map_record(map_id)
     run = records.start(conn, record, "fetch source")
     if run is None:
         return  # ended meanwhile (a verdict, or another build)
-    report = Reporter(job)
+    reporter = Reporter(job)
+
+    def report(fraction: float, stage: str, *, force: bool = False) -> None:
+        # every step checks the lease: a build that lost it stops (LeaseLostError, a
+        # RuntimeError: RQ retries the job, which waits for whoever holds the lock now)
+        lease.check()
+        reporter(fraction, stage, force=force)
+
     report(0.01, "fetch source", force=True)
 
     def progress(fraction: float, stage: str) -> None:
@@ -143,6 +153,7 @@ def _build(conn: Redis, settings: Settings, job: Job, map_id: str, spec: MapSpec
         "width": w,
         "height": h,
     }
+    lease.check()  # never store the results of a build that lost its lock
     # blobs first: the record names only stored ones
     for name, digest in blobs.put(conn, settings, data).items():
         fields[f"blob_{name}"] = digest
@@ -187,7 +198,7 @@ def _from_imagery(
     return result.cmap, satellite
 
 
-def _source_file(settings: Settings, spec: MapSpec, folder: Path, report: Reporter) -> Path:
+def _source_file(settings: Settings, spec: MapSpec, folder: Path, report: _Report) -> Path:
     if spec.source == "overpass":
         report(0.02, "download", force=True)
         if not settings.overpass_url:

@@ -4,11 +4,11 @@ Three rules, each here:
 
 - The vehicle must be the tenant's (checked again here: the settings may have changed since
   the API accepted the upload). Every message names the vehicle, never its address.
-- One transfer per vehicle at a time: a Redis lock with a short TTL, renewed by a thread
-  while the transfer runs, so a long transfer on a lossy link keeps it and a dead worker
-  frees it within :data:`LOCK_TTL_S`. The whole upload (waiting for the lock, then the
-  transfer) has one deadline, ``upload_timeout_s``; past it, or when the lock is lost, the
-  transfer stops at its next step.
+- One transfer per vehicle at a time: a lease (:mod:`services.core.leases`: a Redis lock
+  with a short TTL, renewed by a thread while the transfer runs), so a long transfer on a
+  lossy link keeps it and a dead worker frees it within :data:`LOCK_TTL_S`. The whole upload
+  (waiting for the lock, then the transfer) has one deadline, ``upload_timeout_s``; past
+  it, or when the lock is lost, the transfer stops at its next step.
 - A run that may have sent bytes marks the record (``attempted``) first. A later run of the
   same upload (RQ's retry after a crash) does not send blindly: it reads the vehicle's
   mission back, and only if that differs does it upload again.
@@ -16,16 +16,12 @@ Three rules, each here:
 
 from __future__ import annotations
 
-import contextlib
 import json
-import threading
 import time
 from dataclasses import asdict
 from types import TracebackType
 
 from redis import Redis
-from redis.exceptions import LockError, RedisError
-from redis.lock import Lock
 from rq import get_current_job
 from rq.job import Job
 
@@ -35,6 +31,7 @@ from saferoute.geo import LatLon
 from saferoute.mission import Mission
 from saferoute.transfer import ReadbackMismatch, TransferError, TransferTimeout, send_mission
 from services.core import alternatives, blobs, jobs, keys, records, tenants, vehicles
+from services.core.leases import Lease
 from services.core.settings import get_settings
 from services.core.status import FAILED, FINISHED, Reporter
 
@@ -49,44 +46,18 @@ class VehicleBusyError(TransferError):
     """The vehicle stayed busy with another transfer until the deadline."""
 
 
-class HeldLock:
-    """The vehicle's lock, renewed in a thread until released; ``lost`` once a renewal
-    failed (another transfer may start: ours must stop)."""
+class HeldLock(Lease):
+    """The vehicle's lease (:mod:`services.core.leases`) for one transfer, with the upload's
+    deadline: entering waits for it until the deadline."""
 
     def __init__(self, conn: Redis, name: str, deadline: float, ttl_s: float = LOCK_TTL_S) -> None:
-        # not thread-local: the renewing thread must see the token the transfer acquired
-        self.lock: Lock = conn.lock(keys.vehicle_lock(name), timeout=ttl_s, thread_local=False)
-        self.ttl_s = ttl_s
+        super().__init__(conn, keys.vehicle_lock(name), ttl_s)
         self.deadline = deadline
-        self.lost = False
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._renew, daemon=True)
 
     def __enter__(self) -> HeldLock:
-        wait = max(self.deadline - time.monotonic(), 0.1)
-        if not self.lock.acquire(blocking_timeout=wait):
+        if not self.acquire(blocking_timeout=max(self.deadline - time.monotonic(), 0.1)):
             raise VehicleBusyError("it stayed busy with another upload")
-        self._thread.start()
         return self
-
-    def _renew(self) -> None:
-        while not self._stop.wait(self.ttl_s / 3):
-            try:
-                self.lock.reacquire()
-            except (LockError, RedisError):
-                self.lost = True
-                return
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self._stop.set()
-        self._thread.join()
-        with contextlib.suppress(LockError, RedisError):
-            self.lock.release()  # expired or taken: nothing of ours to free
 
     def check(self) -> None:
         """Raise when the transfer must stop: past the deadline or the lock lost."""
