@@ -7,8 +7,11 @@ temporary folder (only this user can connect; a random password; AOF, ``noevicti
 removed on exit, with a blob folder of its own (unless ``SAFEROUTE_BLOBS_DIR`` or ``_S3_URL``
 names one).
 Without ``SAFEROUTE_API_KEYS`` it refuses to start unless ``--dev`` (one tenant, ``dev``, no
-keys, loopback only). Crashed workers are restarted (RQ ends a worker on a
-redis ``TimeoutError``: workers need a supervisor); if the API dies, everything stops. Ctrl-C
+keys, loopback only). Crashed workers are restarted, never given up on (RQ ends a worker on
+a redis ``TimeoutError``, and a worker started while Redis is away exits within seconds:
+workers need a supervisor that outlasts an outage): a crash is restarted at once, a child
+that keeps crashing with growing delays (:func:`restart_delay`); if the API dies, everything
+stops. Ctrl-C
 or SIGTERM stops the children (warm shutdown: running jobs finish), then Redis.
 """
 
@@ -34,8 +37,27 @@ from services.core.settings import Settings
 READY_TIMEOUT_S = 120.0
 STOP_GRACE_S = 20.0
 MAX_RESTARTS = 5
-"""Restarts of one worker within :data:`RESTART_WINDOW_S` before giving up on it."""
-RESTART_WINDOW_S = 60.0
+"""Restarts of a crash-looping child made at once; each later one waits (:func:`restart_delay`)."""
+BACKOFF_FIRST_S = 0.5
+"""The wait before the first delayed restart [s]; it doubles with each further crash."""
+BACKOFF_CAP_S = 30.0
+"""The longest wait between restarts [s]: a dependency back within it is used within it."""
+STABLE_S = 60.0
+"""A run that lasted this long [s] ends a crash loop: the next crash restarts at once."""
+
+
+def restart_delay(
+    crashes: int,
+    immediate: int = MAX_RESTARTS,
+    first_s: float = BACKOFF_FIRST_S,
+    cap_s: float = BACKOFF_CAP_S,
+) -> float:
+    """The wait [s] before restarting a child after its ``crashes``-th crash in a row
+    (each within :data:`STABLE_S` of its start): none for the first ``immediate``, then
+    ``first_s`` doubling up to ``cap_s``."""
+    if crashes <= immediate:
+        return 0.0
+    return float(min(first_s * 2.0 ** min(crashes - immediate - 1, 60), cap_s))
 
 
 @dataclass
@@ -44,10 +66,15 @@ class Child:
     argv: list[str]
     restart: bool
     proc: subprocess.Popen[bytes] | None = None
-    restarts: list[float] = field(default_factory=list)
+    started: float = 0.0
+    """When its current run started [monotonic s]."""
+    crashes: int = 0
+    """Its runs in a row that ended within :data:`STABLE_S` of their start."""
+    restart_at: float | None = None
+    """When its restart is due [monotonic s], while one waits."""
     exits: list[int] = field(default_factory=list)
-    """The exit code of each run that ended and was followed by a restart (or a give-up);
-    a negative code: killed by that signal."""
+    """The exit code of each run that ended and was followed by a restart; a negative code:
+    killed by that signal."""
 
 
 def cores() -> int:
@@ -81,16 +108,24 @@ class Supervisor:
         env: dict[str, str],
         max_restarts: int = MAX_RESTARTS,
         log_dir: Path | None = None,
+        backoff_s: tuple[float, float] = (BACKOFF_FIRST_S, BACKOFF_CAP_S),
+        stable_s: float = STABLE_S,
     ) -> None:
         self.kids = kids
         self.env = env
         self.max_restarts = max_restarts
+        """Restarts of a crash loop made at once (:func:`restart_delay`)."""
+        self.backoff_s = backoff_s
+        """The first and the longest delay of a delayed restart [s]."""
+        self.stable_s = stable_s
         self.log_dir = log_dir
         """Each child's output appended to ``<name>.log`` here (default: ours)."""
         self.stopping = False
 
     def start(self, kid: Child) -> None:
         # a session of its own: a Ctrl-C reaches only us, and we stop the children in order
+        kid.started = time.monotonic()
+        kid.restart_at = None
         if self.log_dir is None:
             kid.proc = subprocess.Popen(kid.argv, env=self.env, start_new_session=True)
             return
@@ -108,21 +143,37 @@ class Supervisor:
             self.start(kid)
 
     def check(self) -> str | None:
-        """Restart crashed workers; the name of a child that cannot go on, if any."""
+        """Restart crashed workers (each when its delay is over); the name of a child that
+        cannot go on (the API), if any. Never waits: call it every fraction of a second."""
         for kid in self.kids:
             assert kid.proc is not None
+            if self.stopping:
+                break
+            t = time.monotonic()
+            if kid.restart_at is not None:
+                if t >= kid.restart_at:
+                    self.start(kid)
+                continue
             code = kid.proc.poll()
-            if code is None or self.stopping:
+            if code is None:
                 continue
             if not kid.restart:
                 return f"{kid.name} exited with code {code}"
             kid.exits.append(code)
-            t = time.monotonic()
-            kid.restarts = [r for r in kid.restarts if t - r < RESTART_WINDOW_S] + [t]
-            if len(kid.restarts) > self.max_restarts:
-                return f"{kid.name} keeps crashing (last exit code {code})"
-            print(f"saferoute up: {kid.name} exited ({code}); restarting", file=sys.stderr)
-            self.start(kid)
+            ran_s = t - kid.started
+            kid.crashes = kid.crashes + 1 if ran_s < self.stable_s else 1
+            delay = restart_delay(kid.crashes, self.max_restarts, *self.backoff_s)
+            when = f"in {delay:.1f} s" if delay else "now"
+            print(
+                f"saferoute up: {kid.name} exited ({code}) after {ran_s:.1f} s; "
+                f"restart {kid.crashes} in a row {when}",
+                file=sys.stderr,
+                flush=True,
+            )
+            if delay:
+                kid.restart_at = t + delay
+            else:
+                self.start(kid)
         return None
 
     def stop_all(self) -> None:

@@ -15,6 +15,7 @@ import pytest
 
 from service_helpers import REPO, START
 from services.core.redis_server import free_port
+from services.up import BACKOFF_CAP_S, Child, Supervisor, restart_delay
 
 SAFEROUTE = Path(sys.executable).parent / "saferoute"
 
@@ -90,3 +91,51 @@ def test_up_starts_everything_with_a_private_redis_and_stops_it(tmp_path: Path) 
             proc.kill()
             proc.wait()
         log.close()
+
+
+def test_restart_delays_double_after_the_quick_restarts_up_to_the_cap() -> None:
+    delays = [restart_delay(n, immediate=2, first_s=0.5, cap_s=30) for n in range(1, 12)]
+    assert delays == [0, 0, 0.5, 1, 2, 4, 8, 16, 30, 30, 30]
+    assert restart_delay(10_000) == BACKOFF_CAP_S
+
+
+# a child that fails fast (as a worker does while Redis is away) until its 5th run, which serves
+_FLAKY_CHILD = """
+import pathlib, sys, time
+runs = pathlib.Path(sys.argv[1])
+with runs.open("a") as f:
+    f.write(f"{time.monotonic()}\\n")
+if len(runs.read_text().split()) < 5:
+    sys.exit(3)
+pathlib.Path(sys.argv[2]).write_text("serving")
+time.sleep(120)
+"""
+
+
+def test_a_child_that_keeps_failing_is_restarted_with_growing_delays_until_it_serves(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    runs, serving = tmp_path / "runs", tmp_path / "serving"
+    kid = Child("flaky", [sys.executable, "-c", _FLAKY_CHILD, str(runs), str(serving)], True)
+    sup = Supervisor([kid], dict(os.environ), max_restarts=1, backoff_s=(0.3, 30))
+    try:
+        sup.start_all()
+        deadline = time.monotonic() + 60
+        while not serving.exists():
+            assert time.monotonic() < deadline, runs.read_text() if runs.exists() else "no run"
+            assert sup.check() is None  # never given up on
+            time.sleep(0.02)
+        for _ in range(10):  # it keeps serving: no restart, no give-up
+            assert sup.check() is None
+            time.sleep(0.05)
+        assert kid.proc is not None and kid.proc.poll() is None
+    finally:
+        sup.stop_all()
+    assert kid.exits == [3, 3, 3, 3]
+    starts = [float(t) for t in runs.read_text().split()]
+    gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
+    # restart 1 at once, then 0.3, 0.6, 1.2 s: each start waited at least its delay
+    assert all(gap >= delay for gap, delay in zip(gaps[1:], [0.3, 0.6, 1.2], strict=True)), gaps
+    log = capsys.readouterr().err
+    for n, when in enumerate(["now", "in 0.3 s", "in 0.6 s", "in 1.2 s"], start=1):
+        assert re.search(rf"flaky exited \(3\) after [\d.]+ s; restart {n} in a row {when}", log)
