@@ -5,14 +5,25 @@ Every (map, pair, method) runs in a fresh subprocess so that its peak memory is 
 map (and, for saferoute+ALT, its landmark table) was loaded. Run::
 
     python benchmarks/planner.py [--sizes 4000,8000] [--helsinki-gsd 0.25] [--out FILE.md]
+
+``--oneshot`` measures the whole command instead, side by side in one run: ``saferoute plan``
+on a Helsinki map file, corner to corner (a process from start to exit: imports, loading the
+map and its layers, the flight's rules, the search, the receipt, the files), against a process
+that loads the same file's class raster (rasterio, the map's weights) and runs skimage's
+``MCP_Geometric`` with its traceback; alternating, ``--repeat`` times::
+
+    python benchmarks/planner.py --oneshot [--helsinki-gsd 0.25] [--repeat 3] [--map-dir DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -109,6 +120,131 @@ def worker(map_name: str, pair: str, method: str) -> dict[str, Any]:
     return out
 
 
+ONESHOT_DEPARTURE = "2026-06-01T08:30:00Z"
+
+
+def peer_oneshot(map_path: str, r0: str, c0: str, r1: str, c1: str) -> dict[str, Any]:
+    """The peer of ``saferoute plan``: the map file's classes, their weights, MCP_Geometric."""
+    import rasterio
+    from skimage.graph import MCP_Geometric
+
+    from saferoute.classes import Weights
+
+    with rasterio.open(map_path) as src:
+        classes = src.read(1)
+        weights = Weights.from_dict(json.loads(src.tags()["SAFEROUTE_WEIGHTS"]))
+        gsd = float(src.transform.a)
+    w = weights.lut()[classes]
+    start, goal = (int(r0), int(c0)), (int(r1), int(c1))
+    mcp = MCP_Geometric(w)
+    costs, _ = mcp.find_costs([start], [goal])
+    path = np.array(mcp.traceback(goal))
+    return {"cost": float(costs[goal]) * gsd, "path_len": len(path)}
+
+
+def _timed(cmd: list[str]) -> tuple[str, dict[str, float]]:
+    """Run ``cmd``: its stdout, wall time, CPU time (user + sys, all threads), peak RSS."""
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        t = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        timer = threading.Timer(3600.0, proc.kill)  # bounded: an hour at most
+        timer.start()
+        try:
+            _, status, ru = os.wait4(proc.pid, 0)  # this child's own resource usage
+        finally:
+            timer.cancel()
+        wall = time.perf_counter() - t
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        if proc.returncode != 0:
+            raise SystemExit(f"{cmd[2:4]} failed: {err.read()[-2000:]}")
+        m = {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mb": ru.ru_maxrss / 1024}
+        return out.read(), m
+
+
+def oneshot(  # noqa: PLR0915
+    gsd: float, repeat: int, map_dir: Path | None, outs: list[str], before: str | None = None
+) -> list[str]:
+    """``saferoute plan`` end to end vs load + MCP_Geometric, alternating; the table's lines.
+
+    ``before``: another interpreter (an older checkout's) whose ``saferoute plan`` runs too,
+    whose receipt must equal ours but for the planning time."""
+    from saferoute import mapbuild, mapfile
+    from saferoute.samples import sample_extract
+
+    folder = map_dir or Path(tempfile.gettempdir()) / "saferoute-bench"
+    folder.mkdir(parents=True, exist_ok=True)
+    map_path = folder / f"helsinki-{gsd:g}.tif"
+    if not map_path.exists():
+        print(f"building {map_path} ...", file=sys.stderr, flush=True)
+        mapfile.save(mapbuild.build_from_file(sample_extract("helsinki"), gsd_m=gsd), map_path)
+    cmap = mapfile.load(map_path)
+    H, W = cmap.grid.shape
+    (r0, c0), (r1, c1) = pairs_for((H, W))["corner-to-corner"]
+    ends = []
+    for r, c in ((r0, c0), (r1, c1)):
+        lat, lon = cmap.grid.to_latlon(float(c), float(r))
+        ends.append(f"{float(lat):.8f},{float(lon):.8f}")
+    del cmap
+    ours = [sys.executable, "-m", "saferoute.cli", "plan", "--map", str(map_path)]
+    ours += ["--start", ends[0], "--goal", ends[1], "--departure", ONESHOT_DEPARTURE]
+    for ext in outs:
+        ours += ["--out", str(folder / f"route{ext}")]
+    cmds = {"saferoute plan": ours}
+    if before is not None:
+        cmds["saferoute plan (before)"] = [before, *ours[1:]]
+    peer = [sys.executable, str(HERE), "--worker-peer", str(map_path)]
+    peer += [str(v) for v in (r0, c0, r1, c1)]
+    lines = [
+        f"helsinki@{gsd:g} ({H}x{W}), corner to corner, outputs {' '.join(outs)}",
+        "| run | method | wall [s] | CPU [s] | peak RSS [MB] | cost | vs load+MCP (wall) | (CPU) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    cmds["load + MCP"] = peer
+    # warm-up, not timed: numba's cache, the page cache
+    for cmd in cmds.values():
+        subprocess.run(cmd, capture_output=True, check=True, timeout=3600)
+    ratios: list[tuple[float, float]] = []
+    for i in range(repeat):
+        got: dict[str, dict[str, Any]] = {}
+        receipts = []
+        for name, cmd in cmds.items():
+            stdout, m = _timed(cmd)
+            if name.startswith("saferoute plan"):  # the receipt (JSON over several lines)
+                receipt = json.loads(stdout)
+                m["cost"] = receipt["optimal_path_cost"]
+                receipt.pop("planning_time_s")
+                receipts.append(receipt)
+            else:
+                m["cost"] = json.loads(stdout.strip().splitlines()[-1])["cost"]
+            got[name] = m
+        if any(r != receipts[0] for r in receipts):
+            raise SystemExit("the receipts of before and now differ")
+        ref = got["load + MCP"]
+        ratios.append(
+            (
+                ref["wall_s"] / got["saferoute plan"]["wall_s"],
+                ref["cpu_s"] / got["saferoute plan"]["cpu_s"],
+            )
+        )
+        for name, m in got.items():
+            lines.append(
+                f"| {i + 1} | {name} | {m['wall_s']:.2f} | {m['cpu_s']:.2f} | "
+                f"{m['rss_mb']:.0f} | {m['cost']:.1f} | {ref['wall_s'] / m['wall_s']:.2f}x | "
+                f"{ref['cpu_s'] / m['cpu_s']:.2f}x |"
+            )
+        print("\n".join(lines[-len(got) :]), flush=True)
+    wall = sorted(r[0] for r in ratios)[len(ratios) // 2]
+    cpu = sorted(r[1] for r in ratios)[len(ratios) // 2]
+    lines.append(f"\nmedian ratio: {wall:.2f}x wall, {cpu:.2f}x CPU (load average {_load()})")
+    return lines
+
+
+def _load() -> str:
+    return " ".join(f"{v:.1f}" for v in os.getloadavg())
+
+
 def run(map_name: str, pair: str, method: str) -> dict[str, Any]:
     cmd = [sys.executable, str(HERE), "--worker", map_name, pair, method]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -124,9 +260,29 @@ def main() -> None:
     ap.add_argument("--sizes", default="4000,8000")
     ap.add_argument("--helsinki-gsd", default="0.25")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--oneshot", action="store_true", help="saferoute plan end to end vs MCP")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--map-dir", type=Path, help="--oneshot: where the map file is built/kept")
+    ap.add_argument(
+        "--outputs", default=".plan", help="--oneshot: the plan's files, e.g. .plan,.kml,.png"
+    )
+    ap.add_argument(
+        "--before", help="--oneshot: also run this interpreter's saferoute plan (e.g. main's)"
+    )
+    ap.add_argument("--worker-peer", nargs=5)
     args = ap.parse_args()
     if args.worker:
         print(json.dumps(worker(*args.worker)))
+        return
+    if args.worker_peer:
+        print(json.dumps(peer_oneshot(*args.worker_peer)))
+        return
+    if args.oneshot:
+        outs = [e for e in args.outputs.split(",") if e]
+        lines = oneshot(float(args.helsinki_gsd), args.repeat, args.map_dir, outs, args.before)
+        print("\n" + "\n".join(lines))
+        if args.out:
+            args.out.write_text("\n".join(lines) + "\n")
         return
     maps = [f"city{s}" for s in args.sizes.split(",") if s] + [
         f"helsinki@{g}" for g in args.helsinki_gsd.split(",") if g

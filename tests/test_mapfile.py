@@ -190,6 +190,14 @@ def test_load_refuses_unknown_codes(tmp_path: Path) -> None:
         dst.write(np.full((1, 8, 8), 7, dtype=np.uint8))
     with pytest.raises(DataError, match=r"unknown class codes \[7\]"):
         mapfile.load(path)
+    # one unknown pixel among known ones, below and above the largest known code
+    for code in (4, 255):
+        data = np.full((1, 8, 8), 2, dtype=np.uint8)
+        data[0, 5, 3] = code
+        with rasterio.open(path, "r+") as dst:
+            dst.write(data)
+        with pytest.raises(DataError, match=rf"unknown class codes \[{code}\]"):
+            mapfile.load(path)
 
 
 def test_load_unreadable_files(tmp_path: Path) -> None:
@@ -256,6 +264,8 @@ def test_layers_must_fit_the_grid(tiny_osm: TinyOsm) -> None:
     bad = np.zeros((3, 3), np.float32)
     with pytest.raises(ValueError, match="float32 of shape"):
         ClassMap(cmap.classes, cmap.grid, layers={"obstacles": mapfile.Layer(bad, "m")})
-    nan = np.full(cmap.grid.shape, np.nan, np.float32)
-    with pytest.raises(ValueError, match="NaN"):
-        ClassMap(cmap.classes, cmap.grid, layers={"obstacles": mapfile.Layer(nan, "m")})
+    for bad_value in (np.nan, np.inf, -np.inf):  # one pixel is enough
+        values = np.zeros(cmap.grid.shape, np.float32)
+        values[cmap.grid.height // 2, 1] = bad_value
+        with pytest.raises(ValueError, match="NaN"):
+            ClassMap(cmap.classes, cmap.grid, layers={"obstacles": mapfile.Layer(values, "m")})

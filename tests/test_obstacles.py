@@ -19,7 +19,7 @@ from pyproj import Transformer
 from scipy.ndimage import distance_transform_edt
 from test_planner import reference_cost
 
-from saferoute import export, mapbuild, mapfile, missionfile, obstacles
+from saferoute import discs, export, mapbuild, mapfile, missionfile, obstacles
 from saferoute.check import check_mission
 from saferoute.cli import main
 from saferoute.constraints import Flight
@@ -166,6 +166,69 @@ def _envelope(cmap: ClassMap, altitude: float, rule: ObstacleConstraint) -> npt.
     if not tall.any():
         return tall
     return distance_transform_edt(~tall) * cmap.grid.gsd_m <= rule.lateral_m
+
+
+def _distance_rule(
+    tall: npt.NDArray[np.bool_], gsd_m: float, lateral_m: float
+) -> npt.NDArray[np.bool_]:
+    """The envelope as it was computed before it was stamped (saferoute.discs): OpenCV's
+    distance transform of the whole map, thresholded."""
+    return obstacles._disc_distance(tall) * gsd_m <= lateral_m
+
+
+@pytest.mark.parametrize("altitude", [30.0, 40.0, 50.0, 65.0])
+def test_the_envelope_is_the_distance_rule_and_the_routes_are_the_same(
+    helsinki: ClassMap, altitude: float
+) -> None:
+    rule = ObstacleConstraint()
+    start = helsinki.grid.pixel_of(DEMO_START)
+    flight = Flight(DEMO_START, DEMO_GOAL, altitude, 8.0, datetime(2026, 6, 1, tzinfo=UTC))
+    env = rule.envelope(helsinki, flight)
+    tops = obstacles.tops(helsinki, start)
+    assert tops is not None and env is not None
+    tall = tops + rule.clearance_m > altitude
+    assert np.array_equal(rule.too_tall(helsinki, flight), tall)
+    assert np.array_equal(env, _distance_rule(tall, helsinki.grid.gsd_m, rule.lateral_m))
+    if env[start] or env[helsinki.grid.pixel_of(DEMO_GOAL)]:
+        return  # (at 30 m) no route to compare
+    # the route with the rule is the route on the weights blocked by the rule's old pixels
+    kept = plan_route(helsinki, DEMO_START, DEMO_GOAL, altitude, constraints=[rule])
+    blocked = np.where(
+        _distance_rule(tall, helsinki.grid.gsd_m, rule.lateral_m), np.inf, helsinki.weight_array()
+    )
+    ref = plan_route(helsinki, DEMO_START, DEMO_GOAL, altitude, weights=blocked)
+    assert np.array_equal(kept.pixel_path, ref.pixel_path)
+    assert kept.mission.waypoints == ref.mission.waypoints
+    assert kept.receipt.optimal_path_cost == ref.receipt.optimal_path_cost
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    density=st.sampled_from([0.0005, 0.01, 0.2, 0.7]),
+    gsd=st.sampled_from([0.1, 0.25, 0.3, 0.5, 1.0, 2.0]),
+    lateral=st.sampled_from([0.0, 0.1, 0.25, 3.3, 5.0, 7.5]),
+)
+def test_growing_by_a_disc_is_the_distance_rule(
+    seed: int, density: float, gsd: float, lateral: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    tall = rng.random((int(rng.integers(1, 90)), int(rng.integers(1, 90)))) < density
+    if density >= 0.2:  # blocks too, with insides that stamp nothing
+        r, c = rng.integers(0, tall.shape, size=2)
+        tall[r : r + 12, c : c + 9] = True
+    disc = discs.disc_from_distance(
+        lateral / gsd, lambda point: _distance_rule(point, gsd, lateral)
+    )
+    grown = discs.grow(tall, disc)
+    assert np.array_equal(grown, _distance_rule(tall, gsd, lateral))
+
+
+def test_a_rule_that_is_not_a_disc_is_refused() -> None:
+    with pytest.raises(ValueError, match="not a disc"):
+        discs.disc_from_distance(3.0, lambda point: np.roll(point, 1, axis=0) | point)
+    with pytest.raises(ValueError, match="beyond the radius"):
+        discs.disc_from_distance(1.0, lambda point: np.ones_like(point))
 
 
 def _route_pixels(route: Route) -> npt.NDArray[np.int64]:

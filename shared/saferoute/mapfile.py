@@ -42,7 +42,6 @@ from affine import Affine
 from pyproj import CRS
 from rasterio.errors import RasterioError
 from rasterio.io import MemoryFile
-from rio_cogeo.cogeo import cog_translate, cog_validate
 
 from saferoute.classes import CLASS_NAMES, NODATA, Weights, weight_map
 from saferoute.errors import DataError, InputError
@@ -55,6 +54,9 @@ LAYERS_FORMAT_TAG = "saferoute-layers/1"
 """Format tag of a class map's companion layers file (see :func:`layers_path`)."""
 BLOCK_PX = 512
 _ZIP_MAGIC = b"PK\x03\x04"
+_DECODE_THREADS = "ALL_CPUS"
+"""GDAL decodes a file's DEFLATE tiles on this many threads (the layers of a 27 Mpx map:
+~2 s on one core)."""
 
 
 @dataclass(frozen=True)
@@ -100,7 +102,9 @@ class ClassMap:
                     f"layer {name!r} must be float32 of shape {self.grid.shape}, "
                     f"got {v.dtype} {v.shape}"
                 )
-            if not np.isfinite(v).all():
+            # NaN makes the minimum NaN, an infinity the minimum or the maximum: two passes
+            # without a map-sized temporary (isfinite(v).all() makes one per layer)
+            if v.size and not (np.isfinite(v.min()) and np.isfinite(v.max())):
                 raise ValueError(f"layer {name!r} holds NaN or infinite values")
 
     def weight_array(self) -> npt.NDArray[np.float64]:
@@ -220,6 +224,8 @@ def _write_cog(
         fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         os.close(fd)
         tmp = Path(name)
+        from rio_cogeo.cogeo import cog_translate  # only writers need it (~0.2 s to import)
+
         with MemoryFile() as mem:
             with mem.open(**profile) as dst:
                 dst.write(bands)
@@ -258,7 +264,7 @@ def load(path: str | Path) -> ClassMap:
     """
     path = Path(path)
     try:
-        with rasterio.open(path) as src:
+        with rasterio.open(path, num_threads=_DECODE_THREADS) as src:
             tags = src.tags()
             if tags.get("SAFEROUTE_FORMAT") != FORMAT_TAG:
                 raise DataError(
@@ -296,7 +302,7 @@ def _load_layers(tags: dict[str, str], grid: Grid, path: Path) -> dict[str, Laye
         )
     names = list(spec)
     try:
-        with rasterio.open(side) as src:
+        with rasterio.open(side, num_threads=_DECODE_THREADS) as src:
             if src.tags().get("SAFEROUTE_FORMAT") != LAYERS_FORMAT_TAG or src.count != len(names):
                 raise DataError(f"{side}: not the saferoute layers file of {path.name}")
             if list(src.descriptions) != names or src.dtypes[0] != "float32":
@@ -375,6 +381,8 @@ def from_bytes(data: bytes) -> ClassMap:
 
 def validate_cog(path: str | Path) -> tuple[bool, list[str], list[str]]:
     """Whether ``path`` is a valid Cloud-Optimized GeoTIFF: ``(valid, errors, warnings)``."""
+    from rio_cogeo.cogeo import cog_validate
+
     try:
         valid, errors, warnings = cog_validate(str(path), quiet=True)
     except RasterioError as exc:
@@ -431,6 +439,11 @@ def _check_classes(tags: dict[str, str], classes: npt.NDArray[Any], path: Path) 
     stored = _json_tag(tags, "SAFEROUTE_CLASSES", path)
     if stored != {str(k): v for k, v in CLASS_NAMES.items()}:
         raise DataError(f"{path}: its class table {stored} is not saferoute's {CLASS_NAMES}")
+    # the codes are 0..n-1: a raster whose largest code is one of them holds no other (one
+    # pass; np.unique sorts the whole raster, ~0.4 s at 27 Mpx)
+    codes_0_to_n = sorted(CLASS_NAMES) == list(range(len(CLASS_NAMES)))
+    if codes_0_to_n and classes.size and int(classes.max()) < len(CLASS_NAMES):
+        return
     unknown = np.setdiff1d(np.unique(classes), list(CLASS_NAMES))
     if unknown.size:
         raise DataError(

@@ -37,7 +37,7 @@ from affine import Affine
 from rasterio.errors import RasterioError
 from rasterio.warp import Resampling, reproject
 
-from saferoute import memo
+from saferoute import discs, memo
 from saferoute.classes import NODATA
 from saferoute.constraints import Flight
 from saferoute.errors import DataError, InputError
@@ -59,6 +59,8 @@ DEFAULT_BUILDING_HEIGHT_M = 30.0
 9 in 10 of the Helsinki sample's buildings that do carry levels (see ``docs/obstacles.md``)."""
 MAX_HEIGHT_M = 1000.0
 """A height tag above this (or not above 0) is not believed; the next rule applies."""
+_BAND_PX = 1 << 20
+"""Pixels per band of rows when a whole-map test is made band by band (fits in cache)."""
 
 OBJECTS: dict[str, tuple[float, float]] = {
     "man_made=tower": (30.0, 5.0),
@@ -426,8 +428,17 @@ class ObstacleConstraint:
     ) -> npt.NDArray[np.bool_] | None:
         """:meth:`too_tall` for a flight at ``altitude_m`` above the take-off pixel ``start``
         (``None``: above the ground everywhere, see :func:`tops`)."""
-        top = tops(cmap, start)
-        return None if top is None else top + self.clearance_m > altitude_m
+        if "obstacles" not in cmap.layers:
+            return None
+        # by bands of rows: the same comparison without a float64 copy of the whole map
+        H, W = cmap.grid.shape
+        rows = max(1, _BAND_PX // W)
+        out = np.empty((H, W), dtype=bool)
+        for r0 in range(0, H, rows):
+            top = tops(cmap, start, (slice(r0, r0 + rows), slice(None)))
+            assert top is not None
+            np.greater(top + self.clearance_m, altitude_m, out=out[r0 : r0 + rows])
+        return out
 
     def envelope(self, cmap: ClassMap, flight: Flight) -> npt.NDArray[np.bool_] | None:
         """The impassable pixels: :meth:`too_tall` grown by the lateral margin."""
@@ -451,7 +462,13 @@ class ObstacleConstraint:
             tall = self.too_tall_at(cmap, altitude_m, start)
             if tall is None or not tall.any():
                 return tall
-            return _disc_distance(tall) * cmap.grid.gsd_m <= self.lateral_m
+            gsd = cmap.grid.gsd_m
+            # the disc the distance rule below makes, stamped at the tall pixels: the same
+            # pixels as the rule on the whole map, without a distance transform of it
+            disc = discs.disc_from_distance(
+                self.lateral_m / gsd, lambda point: _disc_distance(point) * gsd <= self.lateral_m
+            )
+            return discs.grow(tall, disc)
 
         return memo.derived(sources, key, compute)
 

@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from pyproj import CRS, Transformer
-from scipy.signal import savgol_filter
 
 from saferoute.errors import InputError
 from saferoute.geo import Grid, local_crs
@@ -143,6 +142,10 @@ def estimate_velocity(
     if w > m:
         w = m if m % 2 else m - 1
     order = min(2, w - 1)
+    # imported here: scipy.signal costs ~1 s to import, and every command (``saferoute plan``
+    # too) imports this module through the CLI, while only track smoothing needs it
+    from scipy.signal import savgol_filter
+
     vx = savgol_filter(x, w, order, deriv=1, delta=dt_s, mode="interp")
     vy = savgol_filter(y, w, order, deriv=1, delta=dt_s, mode="interp")
     return np.asarray(vx, dtype=np.float64), np.asarray(vy, dtype=np.float64)
