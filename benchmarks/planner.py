@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -235,8 +236,8 @@ def oneshot(  # noqa: PLR0915
                 f"{ref['cpu_s'] / m['cpu_s']:.2f}x |"
             )
         print("\n".join(lines[-len(got) :]), flush=True)
-    wall = sorted(r[0] for r in ratios)[len(ratios) // 2]
-    cpu = sorted(r[1] for r in ratios)[len(ratios) // 2]
+    wall = statistics.median(r[0] for r in ratios)
+    cpu = statistics.median(r[1] for r in ratios)
     lines.append(f"\nmedian ratio: {wall:.2f}x wall, {cpu:.2f}x CPU (load average {_load()})")
     return lines
 

@@ -248,11 +248,17 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     H, W = w.shape
     for i in range(H * W):
         g[i] = np.inf
+    wf = w.reshape(H * W)  # a view (w is C-contiguous): neighbours by offset
+    off = np.empty(8, dtype=np.int64)
+    step = np.empty(8)
+    for d in range(8):
+        off[d] = _DR[d] * W + _DC[d]
+        step[d] = _LEN[d] * gsd * 0.5  # the same product as ln[d] * gsd * 0.5 * (wu + wv)
     head = np.full(n_buckets, -1, dtype=np.int32)
     tail = np.full(n_buckets, -1, dtype=np.int32)
     en = np.empty(1 << 12, dtype=np.int32)  # entries: node, next entry
     ex = np.empty(1 << 12, dtype=np.int32)
-    dr, dc, ln = _DR, _DC, _LEN
+    dr, dc = _DR, _DC
     goal = gr * W + gc if gr >= 0 else -1
     lm_goal = np.empty(lm.shape[1])
     for i in range(lm_goal.shape[0]):
@@ -352,17 +358,18 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
         gu = g[u]
         ur = u // W
         uc = u - ur * W
-        wu = w[ur, uc]
+        wu = wf[u]
+        inner = ur > 0 and ur < H - 1 and uc > 0 and uc < W - 1
         for d in range(8):
             vr = ur + dr[d]
             vc = uc + dc[d]
-            if vr < 0 or vr >= H or vc < 0 or vc >= W:
+            if not inner and (vr < 0 or vr >= H or vc < 0 or vc >= W):
                 continue
-            wv = w[vr, vc]
+            v = u + off[d]
+            wv = wf[v]
             if not wv < np.inf:
                 continue
-            ng = gu + ln[d] * gsd * 0.5 * (wu + wv)
-            v = vr * W + vc
+            ng = gu + step[d] * (wu + wv)
             if not ng < g[v]:
                 continue
             g[v] = ng
@@ -391,7 +398,10 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
                     ex = _grown(ex)
                 e = used
                 used += 1
-            bb = max(int((f - f0) / delta), cur) % n_buckets
+            # the key's bucket in the ring: cur's plus the distance (< n_buckets - 1), wrapped
+            bb = b + (max(int((f - f0) / delta), cur) - cur)
+            if bb >= n_buckets:
+                bb -= n_buckets
             en[e] = v
             ex[e] = -1
             if head[bb] == -1:
