@@ -238,11 +238,13 @@ def oneshot(  # noqa: PLR0915
         print("\n".join(lines[-len(got) :]), flush=True)
     wall = statistics.median(r[0] for r in ratios)
     cpu = statistics.median(r[1] for r in ratios)
-    lines.append(f"\nmedian ratio: {wall:.2f}x wall, {cpu:.2f}x CPU (load average {_load()})")
+    lines.append(
+        f"\nmedian ratio: {wall:.2f}x wall, {cpu:.2f}x CPU (load average {_load_average()})"
+    )
     return lines
 
 
-def _load() -> str:
+def _load_average() -> str:
     return " ".join(f"{v:.1f}" for v in os.getloadavg())
 
 

@@ -176,11 +176,16 @@ def _distance_rule(
     return obstacles._disc_distance(tall) * gsd_m <= lateral_m
 
 
-@pytest.mark.parametrize("altitude", [30.0, 40.0, 50.0, 65.0])
+@pytest.mark.parametrize(
+    ("altitude", "lateral"), [(30.0, 5.0), (40.0, 5.0), (50.0, 5.0), (65.0, 5.0), (50.0, 300.0)]
+)
 def test_the_envelope_is_the_distance_rule_and_the_routes_are_the_same(
-    helsinki: ClassMap, altitude: float
+    helsinki: ClassMap, altitude: float, lateral: float
 ) -> None:
-    rule = ObstacleConstraint()
+    rule = ObstacleConstraint(lateral_m=lateral)
+    tall_px = rule.too_tall_at(helsinki, altitude, None)
+    assert tall_px is not None  # a wide margin is cheaper as a distance transform: both ways
+    assert discs.stamping_pays(tall_px, lateral / helsinki.grid.gsd_m) == (lateral < 10)
     start = helsinki.grid.pixel_of(DEMO_START)
     flight = Flight(DEMO_START, DEMO_GOAL, altitude, 8.0, datetime(2026, 6, 1, tzinfo=UTC))
     env = rule.envelope(helsinki, flight)

@@ -51,6 +51,42 @@ def disc_from_distance(
     return s
 
 
+_MAX_RADIUS_PX = 256
+"""Beyond this radius a disc costs more to stamp than a distance transform of the map."""
+
+
+@nb.njit(cache=True, nogil=True)
+def _border(mask: npt.NDArray[np.bool_]) -> int:
+    """Pixels of ``mask`` with a 4-neighbour outside it (or off the map): those that stamp."""
+    H, W = mask.shape
+    n = 0
+    for r in range(H):
+        for c in range(W):
+            if mask[r, c] and not (
+                r > 0
+                and r < H - 1
+                and c > 0
+                and c < W - 1
+                and mask[r - 1, c]
+                and mask[r + 1, c]
+                and mask[r, c - 1]
+                and mask[r, c + 1]
+            ):
+                n += 1
+    return n
+
+
+def stamping_pays(mask: npt.NDArray[np.bool_], radius_px: float) -> bool:
+    """Whether :func:`grow` by a disc of ``radius_px`` is cheaper than a distance transform of
+    the whole ``mask``: a small disc, and at most a few rows of it per map pixel in all (both
+    give the same pixels; this is only about time and memory)."""
+    r = math.ceil(radius_px)
+    if r > _MAX_RADIUS_PX:
+        return False
+    border = _border(np.ascontiguousarray(mask, dtype=bool))
+    return bool(border * (2 * r + 1) <= 4 * mask.size)
+
+
 @nb.njit(cache=True, nogil=True)
 def _grow(mask: npt.NDArray[np.bool_], half: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
     H, W = mask.shape

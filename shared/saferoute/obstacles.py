@@ -463,12 +463,16 @@ class ObstacleConstraint:
             if tall is None or not tall.any():
                 return tall
             gsd = cmap.grid.gsd_m
-            # the disc the distance rule below makes, stamped at the tall pixels: the same
-            # pixels as the rule on the whole map, without a distance transform of it
-            disc = discs.disc_from_distance(
-                self.lateral_m / gsd, lambda point: _disc_distance(point) * gsd <= self.lateral_m
-            )
-            return discs.grow(tall, disc)
+
+            def rule(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+                out: npt.NDArray[np.bool_] = _disc_distance(mask) * gsd <= self.lateral_m
+                return out
+
+            if not discs.stamping_pays(tall, self.lateral_m / gsd):
+                return rule(tall)
+            # the disc the rule makes, stamped at the tall pixels: the same pixels as the
+            # rule on the whole map (a distance transform of it, ~1.5 s at 27 Mpx)
+            return discs.grow(tall, discs.disc_from_distance(self.lateral_m / gsd, rule))
 
         return memo.derived(sources, key, compute)
 
