@@ -23,6 +23,7 @@ from saferoute import discs, export, mapbuild, mapfile, missionfile, obstacles
 from saferoute.check import check_mission
 from saferoute.cli import main
 from saferoute.constraints import Flight
+from saferoute.distance import distance_px
 from saferoute.errors import InputError, NoRouteError
 from saferoute.export import preview
 from saferoute.export._common import summary_lines
@@ -171,9 +172,9 @@ def _envelope(cmap: ClassMap, altitude: float, rule: ObstacleConstraint) -> npt.
 def _distance_rule(
     tall: npt.NDArray[np.bool_], gsd_m: float, lateral_m: float
 ) -> npt.NDArray[np.bool_]:
-    """The envelope as it was computed before it was stamped (saferoute.discs): OpenCV's
+    """The envelope as it was computed before it was stamped (saferoute.discs): the exact
     distance transform of the whole map, thresholded."""
-    return obstacles._disc_distance(tall) * gsd_m <= lateral_m
+    return distance_px(tall) * gsd_m <= lateral_m
 
 
 @pytest.mark.parametrize(

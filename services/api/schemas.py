@@ -15,6 +15,7 @@ from saferoute.fence import MAX_BUFFER_M, MIN_BUFFER_M
 from saferoute.geo import MAX_GSD_M, MIN_GSD_M, BBox
 from saferoute.mission import MAX_ALTITUDE_M, MAX_SPEED_MPS
 from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M
+from saferoute.population import RiskModel
 from services.core.settings import Source
 from services.core.status import Status
 
@@ -171,15 +172,15 @@ class MissionRequest(Strict):
     lateral_m: Margin = Field(
         default=DEFAULT_LATERAL_M, description="metres kept beside obstacles too tall to fly over"
     )
-    risk: Literal["classes", "people", "blend"] = Field(
+    risk: RiskModel = Field(
         default="classes",
         description="weights: the class map's, people exposed per metre flown, or the "
         "classes scaled by the density",
     )
     uas: UasIn | None = None
-    max_igrc: Annotated[int, Field(strict=True, ge=1, le=10)] | None = Field(
-        default=None, description="plan only where the SORA 2.5 iGRC stays at most this"
-    )
+    max_igrc: (
+        Annotated[int, Field(strict=True, ge=sora.IGRC_RANGE[0], le=sora.IGRC_RANGE[1])] | None
+    ) = Field(default=None, description="plan only where the SORA 2.5 iGRC stays at most this")
     max_detour_pct: Annotated[float, Field(strict=True, ge=0.0, le=500.0)] | None = Field(
         default=None, description="the least-risk route at most this % longer than the line"
     )

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import re
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,10 +36,12 @@ import shapely
 from affine import Affine
 from rasterio.errors import RasterioError
 from rasterio.warp import Resampling, reproject
+from scipy.spatial import cKDTree
 
 from saferoute import discs, memo
 from saferoute.classes import NODATA
 from saferoute.constraints import Flight
+from saferoute.distance import Window, covers, distance_px, window
 from saferoute.errors import DataError, InputError
 from saferoute.geo import Grid
 from saferoute.lines import densify
@@ -83,6 +85,8 @@ DEFAULT_CLEARANCE_M = 10.0
 """Vertical distance kept above every obstacle top [m]."""
 DEFAULT_LATERAL_M = 5.0
 """Horizontal distance kept from every obstacle too tall to fly over [m]."""
+NEAREST_PAD_PX = 64
+"""Pad of the first window :func:`nearest_too_tall` looks in around the line [px]."""
 
 _LENGTH = re.compile(r"~?\s*(\d+(?:\.\d+)?)\s*(m|metres?|meters?|ft|feet|')?")
 _FEET = re.compile(r"(\d+(?:\.\d+)?)\s*(?:'|ft)\s*(\d+(?:\.\d+)?)\s*(?:\"|in)")
@@ -376,7 +380,7 @@ def check_margins(clearance_m: float, lateral_m: float) -> None:
 def tops(
     cmap: ClassMap,
     start: tuple[int, int] | None,
-    window: tuple[slice, slice] = (slice(None), slice(None)),
+    window: Window = (slice(None), slice(None)),
 ) -> npt.NDArray[np.float64] | None:
     """Obstacle tops above the take-off point's ground [m] (``None``: no obstacles layer), on
     the whole map or a ``window`` of it.
@@ -395,12 +399,10 @@ def tops(
     return top
 
 
-def _disc_distance(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
-    """Exact Euclidean distance [px] of every pixel to the nearest ``True`` pixel."""
-    if not mask.any():
-        return np.full(mask.shape, np.inf, np.float32)
-    d = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return np.asarray(d, dtype=np.float32)
+def _tops(cmap: ClassMap, start: tuple[int, int] | None, window: Window) -> npt.NDArray[np.float64]:
+    top = tops(cmap, start, window)
+    assert top is not None, "the caller checked the map has an obstacles layer"
+    return top
 
 
 @dataclass(frozen=True)
@@ -465,7 +467,7 @@ class ObstacleConstraint:
             gsd = cmap.grid.gsd_m
 
             def rule(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
-                out: npt.NDArray[np.bool_] = _disc_distance(mask) * gsd <= self.lateral_m
+                out: npt.NDArray[np.bool_] = distance_px(mask) * gsd <= self.lateral_m
                 return out
 
             if not discs.stamping_pays(tall, self.lateral_m / gsd):
@@ -540,11 +542,130 @@ def corridor(
 ) -> npt.NDArray[np.bool_]:
     """Pixels within ``lateral_px`` of a pixel a polyline of continuous ``(row, col)`` points
     crosses: the same pixel-centre distances the envelope is made of."""
+    line = np.zeros(shape, bool)
+    line[_line_pixels(shape, points)] = True
+    return distance_px(line) <= lateral_px
+
+
+def _line_pixels(
+    shape: tuple[int, int], points: npt.NDArray[np.float64]
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Rows and columns of the pixels of ``shape`` a polyline of ``(row, col)`` points crosses
+    (its points a quarter pixel apart, rounded)."""
     pts = np.rint(densify(np.asarray(points, dtype=np.float64), 0.25)).astype(np.int64)
     ok = (pts[:, 0] >= 0) & (pts[:, 0] < shape[0]) & (pts[:, 1] >= 0) & (pts[:, 1] < shape[1])
-    line = np.zeros(shape, bool)
-    line[pts[ok, 0], pts[ok, 1]] = True
-    return _disc_distance(line) <= lateral_px
+    return pts[ok, 0], pts[ok, 1]
+
+
+def _line_distance(
+    shape: tuple[int, int], pixels: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]], pad: float
+) -> tuple[Window, npt.NDArray[np.float64]]:
+    """The window of ``shape`` within ``pad`` of the line's ``pixels`` and the distance [px]
+    of each of its pixels to them (exact: the whole map's distances there)."""
+    rows, cols = pixels
+    box = (int(rows.min()), int(rows.max())), (int(cols.min()), int(cols.max()))
+    win = window(*box, pad, shape)
+    line = np.zeros((win[0].stop - win[0].start, win[1].stop - win[1].start), bool)
+    line[rows - win[0].start, cols - win[1].start] = True
+    return win, distance_px(line)
+
+
+def nearest_too_tall(
+    top: Callable[[Window], npt.NDArray[np.float64]],
+    shape: tuple[int, int],
+    points: npt.NDArray[np.float64],
+    limit_m: float,
+    pad_px: float = NEAREST_PAD_PX,
+    first: tuple[Window, npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
+    everywhere: Callable[[], tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]] | None = None,
+) -> tuple[tuple[int, int], float] | None:
+    """The pixel whose obstacle ``top`` is above ``limit_m`` nearest to a polyline of
+    ``(row, col)`` points (the first in row-major order among equals) and its distance [px]
+    from the line's pixels; ``None`` when no pixel is that tall, or the line is off the map.
+
+    ``top(window)`` gives the tops on a window of the map; ``everywhere()`` the rows and
+    columns of every pixel above ``limit_m``, row-major (default: from ``top``). First the
+    window ``pad_px`` around the line is measured (``first``: that window, its distances and
+    tops, when the caller has them; :mod:`saferoute.distance`: the whole map's exact
+    distances there). Every pixel outside it is at least ``pad_px + 1`` from the line, so a
+    nearest pixel found closer than that is the whole map's. Else the too-tall pixels are
+    few near the line: each one that may be nearer than the nearest found (or than one
+    known) is measured to every pixel of the line.
+    """
+    pixels = _line_pixels(shape, points)
+    if not len(pixels[0]):
+        return None
+    pad = math.floor(pad_px)
+    if first is None:
+        win, dist = _line_distance(shape, pixels, pad)
+        tops_w = top(win)
+    else:
+        win, dist, tops_w = first
+    tall = tops_w > limit_m
+    best = math.inf
+    if tall.any():
+        masked = np.where(tall, dist, np.inf)
+        r, c = np.unravel_index(int(np.argmin(masked)), masked.shape)
+        best = float(masked[r, c])
+        if best < pad + 1 or covers(win, shape):
+            return (int(r) + win[0].start, int(c) + win[1].start), best
+    elif covers(win, shape):
+        return None
+    if everywhere is None:
+        rows, cols = np.nonzero(top((slice(0, shape[0]), slice(0, shape[1]))) > limit_m)
+    else:
+        rows, cols = everywhere()
+    return _nearest_of(pixels, rows, cols, best)
+
+
+def _nearest_of(
+    pixels: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]],
+    rows: npt.NDArray[np.int64],
+    cols: npt.NDArray[np.int64],
+    bound: float,
+) -> tuple[tuple[int, int], float] | None:
+    """The first (row-major) of the pixels ``rows, cols`` (row-major) nearest to the line's
+    ``pixels``, and its distance, exactly as :func:`saferoute.distance.distance_px` gives it;
+    ``bound``: a distance one of them is known to be within (``inf``: none known)."""
+    if not len(rows):
+        return None
+    lr, lc = pixels
+    # a pixel farther from the line's box than the bound (Chebyshev) cannot be the nearest
+    off = np.maximum(
+        np.maximum(np.maximum(lr.min() - rows, rows - lr.max()), 0),
+        np.maximum(np.maximum(lc.min() - cols, cols - lc.max()), 0),
+    )
+    if not math.isfinite(bound):
+        i = int(np.argmin(off))  # a pixel, and its distance: within that
+        bound = math.sqrt(int(np.min((lr - rows[i]) ** 2 + (lc - cols[i]) ** 2)))
+    near = off <= bound
+    rows, cols = rows[near], cols[near]
+    line = np.column_stack([lr, lc]).astype(np.float64)
+    # integer coordinates: the squared distances are exact, their square roots those of
+    # distance_px; np.argmin takes the first of equals, in row-major order
+    d, _ = cKDTree(line).query(np.column_stack([rows, cols]).astype(np.float64))
+    i = int(np.argmin(d))
+    return (int(rows[i]), int(cols[i])), float(d[i])
+
+
+def _too_tall_pixels(
+    cmap: ClassMap, start: tuple[int, int] | None, altitude_m: float, clearance_m: float
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Rows and columns (row-major) of the pixels whose obstacle top plus ``clearance_m`` is
+    above ``altitude_m`` (see :func:`tops`); kept per map and parameters
+    (:func:`saferoute.memo.derived`)."""
+    layer = cmap.layers["obstacles"]
+    terrain = cmap.layers.get("terrain")
+    sources = (layer.values,) if terrain is None else (layer.values, terrain.values)
+    origin = None if terrain is None else start
+    whole = (slice(0, cmap.grid.shape[0]), slice(0, cmap.grid.shape[1]))
+
+    def compute() -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        rows, cols = np.nonzero(_tops(cmap, start, whole) + clearance_m > altitude_m)
+        return rows.astype(np.int64), cols.astype(np.int64)
+
+    key = ("too tall pixels", altitude_m, clearance_m, origin)
+    return memo.derived(sources, key, compute)
 
 
 def clearance(
@@ -561,41 +682,49 @@ def clearance(
     :func:`tops`). ``min_clearance_m``: the altitude minus the highest obstacle top in the
     corridor of ``lateral_m`` around it; ``highest``: that obstacle; ``nearest_too_tall``: the
     closest obstacle too tall to fly over with ``clearance_m`` (distance from the line [m]).
+    Only the line's surroundings are measured, with the whole map's exact distances.
     """
-    top = tops(cmap, start)
-    if top is None:
+    if "obstacles" not in cmap.layers:
         raise InputError("the map has no obstacles layer; build it again with saferoute map")
     heights = cmap.layers["obstacles"].values
-    gsd = cmap.grid.gsd_m
+    shape, gsd = cmap.grid.shape, cmap.grid.gsd_m
     lateral_px = lateral_m / gsd
-    # only the box around the line matters for the corridor
-    pad = math.ceil(lateral_px) + 2
-    lo = np.maximum(np.floor(points.min(axis=0)).astype(int) - pad, 0)
-    hi = np.minimum(np.ceil(points.max(axis=0)).astype(int) + pad + 1, cmap.grid.shape)
-    win = top[lo[0] : hi[0], lo[1] : hi[1]]
-    inside = corridor(win.shape, points - lo, lateral_px)
-    i = int(np.argmax(np.where(inside, win, -np.inf)))
-    hr, hc = np.unravel_index(i, win.shape)
+    pixels = _line_pixels(shape, points)
+    if not len(pixels[0]):
+        raise InputError("the line whose obstacle clearance is asked for is off the map")
+    # one window holds the corridor and is the nearest too-tall obstacle's first look
+    pad = max(NEAREST_PAD_PX, math.ceil(lateral_px) + 2)
+    win, dist = _line_distance(shape, pixels, pad)
+    lo = (win[0].start, win[1].start)
+    top_w = _tops(cmap, start, win)
+    inside = dist <= lateral_px
+    i = int(np.argmax(np.where(inside, top_w, -np.inf)))
+    hr, hc = np.unravel_index(i, top_w.shape)
     h_rc = (int(hr + lo[0]), int(hc + lo[1]))
     out: dict[str, Any] = {
-        "min_clearance_m": round(altitude_m - float(win[hr, hc]), 2),
+        "min_clearance_m": round(altitude_m - float(top_w[hr, hc]), 2),
         "highest": {
-            "top_m": round(float(win[hr, hc]), 2),
+            "top_m": round(float(top_w[hr, hc]), 2),
             "height_m": round(float(heights[h_rc]), 2),
             "at": _where(cmap, h_rc),
         },
     }
-    tall = top + clearance_m > altitude_m
     out["nearest_too_tall"] = None
-    if tall.any():
-        line = corridor(cmap.grid.shape, points, 0.0)
-        dist = _disc_distance(line)
-        j = int(np.argmin(np.where(tall, dist, np.inf)))
-        rc = np.unravel_index(j, tall.shape)
-        t_rc = (int(rc[0]), int(rc[1]))
+    found = nearest_too_tall(
+        lambda w: _tops(cmap, start, w) + clearance_m,
+        shape,
+        points,
+        altitude_m,
+        pad,
+        (win, dist, top_w + clearance_m),
+        lambda: _too_tall_pixels(cmap, start, altitude_m, clearance_m),
+    )
+    if found is not None:
+        t_rc, dist_px = found
+        at_px = (slice(t_rc[0], t_rc[0] + 1), slice(t_rc[1], t_rc[1] + 1))
         out["nearest_too_tall"] = {
-            "distance_m": round(float(dist[t_rc]) * gsd, 1),
-            "top_m": round(float(top[t_rc]), 2),
+            "distance_m": round(dist_px * gsd, 1),
+            "top_m": round(float(_tops(cmap, start, at_px)[0, 0]), 2),
             "height_m": round(float(heights[t_rc]), 2),
             "at": _where(cmap, t_rc),
         }
@@ -609,7 +738,7 @@ def clearance(
             "take-off everywhere; on rising ground they are smaller",
         }
     else:
-        rise = terrain.values[lo[0] : hi[0], lo[1] : hi[1]] - float(terrain.values[start])
+        rise = terrain.values[win] - float(terrain.values[start])
         k = int(np.argmax(np.where(inside, rise, -np.inf)))
         kr, kc = np.unravel_index(k, rise.shape)
         max_rise = float(rise[kr, kc])
