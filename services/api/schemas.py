@@ -14,7 +14,7 @@ from saferoute.errors import InputError
 from saferoute.fence import MAX_BUFFER_M, MIN_BUFFER_M
 from saferoute.geo import MAX_GSD_M, MIN_GSD_M, BBox
 from saferoute.mission import MAX_ALTITUDE_M, MAX_SPEED_MPS
-from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M
+from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M, MAX_MARGIN_M
 from saferoute.population import RiskModel
 from services.core.settings import Source
 from services.core.status import Status
@@ -118,7 +118,7 @@ class UasIn(Strict):
 
 ZoneSetRef = Annotated[str, Field(pattern=r"^zns-[0-9a-f]{32}$", description="a zone_set_id")]
 ZoneIdent = Annotated[str, Field(min_length=1, max_length=200, description="a zone's id")]
-Margin = Annotated[float, Field(strict=True, ge=0.0, le=500.0)]
+Margin = Annotated[float, Field(strict=True, ge=0.0, le=MAX_MARGIN_M)]
 
 
 class MissionRequest(Strict):
@@ -278,8 +278,12 @@ class LegendEntry(BaseModel):
     rgba: list[int] = Field(description="red, green, blue, alpha 0-255, as in the picture")
 
 
+LayerName = Literal["obstacles", "population"]
+"""The companion layers a map may have a picture of (``/v1/maps/{id}/layers/<name>.png``)."""
+
+
 class MapLayer(BaseModel):
-    name: Literal["obstacles", "population"]
+    name: LayerName
     url: str = Field(description="the layer's picture; its query parameters are listed")
     unit: str
     parameters: dict[str, str] = Field(description="query parameter -> what it sets")

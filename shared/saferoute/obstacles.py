@@ -369,10 +369,14 @@ class ObstacleSource:
 # ---------------------------------------------------------------------------- the envelope
 
 
+MAX_MARGIN_M = 500.0
+"""The largest clearance or lateral margin [m] a flight may ask for."""
+
+
 def check_margins(clearance_m: float, lateral_m: float) -> None:
     for name, v in (("--clearance-m", clearance_m), ("--lateral-m", lateral_m)):
-        if not (math.isfinite(v) and 0 <= v <= 500):
-            raise InputError(f"{name} must be 0-500 m, got {v!r}")
+        if not (math.isfinite(v) and 0 <= v <= MAX_MARGIN_M):
+            raise InputError(f"{name} must be 0-{MAX_MARGIN_M:g} m, got {v!r}")
 
 
 def tops(

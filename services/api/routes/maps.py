@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, get_args
 
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 
@@ -13,12 +13,18 @@ from saferoute.export.preview import GREY, overlay_png
 from saferoute.geo import LatLon, affine_approximation
 from saferoute.mapfile import ClassMap
 from saferoute.mission import MAX_ALTITUDE_M
-from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M, ObstacleConstraint
+from saferoute.obstacles import (
+    DEFAULT_CLEARANCE_M,
+    DEFAULT_LATERAL_M,
+    MAX_MARGIN_M,
+    ObstacleConstraint,
+)
 from saferoute.population import DayType
 from services.api import convert
 from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_bytes
 from services.api.errors import invalid
 from services.api.schemas import (
+    LayerName,
     LegendEntry,
     MapAccepted,
     MapGeoref,
@@ -237,7 +243,7 @@ def get_satellite(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
 
 # ---------------------------------------------------------------------------- layers
 
-LAYERS = ("obstacles", "population")
+LAYERS: tuple[str, ...] = get_args(LayerName)
 _IMMUTABLE = {"Cache-Control": "private, max-age=86400, immutable"}
 """A layer's picture depends on the map (content-addressed) and the query only."""
 
@@ -327,8 +333,8 @@ def get_layer_png(
     hour: Annotated[int, Query(ge=0, le=23)] = 12,
     day: DayType = "weekday",
     altitude_m: Annotated[float, Query(gt=0, le=MAX_ALTITUDE_M)] = 50.0,
-    clearance_m: Annotated[float, Query(ge=0, le=500)] = DEFAULT_CLEARANCE_M,
-    lateral_m: Annotated[float, Query(ge=0, le=500)] = DEFAULT_LATERAL_M,
+    clearance_m: Annotated[float, Query(ge=0, le=MAX_MARGIN_M)] = DEFAULT_CLEARANCE_M,
+    lateral_m: Annotated[float, Query(ge=0, le=MAX_MARGIN_M)] = DEFAULT_LATERAL_M,
     start_lat: Annotated[float | None, Query(ge=-90, le=90)] = None,
     start_lon: Annotated[float | None, Query(ge=-180, le=180)] = None,
 ) -> Response:
