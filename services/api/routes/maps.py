@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, get_args
 
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 
@@ -13,12 +13,18 @@ from saferoute.export.preview import GREY, overlay_png
 from saferoute.geo import LatLon, affine_approximation
 from saferoute.mapfile import ClassMap
 from saferoute.mission import MAX_ALTITUDE_M
-from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M, ObstacleConstraint
+from saferoute.obstacles import (
+    DEFAULT_CLEARANCE_M,
+    DEFAULT_LATERAL_M,
+    MAX_MARGIN_M,
+    ObstacleConstraint,
+)
 from saferoute.population import DayType
 from services.api import convert
 from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_bytes
 from services.api.errors import invalid
 from services.api.schemas import (
+    LayerName,
     LegendEntry,
     MapAccepted,
     MapGeoref,
@@ -29,7 +35,9 @@ from services.api.schemas import (
 )
 from services.core import maps, quotas, usage
 from services.core.blobs import BlobStore
+from services.core.mapcache import CACHE
 from services.core.maps import MapState
+from services.core.settings import Settings
 from services.core.status import FINISHED
 
 router = APIRouter(prefix="/maps", tags=["maps"])
@@ -117,8 +125,16 @@ def _stored(conn: RedisDep, store: BlobStore, map_id: str, name: str) -> bytes:
     return blob_bytes(store, digest)
 
 
-def _class_map(conn: RedisDep, store: BlobStore, map_id: str) -> ClassMap:
-    return mapfile.from_bytes(_stored(conn, store, map_id, "classes"))
+def _class_map(conn: RedisDep, settings: Settings, map_id: str) -> ClassMap:
+    """The decoded map: the process's copy (:data:`services.core.mapcache.CACHE`, shared
+    with the route files rendered on first request), read from the blob store once."""
+    s = _state(conn, map_id)
+    if s.status != FINISHED:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"map {map_id} is {s.status}, not finished")
+    loaded = CACHE.get(conn, settings, map_id, landmarks=False)
+    if loaded is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"the files of map {map_id} are gone")
+    return loaded.cmap
 
 
 def _blob(
@@ -179,20 +195,20 @@ def get_preview(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
     response_class=Response,
     responses={200: {"content": {"image/png": {}}}},
 )
-def get_weights(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
+def get_weights(map_id: MapId, conn: RedisDep, settings: SettingsDep) -> Response:
     """The weight map as a layer for a grey base (RGBA, one pixel per map pixel): danger red,
     safe green, neutral transparent, no data dark. Drawn in map pixels: see ``georef``."""
-    data = overlay_png(_class_map(conn, store, map_id).classes)
+    data = overlay_png(_class_map(conn, settings, map_id).classes)
     # a map never changes under its content-addressed id
     cache = {"Cache-Control": "private, max-age=86400, immutable"}
     return Response(data, media_type="image/png", headers=cache)
 
 
 @router.get("/{map_id}/georef", response_model=MapGeoref)
-def get_georef(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapGeoref:
+def get_georef(map_id: MapId, conn: RedisDep, settings: SettingsDep) -> MapGeoref:
     """How to draw over the map in its pixels: size, GSD, the grey base colour and affine
     transforms between (lon, lat) and continuous (col, row) (pixel centres at integers)."""
-    grid = _class_map(conn, store, map_id).grid
+    grid = _class_map(conn, settings, map_id).grid
     fit = affine_approximation(grid)
     bbox = grid.bbox()
     return MapGeoref(
@@ -227,7 +243,7 @@ def get_satellite(map_id: MapId, conn: RedisDep, store: BlobsDep) -> Response:
 
 # ---------------------------------------------------------------------------- layers
 
-LAYERS = ("obstacles", "population")
+LAYERS: tuple[str, ...] = get_args(LayerName)
 _IMMUTABLE = {"Cache-Control": "private, max-age=86400, immutable"}
 """A layer's picture depends on the map (content-addressed) and the query only."""
 
@@ -240,10 +256,10 @@ def _population_legend() -> list[LegendEntry]:
 
 
 @router.get("/{map_id}/layers", response_model=MapLayers)
-def list_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapLayers:
+def list_layers(map_id: MapId, conn: RedisDep, settings: SettingsDep) -> MapLayers:
     """The companion layers of the map that can be drawn over it (``obstacles``,
     ``population``), each with its picture's URL, query parameters and legend."""
-    cmap = _class_map(conn, store, map_id)
+    cmap = _class_map(conn, settings, map_id)
     base = f"/v1/maps/{map_id}/layers"
     out = []
     if "obstacles" in cmap.layers:
@@ -288,13 +304,13 @@ def list_layers(map_id: MapId, conn: RedisDep, store: BlobsDep) -> MapLayers:
     return MapLayers(map_id=map_id, layers=out)
 
 
-def _layer_map(conn: RedisDep, store: BlobsDep, map_id: str, name: str) -> ClassMap:
+def _layer_map(conn: RedisDep, settings: Settings, map_id: str, name: str) -> ClassMap:
     if name not in LAYERS:
         raise HTTPException(
             status.HTTP_404_NOT_FOUND,
             f"no layer {name!r}: the layers are {', '.join(LAYERS)}",
         )
-    cmap = _class_map(conn, store, map_id)
+    cmap = _class_map(conn, settings, map_id)
     have = population.has_population(cmap) if name == "population" else name in cmap.layers
     if not have:
         raise HTTPException(
@@ -313,12 +329,12 @@ def get_layer_png(
     map_id: MapId,
     name: str,
     conn: RedisDep,
-    store: BlobsDep,
+    settings: SettingsDep,
     hour: Annotated[int, Query(ge=0, le=23)] = 12,
     day: DayType = "weekday",
     altitude_m: Annotated[float, Query(gt=0, le=MAX_ALTITUDE_M)] = 50.0,
-    clearance_m: Annotated[float, Query(ge=0, le=500)] = DEFAULT_CLEARANCE_M,
-    lateral_m: Annotated[float, Query(ge=0, le=500)] = DEFAULT_LATERAL_M,
+    clearance_m: Annotated[float, Query(ge=0, le=MAX_MARGIN_M)] = DEFAULT_CLEARANCE_M,
+    lateral_m: Annotated[float, Query(ge=0, le=MAX_MARGIN_M)] = DEFAULT_LATERAL_M,
     start_lat: Annotated[float | None, Query(ge=-90, le=90)] = None,
     start_lon: Annotated[float | None, Query(ge=-180, le=180)] = None,
 ) -> Response:
@@ -330,7 +346,7 @@ def get_layer_png(
     ``altitude_m`` may not enter -- obstacle top + ``clearance_m`` above the altitude, grown
     by ``lateral_m`` -- the planner's own rule.
     """
-    cmap = _layer_map(conn, store, map_id, name)
+    cmap = _layer_map(conn, settings, map_id, name)
     if name == "population":
         rgba = preview.population_rgba(population.density_at(cmap, day, hour))
     else:
