@@ -38,7 +38,7 @@ from rasterio.errors import RasterioError
 from rasterio.warp import Resampling, reproject
 from scipy.spatial import cKDTree
 
-from saferoute import memo
+from saferoute import discs, memo
 from saferoute.classes import NODATA
 from saferoute.constraints import Flight
 from saferoute.distance import Window, covers, distance_px, window
@@ -61,6 +61,8 @@ DEFAULT_BUILDING_HEIGHT_M = 30.0
 9 in 10 of the Helsinki sample's buildings that do carry levels (see ``docs/obstacles.md``)."""
 MAX_HEIGHT_M = 1000.0
 """A height tag above this (or not above 0) is not believed; the next rule applies."""
+_BAND_PX = 1 << 20
+"""Pixels per band of rows when a whole-map test is made band by band (fits in cache)."""
 
 OBJECTS: dict[str, tuple[float, float]] = {
     "man_made=tower": (30.0, 5.0),
@@ -369,10 +371,14 @@ class ObstacleSource:
 # ---------------------------------------------------------------------------- the envelope
 
 
+MAX_MARGIN_M = 500.0
+"""The largest clearance or lateral margin [m] a flight may ask for."""
+
+
 def check_margins(clearance_m: float, lateral_m: float) -> None:
     for name, v in (("--clearance-m", clearance_m), ("--lateral-m", lateral_m)):
-        if not (math.isfinite(v) and 0 <= v <= 500):
-            raise InputError(f"{name} must be 0-500 m, got {v!r}")
+        if not (math.isfinite(v) and 0 <= v <= MAX_MARGIN_M):
+            raise InputError(f"{name} must be 0-{MAX_MARGIN_M:g} m, got {v!r}")
 
 
 def tops(
@@ -428,8 +434,17 @@ class ObstacleConstraint:
     ) -> npt.NDArray[np.bool_] | None:
         """:meth:`too_tall` for a flight at ``altitude_m`` above the take-off pixel ``start``
         (``None``: above the ground everywhere, see :func:`tops`)."""
-        top = tops(cmap, start)
-        return None if top is None else top + self.clearance_m > altitude_m
+        if "obstacles" not in cmap.layers:
+            return None
+        # by bands of rows: the same comparison without a float64 copy of the whole map
+        H, W = cmap.grid.shape
+        rows = max(1, _BAND_PX // W)
+        out = np.empty((H, W), dtype=bool)
+        for r0 in range(0, H, rows):
+            top = tops(cmap, start, (slice(r0, r0 + rows), slice(None)))
+            assert top is not None
+            np.greater(top + self.clearance_m, altitude_m, out=out[r0 : r0 + rows])
+        return out
 
     def envelope(self, cmap: ClassMap, flight: Flight) -> npt.NDArray[np.bool_] | None:
         """The impassable pixels: :meth:`too_tall` grown by the lateral margin."""
@@ -453,7 +468,17 @@ class ObstacleConstraint:
             tall = self.too_tall_at(cmap, altitude_m, start)
             if tall is None or not tall.any():
                 return tall
-            return distance_px(tall) * cmap.grid.gsd_m <= self.lateral_m
+            gsd = cmap.grid.gsd_m
+
+            def rule(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+                out: npt.NDArray[np.bool_] = distance_px(mask) * gsd <= self.lateral_m
+                return out
+
+            if not discs.stamping_pays(tall, self.lateral_m / gsd):
+                return rule(tall)
+            # the disc the rule makes, stamped at the tall pixels: the same pixels as the
+            # rule on the whole map (a distance transform of it, ~1.5 s at 27 Mpx)
+            return discs.grow(tall, discs.disc_from_distance(self.lateral_m / gsd, rule))
 
         return memo.derived(sources, key, compute)
 
