@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 from redis import Redis
@@ -70,8 +71,10 @@ class MissionSpec:
         }
         return {**req, "rules": self.rules} if self.rules else req
 
-    @property
+    @cached_property
     def mission_id(self) -> str:
+        """The content address of the tenant's request (computed once: a batch names each
+        mission several times while filing it)."""
         return tenants.scoped_id("msn", self.tenant, self.request())
 
 

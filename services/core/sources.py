@@ -18,7 +18,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -107,8 +107,9 @@ class MapSpec:
     def has_population(self) -> bool:
         return population.METHOD in self.layers
 
-    @property
+    @cached_property
     def map_id(self) -> str:
+        """The content address of the map's key (computed once per spec)."""
         return keys.content_id("map", self.key())
 
     def bbox_obj(self) -> BBox:
