@@ -253,10 +253,9 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
             mission_id = _submit(http, sup, body)
             accepted[mission_id] = time.monotonic()
             if i == 0:
-                # the missions' one map is built before the chaos starts: a build cut short
-                # (its mapper killed, then Redis) leaves the map's build lock held for its
-                # TTL (map timeout + 60 s), which stalls every mission past BOUND_S -- a
-                # defect of its own, outside what this harness measures
+                # the missions' one map is built before the chaos starts, so the chaos is
+                # spent on plans (a build cut short frees its lease within
+                # SAFEROUTE_MAP_LOCK_TTL_S and is retried: tests/service/test_map_lock.py)
                 _wait_map_built(http, sup, mission_id)
                 chaos.start()
             if i in (MISSIONS // 3, 2 * MISSIONS // 3):  # Redis dies, comes back from its AOF
