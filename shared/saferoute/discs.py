@@ -55,6 +55,21 @@ _MAX_RADIUS_PX = 256
 """Beyond this radius a disc costs more to stamp than a distance transform of the map."""
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _inside(mask: npt.NDArray[np.bool_], r: int, c: int) -> bool:
+    """Whether pixel (r, c) and its 4 neighbours are all in ``mask`` (none off the map)."""
+    H, W = mask.shape
+    return bool(
+        0 < r < H - 1
+        and 0 < c < W - 1
+        and mask[r, c]
+        and mask[r - 1, c]
+        and mask[r + 1, c]
+        and mask[r, c - 1]
+        and mask[r, c + 1]
+    )
+
+
 @nb.njit(cache=True, nogil=True)
 def _border(mask: npt.NDArray[np.bool_]) -> int:
     """Pixels of ``mask`` with a 4-neighbour outside it (or off the map): those that stamp."""
@@ -62,16 +77,7 @@ def _border(mask: npt.NDArray[np.bool_]) -> int:
     n = 0
     for r in range(H):
         for c in range(W):
-            if mask[r, c] and not (
-                r > 0
-                and r < H - 1
-                and c > 0
-                and c < W - 1
-                and mask[r - 1, c]
-                and mask[r + 1, c]
-                and mask[r, c - 1]
-                and mask[r, c + 1]
-            ):
+            if mask[r, c] and not _inside(mask, r, c):
                 n += 1
     return n
 
@@ -99,16 +105,7 @@ def _grow(mask: npt.NDArray[np.bool_], half: npt.NDArray[np.int64]) -> npt.NDArr
             out[r, c] = True
             # inside the set (its 4 neighbours in it): every pixel of this disc but the centre
             # is nearer to one of them, and so on down to a border pixel, whose disc holds it
-            if (
-                r > 0
-                and r < H - 1
-                and c > 0
-                and c < W - 1
-                and mask[r - 1, c]
-                and mask[r + 1, c]
-                and mask[r, c - 1]
-                and mask[r, c + 1]
-            ):
+            if _inside(mask, r, c):
                 continue
             for i in range(half.shape[0]):
                 rr = r + i - R
