@@ -109,6 +109,10 @@ def verdicts(conn: Redis, settings: Settings, limit: int = 5000) -> int:
     rows = records.read(conn, recs, ("stage", "map_id", "started_at"), None)
     longest = max(settings.plan_timeout_s, settings.replay_timeout_s, settings.upload_timeout_s)
     longest = max(longest * 2, settings.map_timeout_s(settings.max_map_pixels))
+    # a tiled map's build may run longer (its job's timeout grows with its pixels)
+    biggest = max(settings.max_map_pixels, settings.max_tiled_map_pixels)
+    longest_map = max(longest, settings.map_timeout_s(biggest))
+    map_prefix = keys.map_record("")
     gone: list[str] = []
     failed = 0
     map_states: dict[str, maps.MapState | None] = {}
@@ -121,7 +125,9 @@ def verdicts(conn: Redis, settings: Settings, limit: int = 5000) -> int:
         if job is not None:
             if job.get_status(refresh=False) in (JobStatus.FAILED, JobStatus.STOPPED):
                 reason = job_error(job)
-        elif status == RUNNING and now() - (number(raw, "started_at") or 0) > longest:
+        elif status == RUNNING and now() - (number(raw, "started_at") or 0) > (
+            longest_map if rec.startswith(map_prefix) else longest
+        ):
             reason = "its job was lost (its worker died with no retry left)"
         elif status == QUEUED and text(raw, "stage") == missions.WAITING_STAGE:
             map_id = text(raw, "map_id") or ""

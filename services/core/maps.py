@@ -24,12 +24,15 @@ from redis import Redis
 
 from services.core import jobs, keys, metrics, records
 from services.core.settings import Settings
-from services.core.sources import MapSpec, check_size
+from services.core.sources import MapSpec, check_size, max_pixels
 from services.core.status import FAILED, FINISHED, Status, number, text
 
-BLOBS = ("classes", "landmarks", "preview", "satellite")
+BLOBS = ("classes", "landmarks", "preview", "satellite", "tiles", "coarse")
 """The blobs a finished map names: ``blob_<name>`` holds the digest, ``bytes_<name>`` the
-size (landmarks and satellite are optional)."""
+size (landmarks and satellite are optional). A tiled map (above ``max_map_pixels``) names
+``tiles`` (its tile index, :data:`services.core.tiledmaps.FIELD`; ``bytes_tiles``: its
+distinct tiles' bytes) and ``coarse`` (the city-wide search's coarse grid) instead of
+``classes``."""
 
 LAYER_BYTES_PER_PX = 20
 """The companion layers of an OSM map (obstacles, four population components), float32 each,
@@ -79,7 +82,7 @@ def estimated_bytes(settings: Settings, spec: MapSpec) -> int:
     per pixel (before compression), the landmark table when it fits, and the preview."""
     from services.core.blobs import landmarks_nbytes
 
-    width, height = check_size(spec.bbox_obj(), spec.gsd_m, settings.max_map_pixels)
+    width, height = check_size(spec.bbox_obj(), spec.gsd_m, max_pixels(settings, spec.source))
     lm = landmarks_nbytes(height, width)
     lm = lm if lm <= settings.landmarks_max_bytes else 0
     rgb = 3 * width * height if spec.source == "imagery" else 0
@@ -88,8 +91,10 @@ def estimated_bytes(settings: Settings, spec: MapSpec) -> int:
 
 
 def is_ready(conn: Redis, map_id: str) -> bool:
-    status, cog = conn.hmget(keys.map_record(map_id), ["status", "blob_classes"])  # type: ignore[misc]
-    return bool(status == FINISHED.encode() and cog)
+    status, cog, tiles = conn.hmget(  # type: ignore[misc]
+        keys.map_record(map_id), ["status", "blob_classes", "blob_tiles"]
+    )
+    return bool(status == FINISHED.encode() and (cog or tiles))
 
 
 def touch(conn: Redis, settings: Settings, map_id: str) -> None:
@@ -126,7 +131,7 @@ def ensure(conn: Redis, settings: Settings, spec: MapSpec) -> MapState:
         with conn.pipeline(transaction=False) as pipe:
             metrics.count(pipe, "map_cache_misses")
             pipe.execute()
-    width, height = check_size(spec.bbox_obj(), spec.gsd_m, settings.max_map_pixels)
+    width, height = check_size(spec.bbox_obj(), spec.gsd_m, max_pixels(settings, spec.source))
     timeout = settings.map_timeout_s(width * height)
     jobs.enqueue_unique(
         jobs.queue(conn, keys.QUEUE_MAPS),
@@ -153,9 +158,11 @@ def read(conn: Redis, map_id: str) -> MapState | None:
     if status == FINISHED:
         names = {"classes": "classes_tif", "landmarks": "landmarks", "preview": "preview_png"}
         names["satellite"] = "satellite_tif"
+        names["tiles"], names["coarse"] = "tiles", "coarse_npy"
         sizes = {f"{names[b]}_bytes": int(number(raw, f"bytes_{b}") or 0) for b in BLOBS}
-        if not sizes["satellite_tif_bytes"]:
-            del sizes["satellite_tif_bytes"]
+        for optional in ("satellite_tif_bytes", "tiles_bytes", "coarse_npy_bytes"):
+            if not sizes[optional]:
+                del sizes[optional]
     return MapState(
         map_id=map_id,
         status=status,

@@ -34,12 +34,16 @@ from saferoute.geo import LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
 from saferoute.zones.model import ZoneShape
-from services.core import blobs, keys, tenants, usage
+from services.core import blobs, keys, tenants, tiledmaps, usage
 from services.core.mapcache import CACHE
 from services.core.settings import Settings
 
 LAZY: frozenset[str] = frozenset(export.FORMATS)
 """Every format: rendered on its first request."""
+PNG_MAX_PX = 4_000_000
+"""A route's PNG over a tiled map shows at most this many map pixels (subsampled above)."""
+PNG_PAD_PX = 64
+"""... around the route's box, padded by this much or a tenth of its extent [px]."""
 CONTEXT: frozenset[str] = frozenset({".plan", ".geojson", ".kml"})
 """The formats that carry the plan's context: the corridor and the exclusion fences (the
 ``.plan``), the zones and the alternatives (GeoJSON, KML)."""
@@ -104,8 +108,22 @@ def render(
         )
     if ext != ".png":
         return export.to_bytes(mission, ext)
-    cmap = map_of(conn, settings, doc["map_id"])
     path = np.asarray(doc["pixel_path"], dtype=np.int64).reshape(-1, 2)
+    city = tiledmaps.open_finished(conn, settings, doc["map_id"])
+    if city is not None:  # a window around the route, read tile by tile: never the whole map
+        lo, hi = path.min(axis=0), path.max(axis=0)
+        pad = int(max(PNG_PAD_PX, 0.1 * float(np.max(hi - lo))))
+        cmap, step = city.overview(
+            int(lo[0]) - pad,
+            int(hi[0]) + pad + 1,
+            int(lo[1]) - pad,
+            int(hi[1]) + pad + 1,
+            PNG_MAX_PX,
+        )
+        r0, c0 = max(int(lo[0]) - pad, 0), max(int(lo[1]) - pad, 0)
+        path = (path - np.array([r0, c0], dtype=np.int64)) // step
+        return export.to_bytes(mission, ext, cmap, path, zones=zones_of(doc))
+    cmap = map_of(conn, settings, doc["map_id"])
     return export.to_bytes(mission, ext, cmap, path, zones=zones_of(doc))
 
 

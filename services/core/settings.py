@@ -137,7 +137,16 @@ class Settings(BaseSettings):
     """Largest map stored as one class-map blob; larger ones are tiled (tiledmaps.py)."""
     max_tiled_map_pixels: int = Field(default=400_000_000, ge=1)
     """Largest tiled map (400 Mpx: 20 km x 20 km at 1 m/px; city-wide planning keeps a
-    worker's peak memory bounded, see docs/citywide.md)."""
+    worker's peak memory bounded, see docs/citywide.md). OSM sources only: an imagery map
+    stays within ``max_map_pixels``."""
+    tiled_tile_px: int = Field(default=1024, ge=16, le=8192, multiple_of=16)
+    """Tile side of a tiled map [px] (a multiple of the city-wide search's 16 px blocks)."""
+    tiled_obstacle_lateral_m: float = Field(default=5.0, ge=0.0, le=500.0)
+    """Lateral margin baked around every obstacle of a tiled map [m] (saferoute.tiledrules):
+    missions on tiled maps may ask for up to this much."""
+    tiled_exact_max_pixels: int = Field(default=100_000_000, ge=1)
+    """Tiled maps up to this size are planned exactly (the optimum over the whole map); larger
+    ones in metro mode (a coarse corridor, then the optimum inside it: ``"exact": false``)."""
     landmarks_max_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
     """Maps whose landmark table would be larger are planned without one (slower A*)."""
     max_batch: int = Field(default=5000, ge=1)

@@ -147,6 +147,14 @@ def check_size(bbox: BBox, gsd_m: float, max_pixels: int) -> tuple[int, int]:
     return grid.width, grid.height
 
 
+def max_pixels(settings: Settings, source: str) -> int:
+    """The largest map of ``source`` this server builds [px]: OSM maps above
+    ``max_map_pixels`` are tiled (up to ``max_tiled_map_pixels``), imagery maps are not."""
+    if source == "imagery":
+        return settings.max_map_pixels
+    return max(settings.max_map_pixels, settings.max_tiled_map_pixels)
+
+
 @lru_cache(maxsize=4096)
 def _grid(box: tuple[float, float, float, float], gsd_m: float) -> Grid:
     # building the grid's projection costs ~20 ms; a batch names the same box 1000s of times
@@ -261,7 +269,7 @@ def resolve(
     SourceUnavailableError
         No mapper has published the extracts catalogue yet.
     """
-    check_size(bbox, gsd_m, settings.max_map_pixels)
+    check_size(bbox, gsd_m, max_pixels(settings, source))
     box = round_bbox(bbox)
     if source == "osm-extracts":
         catalogue = extracts if extracts is not None else published_extracts(conn)

@@ -14,18 +14,22 @@ are written only inside the index blob, so the blob collection
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import numpy.typing as npt
 from redis import Redis
 
-from saferoute import tiles
+from saferoute import citywide, tiles
 from saferoute.mapfile import ClassMap
-from services.core import blobs
+from services.core import blobs, keys
 from services.core.blobs import BlobStore
 from services.core.settings import Settings
 
 FIELD = "blob_tiles"
 """The field of a record (a map's) that names a tiled map: its index blob's digest."""
+COARSE_FIELD = "blob_coarse"
+"""The field naming its coarse grid (``.npy``, :func:`coarse_to_bytes`)."""
 
 
 def is_tiled(settings: Settings, pixels: int) -> bool:
@@ -58,6 +62,17 @@ def tile_digests(store: BlobStore, index_digest: str) -> tuple[str, ...]:
     return _index(store, index_digest).tiles
 
 
+def stored_bytes(store: BlobStore, index_digest: str) -> int:
+    """The bytes of the tiled map's distinct tiles (each stored once)."""
+    index = _index(store, index_digest)
+    seen: dict[str, int] = {}
+    for k, sha in enumerate(index.tiles):
+        if sha not in seen:
+            h, w = index.tile_shape(*divmod(k, index.tile_cols))
+            seen[sha] = h * w
+    return sum(seen.values())
+
+
 def _index(store: BlobStore, index_digest: str) -> tiles.TileIndex:
     return tiles.TileIndex.from_json(store.get(index_digest), f"tile index {index_digest}")
 
@@ -70,3 +85,36 @@ def open_map(store: BlobStore, index_digest: str) -> tiles.TiledMap:
         return np.memmap(store.path(sha), dtype=np.uint8, mode="r", shape=(n,))
 
     return tiles.TiledMap(index, fetch)
+
+
+def coarse_to_bytes(coarse: npt.NDArray[np.float64]) -> bytes:
+    """The coarse grid (:func:`saferoute.citywide.coarse_weights`) as ``.npy`` bytes."""
+    buf = io.BytesIO()
+    np.save(buf, coarse, allow_pickle=False)
+    return buf.getvalue()
+
+
+def open_finished(conn: Redis, settings: Settings, map_id: str) -> tiles.TiledMap | None:
+    """The tiled map of finished map ``map_id`` (``None``: not finished, or not tiled)."""
+    row: list[bytes | None] = conn.hmget(  # type: ignore[assignment]
+        keys.map_record(map_id), ["status", FIELD]
+    )
+    status, digest = row
+    if status != b"finished" or digest is None:
+        return None
+    return open_map(blobs.store(settings), digest.decode())
+
+
+def precomputed(
+    conn: Redis, settings: Settings, map_id: str, tmap: tiles.TiledMap
+) -> citywide.Precomputed | None:
+    """The map's stored coarse grid as the search's precomputed data (None: not stored)."""
+    digest = conn.hget(keys.map_record(map_id), COARSE_FIELD)
+    if digest is None:
+        return None
+    coarse = np.load(blobs.store(settings).path(digest.decode()), allow_pickle=False)  # type: ignore[union-attr]
+    k = citywide.CELL_PX
+    h, w = tmap.shape
+    if coarse.shape != (-(-h // k), -(-w // k)):
+        raise ValueError(f"the coarse grid of map {map_id} is not this map's")
+    return citywide.Precomputed(k, coarse)

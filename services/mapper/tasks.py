@@ -38,8 +38,16 @@ from services.core import blobs, jobs, keys, maps, metrics, records
 from services.core import missions as _missions  # noqa: F401  (registers its map callbacks)
 from services.core.leases import Lease
 from services.core.settings import Settings, get_settings
-from services.core.sources import OSM_LAYERS, MapSpec, file_sha256, imagery_provider
+from services.core.sources import (
+    OSM_LAYERS,
+    MapSpec,
+    check_size,
+    file_sha256,
+    imagery_provider,
+    max_pixels,
+)
 from services.core.status import FINISHED, Reporter
+from services.mapper import tiled
 from services.mapper.render import preview_png
 
 log = logging.getLogger(__name__)
@@ -107,16 +115,18 @@ def _build(
                         f"this mapper builds the layers {OSM_LAYERS}, not {spec.layers}"
                     )
                 path = _source_file(settings, spec, Path(tmp), report)
+                w, h = check_size(spec.bbox_obj(), spec.gsd_m, max_pixels(settings, spec.source))
                 # the layers as `saferoute map` builds them: obstacles and the population
+                # (a tiled map bakes its obstacles in and has no population: tiled.py)
                 cmap = mapbuild.build_from_file(
                     path,
                     spec.bbox_obj(),
                     spec.gsd_m,
                     Weights.from_dict(spec.weights),
-                    settings.max_map_pixels,
+                    max_pixels(settings, spec.source),
                     progress=progress,
                     layers=[obstacles.ObstacleSource()] if spec.layers else (),
-                    population=bool(spec.layers),
+                    population=bool(spec.layers) and not tiled.wanted(settings, w, h),
                 )
         cmap.meta.update(
             {
@@ -126,10 +136,14 @@ def _build(
                 "source_version": spec.source_version,
             }
         )
-        report(0.66, "encode COG", force=True)
-        data = {"classes": mapfile.to_bytes(cmap)}
         h, w = cmap.grid.shape
-        if blobs.landmarks_nbytes(h, w) <= settings.landmarks_max_bytes:
+        tile_fields: dict[str, str | int] = {}
+        if tiled.wanted(settings, w, h):
+            cmap, data, tile_fields = tiled.store(conn, settings, cmap, report)
+        else:
+            report(0.66, "encode COG", force=True)
+            data = {"classes": mapfile.to_bytes(cmap)}
+        if not tile_fields and blobs.landmarks_nbytes(h, w) <= settings.landmarks_max_bytes:
 
             def lm_progress(fraction: float, stage: str) -> None:
                 report(0.7 + 0.25 * fraction, stage)
@@ -137,7 +151,7 @@ def _build(
             landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m, lm_progress)
             data["landmarks"] = blobs.landmarks_to_bytes(landmarks)
         report(0.96, "store", force=True)
-        data["preview"] = preview_png(cmap.classes)
+        data.setdefault("preview", preview_png(cmap.classes))
         if satellite:
             data["satellite"] = satellite
     except ProviderUnavailableError as exc:
@@ -152,6 +166,7 @@ def _build(
         "meta": keys.canonical_json(cmap.meta),
         "width": w,
         "height": h,
+        **tile_fields,
     }
     lease.check()  # never store the results of a build that lost its lock
     # blobs first: the record names only stored ones

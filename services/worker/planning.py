@@ -33,12 +33,14 @@ class Planned:
     zone_rule: zones.ZoneConstraint | None
 
     def for_files(
-        self, cmap: ClassMap, index: int
+        self, cmap: ClassMap | None, index: int
     ) -> tuple[list[zones.ZoneShape], list[FencePolygon]]:
         """What route ``index``'s files carry of the zones: the zones to draw, the exclusion
-        fences of the blocking ones near its corridor."""
+        fences of the blocking ones near its corridor (``cmap``: the map planned on, None
+        for a tiled map, which plans without zones)."""
         if self.zone_rule is None:
             return [], []
+        assert cmap is not None, "zones are applied on single-file maps only"
         return zones.for_files(self.zone_rule, cmap, self.routes[index], DEFAULT_BUFFER_M)
 
 

@@ -42,6 +42,7 @@ from services.core import (
     records,
     replays,
     tenants,
+    tiledmaps,
     usage,
 )
 from services.core.mapcache import CACHE, LoadedMap
@@ -50,7 +51,7 @@ from services.core.records import Index, Run
 from services.core.settings import Settings, get_settings
 from services.core.sources import MapSpec
 from services.core.status import FAILED, FINISHED, Reporter, now
-from services.worker import planning
+from services.worker import planning, tiledplanning
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +133,9 @@ def _plan_one(
     run = records.start(conn, record, "plan", idx)
     if run is None:
         return loaded  # expired, or a re-delivered job whose run of this mission ended
-    if loaded is None:
+    request = json.loads(run.field("request") or "{}")
+    city = tiledmaps.open_finished(conn, settings, map_id) if loaded is None else None
+    if loaded is None and city is None:
         spec = MapSpec.from_json(run.field("map_spec") or "{}")
         try:
             loaded = CACHE.get(conn, settings, map_id) or _wait_for_map(
@@ -142,9 +145,12 @@ def _plan_one(
             _failed(conn, record, run, str(exc), idx, "missions_failed")
             return None
     try:
-        planned = planning.plan(
-            settings, loaded.cmap, loaded.landmarks, json.loads(run.field("request") or "{}")
-        )
+        if city is not None:  # a city-wide map: tiles read as the search needs them
+            pre = tiledmaps.precomputed(conn, settings, map_id, city)
+            planned = tiledplanning.plan(settings, city, request, pre)
+        else:
+            assert loaded is not None
+            planned = planning.plan(settings, loaded.cmap, loaded.landmarks, request)
     except SafeRouteError as exc:
         # the request cannot be planned (start off the map, in a prohibited zone, no
         # passable path...): a retry would fail the same way, so this is the mission's answer
@@ -152,7 +158,7 @@ def _plan_one(
         return loaded
     docs = {}
     for i, route in enumerate(planned.routes):
-        shapes, exclusions = planned.for_files(loaded.cmap, i)
+        shapes, exclusions = planned.for_files(None if loaded is None else loaded.cmap, i)
         doc = route_document(route, map_id, exclusions, shapes)
         docs[str(i)] = keys.canonical_json(doc).encode()
     digests, nbytes = _store(conn, settings, docs)  # the files: on first request (routefiles)

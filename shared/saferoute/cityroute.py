@@ -23,6 +23,7 @@ from saferoute.geo import LatLon
 from saferoute.lines import class_lengths, polyline_integral
 from saferoute.mission import Mission
 from saferoute.receipt import LegStats, Receipt
+from saferoute.tiledrules import measure_lut
 from saferoute.tiles import TiledMap
 
 _PIECE_PX = 256
@@ -49,7 +50,7 @@ def corners(path: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
 def measure_tiled(tmap: TiledMap, points: npt.NDArray[np.float64]) -> LegStats:
     """:func:`saferoute.receipt.measure` of a polyline over a tiled map, piece by piece."""
     pts = _densify(np.asarray(points, dtype=np.float64))
-    lut = tmap.weights.lut()
+    lut = measure_lut(tmap.weights)
     length = cost = 0.0
     by_code = dict.fromkeys(CLASS_NAMES, 0.0)
     i = 0
@@ -97,9 +98,11 @@ def plan(
     pre: citywide.Precomputed | None = None,
     departure: datetime | None = None,
     progress: citywide.Progress | None = None,
+    sections: dict[str, object] | None = None,
 ) -> CityMission:
     """Plan over a tiled map and make the mission; the receipt's ``planner`` section names
-    the mode and whether the route is the optimum."""
+    the mode and whether the route is the optimum. ``sections``: more receipt sections (the
+    rules kept, e.g. the baked obstacles of :func:`saferoute.tiledrules.check_flight`)."""
     # the mission checks altitude and speed: fail before the search, not after it
     Mission((start, goal), altitude_m, speed_mps, departure=departure)
     t0 = time.perf_counter()
@@ -120,7 +123,7 @@ def plan(
         optimal_path_cost=route.cost,
         planning_time_s=time.perf_counter() - t0,
         expanded_nodes=route.expanded,
-        sections={"planner": route.receipt()},
+        sections={**(sections or {}), "planner": route.receipt()},
     )
     lat, lon = grid.to_latlon(wp[:, 1], wp[:, 0])
     inner = tuple(LatLon(float(a), float(o)) for a, o in zip(lat[1:-1], lon[1:-1], strict=True))

@@ -217,6 +217,39 @@ class TiledMap:
                 ]
         return out
 
+    def overview(self, r0: int, r1: int, c0: int, c1: int, max_px: int) -> tuple[ClassMap, int]:
+        """Rows ``r0:r1`` and columns ``c0:c1`` (clipped to the map) as a class map of at
+        most ``max_px`` pixels: every ``step``-th pixel, read tile by tile (never more than
+        one tile besides the result in memory); the map and its ``step``."""
+        H, W = self.shape
+        r0, r1, c0, c1 = max(r0, 0), min(r1, H), max(c0, 0), min(c1, W)
+        if r1 <= r0 or c1 <= c0:
+            raise InputError(f"the window rows {r0}:{r1}, columns {c0}:{c1} is empty")
+        step = max(1, math.ceil(math.sqrt((r1 - r0) * (c1 - c0) / max(max_px, 1))))
+        rows = np.arange(r0, r1, step)
+        cols = np.arange(c0, c1, step)
+        out = np.empty((len(rows), len(cols)), dtype=np.uint8)
+        t = self.index.tile_px
+        for i in range(r0 // t, (r1 - 1) // t + 1):
+            ri = np.nonzero((rows >= i * t) & (rows < (i + 1) * t))[0]
+            if not len(ri):
+                continue
+            for j in range(c0 // t, (c1 - 1) // t + 1):
+                cj = np.nonzero((cols >= j * t) & (cols < (j + 1) * t))[0]
+                if len(cj):
+                    tile = self.tile(i, j)
+                    out[np.ix_(ri, cj)] = tile[np.ix_(rows[ri] - i * t, cols[cj] - j * t)]
+        g = self.grid
+        grid = Grid(
+            g.crs_wkt,
+            g.x0 + c0 * g.gsd_m,
+            g.y0 - r0 * g.gsd_m,
+            g.gsd_m * step,
+            len(cols),
+            len(rows),
+        )
+        return ClassMap(out, grid, self.weights, dict(self.index.meta)), step
+
     def to_classmap(self) -> ClassMap:
         """The whole map in memory (small maps, tests)."""
         H, W = self.shape

@@ -115,10 +115,23 @@ def get_map(map_id: MapId, conn: RedisDep) -> MapView:
     )
 
 
+def _not_tiled(s: MapState) -> None:
+    """404 for what a tiled (city-wide) map does not offer: it is held as tiles only."""
+    if "tiles" in s.blobs:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            f"map {s.map_id} is a tiled city-wide map (over this server's single-file limit): "
+            "its class raster, layers and map pictures are not offered for tiled maps; "
+            "its preview.png and its missions' route files are",
+        )
+
+
 def _stored(conn: RedisDep, store: BlobStore, map_id: str, name: str) -> bytes:
     s = _state(conn, map_id)
     if s.status != FINISHED:
         raise HTTPException(status.HTTP_409_CONFLICT, f"map {map_id} is {s.status}, not finished")
+    if name != "preview":
+        _not_tiled(s)
     digest = s.blobs.get(name)
     if digest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"map {map_id} has no {name} layer")
@@ -131,6 +144,7 @@ def _class_map(conn: RedisDep, settings: Settings, map_id: str) -> ClassMap:
     s = _state(conn, map_id)
     if s.status != FINISHED:
         raise HTTPException(status.HTTP_409_CONFLICT, f"map {map_id} is {s.status}, not finished")
+    _not_tiled(s)
     loaded = CACHE.get(conn, settings, map_id, landmarks=False)
     if loaded is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"the files of map {map_id} are gone")
