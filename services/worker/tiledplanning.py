@@ -26,7 +26,7 @@ from saferoute import cityroute, citywide, timing
 from saferoute.errors import InputError
 from saferoute.geo import Grid, LatLon
 from saferoute.route import Route
-from saferoute.tiledrules import check_flight
+from saferoute.tiledrules import BLOCKED, check_flight
 from saferoute.tiles import TiledMap
 from saferoute.zones import Zone
 from services.core.settings import Settings
@@ -71,12 +71,22 @@ def plan(
     section = check_flight(tmap.index.meta, altitude, opts.clearance_m, opts.lateral_m)
     when = filed.get("departure")
     departure = timing.parse_departure(when) if when else timing.now()
+    start = LatLon(req["start"]["lat"], req["start"]["lon"])
+    goal = LatLon(req["goal"]["lat"], req["goal"]["lon"])
+    for what, p in (("start", start), ("goal", goal)):
+        r, c = tmap.grid.pixel_of(p, what)
+        if tmap.window(r, r + 1, c, c + 1)[0, 0] == BLOCKED:
+            raise InputError(
+                f"{what} {p.lat:.6f},{p.lon:.6f} is inside the obstacle envelope of this tiled "
+                f"map (within {section['lateral_m']:g} m of a mapped obstacle; on a tiled map "
+                "every obstacle is impassable at any altitude): move it into the open"
+            )
     h, w = tmap.shape
     mode: citywide.Mode = "exact" if h * w <= settings.tiled_exact_max_pixels else "metro"
     done = cityroute.plan(
         tmap,
-        LatLon(req["start"]["lat"], req["start"]["lon"]),
-        LatLon(req["goal"]["lat"], req["goal"]["lon"]),
+        start,
+        goal,
         altitude,
         speed,
         mode,

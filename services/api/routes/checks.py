@@ -50,6 +50,11 @@ def create_check(
         raise HTTPException(
             status.HTTP_409_CONFLICT, f"map {map_id} is {state.status}; check once it is finished"
         )
+    if "tiles" in state.blobs:
+        raise invalid(
+            ["body", "map_id"],
+            f"map {map_id} is a tiled city-wide map: checks are not offered for tiled maps",
+        )
     check_id, created = checks.submit(conn, settings, tenant, map_id, data, fmt, name)
     view = checks.view(conn, check_id, tenant)
     return CheckAccepted(

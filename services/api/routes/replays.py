@@ -16,7 +16,7 @@ from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_b
 from services.api.errors import invalid
 from services.api.routes.missions import MissionId
 from services.api.schemas import ReplayAccepted, ReplayView
-from services.core import missions, replays
+from services.core import keys, missions, replays, tiledmaps
 from services.core.settings import Settings
 from services.core.status import FINISHED
 
@@ -100,6 +100,12 @@ def create_replay(
     if v.status != FINISHED or v.map_id is None or v.request is None:
         raise HTTPException(
             status.HTTP_409_CONFLICT, f"mission {mission_id} is {v.status}; replay it once finished"
+        )
+    if conn.hexists(keys.map_record(v.map_id), tiledmaps.FIELD):
+        raise invalid(
+            ["path", "mission_id"],
+            f"mission {mission_id} was planned on a tiled city-wide map: replays are not "
+            "offered for tiled maps",
         )
     speed = speed_mps if speed_mps is not None else float(v.request["speed_mps"])
     replay_id, created = replays.submit(
