@@ -4,16 +4,19 @@ the baked pixels impassable (against scipy's Dijkstra)."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
+from test_citywide import _scipy_cost
 
-from saferoute import citywide, obstacles, tiledrules, tiles
+from saferoute import cityroute, citywide, obstacles, tiledrules, tiles
 from saferoute.classes import Weights
 from saferoute.errors import InputError
-from saferoute.geo import Grid
+from saferoute.geo import Grid, LatLon
 from saferoute.mapfile import ClassMap, Layer
 from saferoute.synthetic import city_classes
-from test_citywide import _scipy_cost
 
 
 def _with_obstacles(seed: int, h: int = 160, w: int = 200, gsd: float = 1.0) -> ClassMap:
@@ -91,3 +94,39 @@ def test_an_overview_is_every_step_th_pixel_read_tile_by_tile() -> None:
     assert step == 4 and part.classes.size <= 2000
     assert np.array_equal(part.classes, cmap.classes[20:140:4, 30:200:4])
     assert part.grid.gsd_m == 4.0 and part.grid.x0 == 40.0 and part.grid.y0 == 0.0
+
+
+def test_cli_tiles_a_map_with_obstacles_baked_in_and_keeps_them_when_planning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from saferoute import cli, mapfile
+    from saferoute.geo import BBox
+
+    grid = Grid.for_bbox(BBox(60.160, 24.920, 60.166, 24.935), 2.0)
+    heights = np.zeros(grid.shape, dtype=np.float32)
+    heights[:, grid.width // 2 : grid.width // 2 + 3] = 20.0  # a wall across, gap at the top
+    heights[:40, grid.width // 2 : grid.width // 2 + 3] = 0.0
+    cmap = ClassMap(
+        city_classes(grid.height, grid.width, seed=2, block_px=40),
+        grid,
+        layers={"obstacles": Layer(heights, "m")},
+    )
+    mapfile.save(cmap, tmp_path / "m.tif")
+    argv = ["tile", "--map", str(tmp_path / "m.tif"), "--out", str(tmp_path / "t")]
+    assert cli.main([*argv, "--tile-px", "64", "--lateral-m", "4"]) == 0
+    told = json.loads(capsys.readouterr().out)
+    assert told["obstacles_baked"]["lateral_m"] == 4.0
+    tmap = tiles.open_dir(tmp_path / "t")
+    assert np.all(tmap.to_classmap().classes[60:, grid.width // 2] == tiledrules.BLOCKED)
+    ends = ["--start", "60.1605,24.9205", "--goal", "60.1605,24.9345"]
+    plan = ["plan", "--map", str(tmp_path / "t"), *ends, "--out", str(tmp_path / "r.geojson")]
+    assert cli.main([*plan, "--altitude", "60", "--lateral-m", "4"]) == 0
+    receipt = json.loads(capsys.readouterr().out)
+    assert receipt["obstacles"]["known"] is True and receipt["planner"]["exact"] is True
+    # the route goes round the wall (through the gap), though 60 m would fly over it
+    wall_c = grid.width // 2
+    done = cityroute.plan(tmap, LatLon(60.1605, 24.9205), LatLon(60.1605, 24.9345), 60.0, 10.0)
+    crossing = done.route.path[np.abs(done.route.path[:, 1] - wall_c) <= 1]
+    assert len(crossing) and crossing[:, 0].max() < 40
+    assert cli.main([*plan, "--lateral-m", "6"]) == 2
+    assert "lateral_m 6 m is over the 4 m" in capsys.readouterr().err

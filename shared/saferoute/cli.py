@@ -55,6 +55,7 @@ from saferoute import (
     population,
     rules,
     sora,
+    tiledrules,
     tiles,
     timing,
     tracks,
@@ -852,6 +853,14 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, Run]]:
     tl.add_argument("--out", type=Path, required=True, help="output directory")
     tl.add_argument("--tile-px", type=int, default=tiles.TILE_PX, help="tile side (default 1024)")
     tl.add_argument(
+        "--lateral-m",
+        type=float,
+        default=obstacles.DEFAULT_LATERAL_M,
+        help="metres baked around every obstacle of the map's obstacle layer, which is "
+        "impassable at any altitude on the tiled map; `plan` on it accepts --lateral-m up to "
+        f"this (default {obstacles.DEFAULT_LATERAL_M:g})",
+    )
+    tl.add_argument(
         "--precompute",
         type=Path,
         metavar="DIR",
@@ -1042,6 +1051,7 @@ def _run_plan_city(args: argparse.Namespace) -> int:
             "--mode, --precomputed, --altitude, --speed, --departure and --out"
         )
     tmap = tiles.open_dir(args.map)
+    kept = tiledrules.check_flight(tmap.index.meta, args.altitude, args.clearance_m, args.lateral_m)
     pre = citywide.load_precomputed(tmap, args.precomputed) if args.precomputed else None
     for out in args.out:
         export.check_path(out, with_map=False)
@@ -1056,6 +1066,7 @@ def _run_plan_city(args: argparse.Namespace) -> int:
             pre,
             args.departure,
             progress,
+            sections={"obstacles": kept},
         )
         fence = corridor(done.mission.waypoints, args.fence_buffer)
         for out in args.out:
@@ -1066,12 +1077,25 @@ def _run_plan_city(args: argparse.Namespace) -> int:
 
 def _run_tile(args: argparse.Namespace) -> int:
     cmap = mapfile.load(args.map)
+    dropped = sorted(n for n in cmap.layers if n != "obstacles")
+    if cmap.layers:  # the obstacles baked in (every one impassable), the others not tiled
+        cmap = tiledrules.bake_obstacles(cmap, args.lateral_m)
     tiles.save(cmap, args.out, args.tile_px)
     if args.precompute is not None:
         tmap = tiles.open_dir(args.out)
         with _bar("precompute") as progress:
             citywide.precompute(tmap, args.precompute, progress=progress)
-    print(json.dumps({"tiled_map": str(args.out), "precomputed": str(args.precompute)}))
+    baked = cmap.meta.get(tiledrules.META_KEY)
+    print(
+        json.dumps(
+            {
+                "tiled_map": str(args.out),
+                "precomputed": str(args.precompute),
+                "obstacles_baked": baked,
+                "layers_not_tiled": dropped,
+            }
+        )
+    )
     return 0
 
 
