@@ -79,10 +79,13 @@ _FIELDS = (
 
 def estimated_bytes(settings: Settings, spec: MapSpec) -> int:
     """An upper bound of the blobs a map will hold, known before it is built: one class byte
-    per pixel (before compression), the landmark table when it fits, and the preview."""
+    per pixel (before compression), the landmark table when it fits, and the preview (a
+    tiled map: its tiles and small blobs, 2 B/px)."""
     from services.core.blobs import landmarks_nbytes
 
     width, height = check_size(spec.bbox_obj(), spec.gsd_m, max_pixels(settings, spec.source))
+    if width * height > settings.max_map_pixels:  # tiled: 1 B/px of tiles, no layers nor table
+        return 2 * width * height
     lm = landmarks_nbytes(height, width)
     lm = lm if lm <= settings.landmarks_max_bytes else 0
     rgb = 3 * width * height if spec.source == "imagery" else 0

@@ -205,6 +205,10 @@ def _wait_for_map(conn: Redis, settings: Settings, spec: MapSpec, report: Report
         loaded = CACHE.get(conn, settings, spec.map_id)
         if loaded is not None:
             return loaded
+        if tiledmaps.open_finished(conn, settings, spec.map_id) is not None:
+            raise RuntimeError(
+                f"map {spec.map_id} was rebuilt as tiles: the job's retry plans on it"
+            )
         report(0.1, "waiting for map")
         time.sleep(0.5)
         state = maps.read(conn, spec.map_id)

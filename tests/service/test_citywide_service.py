@@ -203,7 +203,7 @@ def test_a_bbox_over_the_tiled_cap_is_refused_at_once(svc: InProcess) -> None:
     assert r.status_code == 422 and "limit" in r.text, r.text
 
 
-def test_a_tiled_map_on_a_real_s3_server_is_planned_on(
+def test_a_tiled_map_on_a_real_s3_server_is_planned_on_in_metro_mode_above_the_exact_cap(
     s3_server: Any, tmp_path: Path, ends: dict[str, Any]
 ) -> None:
     with in_process(
@@ -213,9 +213,12 @@ def test_a_tiled_map_on_a_real_s3_server_is_planned_on(
         tiled_tile_px=64,
         blobs_s3_url=s3_server.url,
         blobs_retry_s=5,
+        tiled_exact_max_pixels=100_000,  # this map is planned in metro mode
     ) as s3svc:
         done = _mission(s3svc, ends)
         assert done["status"] == "finished", done.get("error")
-        assert done["receipt"]["planner"]["exact"] is True
+        planner = done["receipt"]["planner"]
+        assert planner["mode"] == "metro" and planner["exact"] is False
+        assert "not bounded" in planner["gap"]
         png = _get(s3svc, f"/v1/missions/{done['mission_id']}/route.png")
         assert png.status_code == 200
