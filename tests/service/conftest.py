@@ -14,10 +14,8 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -91,29 +89,10 @@ def quiet_redis() -> Iterator[Redis]:
 
 @pytest.fixture(scope="session")
 def overpass_stub(tiny_osm: Any) -> Iterator[OverpassStub]:
-    """Answers every Overpass query with the tiny dataset (Overpass JSON, ``out geom``)."""
-    body = Path(tiny_osm.json_geom).read_bytes()
-    seen: list[str] = []
-
-    class Handler(BaseHTTPRequestHandler):
-        def do_POST(self) -> None:  # noqa: N802 (http.server's name)
-            length = int(self.headers.get("Content-Length", 0))
-            seen.append(self.rfile.read(length).decode())
-            self.send_response(200)
-            self.send_header("Content-Type", "application/json")
-            self.send_header("Content-Length", str(len(body)))
-            self.end_headers()
-            self.wfile.write(body)
-
-        def log_message(self, format: str, *args: Any) -> None:
-            pass
-
-    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield OverpassStub(f"http://127.0.0.1:{server.server_address[1]}/api/interpreter", seen)
-    server.shutdown()
-    server.server_close()
+    """Answers every Overpass query with the tiny dataset."""
+    stub = OverpassStub(Path(tiny_osm.json_geom).read_bytes())
+    yield stub
+    stub.stop()
 
 
 EXPECTED_WORKERS = {"maps": 1, "plans": 2, "replays": 1, "uploads": 1}

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
+import threading
 import time
 from dataclasses import dataclass
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -51,10 +54,47 @@ def weights_for(name: str) -> dict[str, float]:
     return {"safe": round(5.0 + tweak, 8)}
 
 
-@dataclass
 class OverpassStub:
-    url: str
-    requests: list[str]
+    """An Overpass stand-in on loopback: answers every query with ``body`` (Overpass JSON,
+    ``out geom``) and keeps the queries in ``requests``. ``held``: it answers only once the
+    test sets ``answer`` (a build then waits in its download as long as the test needs)."""
+
+    def __init__(self, body: bytes, *, held: bool = False) -> None:
+        self.requests: list[str] = []
+        self.answer = threading.Event()
+        if not held:
+            self.answer.set()
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self) -> None:  # noqa: N802 (http.server's name)
+                length = int(self.headers.get("Content-Length", 0))
+                outer.requests.append(self.rfile.read(length).decode())
+                outer.answer.wait(90)
+                # the asking build may be dead by now
+                with contextlib.suppress(OSError):
+                    self.send_response(200)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(body)))
+                    self.end_headers()
+                    self.wfile.write(body)
+
+            def log_message(self, format: str, *args: Any) -> None:
+                pass
+
+        self._server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self._server.server_address[1]}/api/interpreter"
+        threading.Thread(target=self._server.serve_forever, daemon=True).start()
+
+    @property
+    def asked(self) -> int:
+        """Queries received so far."""
+        return len(self.requests)
+
+    def stop(self) -> None:
+        self.answer.set()
+        self._server.shutdown()
+        self._server.server_close()
 
 
 @dataclass

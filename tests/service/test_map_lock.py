@@ -9,16 +9,13 @@ waits in its download as long as the test needs, holding the lock.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +24,7 @@ import pytest
 from redis import Redis
 
 from saferoute.geo import BBox
-from service_helpers import REPO, weights_for
+from service_helpers import REPO, OverpassStub, weights_for
 from services.core import keys, maps
 from services.core.settings import Settings
 from services.core.sources import resolve
@@ -36,46 +33,15 @@ TTL_S = 3.0
 """The lock TTL the mapper runs with here (default 30 s)."""
 
 
-class HeldOverpass:
-    """Answers each Overpass query with the tiny dataset once ``answer`` is set."""
-
-    def __init__(self, body: bytes) -> None:
-        self.answer = threading.Event()
-        self.asked = 0
-        outer = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802 (http.server's name)
-                self.rfile.read(int(self.headers.get("Content-Length", 0)))
-                outer.asked += 1
-                outer.answer.wait(90)
-                # the asking build may be dead by now
-                with contextlib.suppress(OSError):
-                    self.send_response(200)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(body)))
-                    self.end_headers()
-                    self.wfile.write(body)
-
-            def log_message(self, format: str, *args: Any) -> None:
-                pass
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/api/interpreter"
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-
-
 @pytest.fixture()
-def overpass(tiny_osm: Any) -> Iterator[HeldOverpass]:
-    stub = HeldOverpass(Path(tiny_osm.json_geom).read_bytes())
+def overpass(tiny_osm: Any) -> Iterator[OverpassStub]:
+    stub = OverpassStub(Path(tiny_osm.json_geom).read_bytes(), held=True)
     yield stub
-    stub.answer.set()
-    stub.server.shutdown()
-    stub.server.server_close()
+    stub.stop()
 
 
 @pytest.fixture()
-def mapper(quiet_redis: Redis, overpass: HeldOverpass, tmp_path: Path) -> Iterator[psutil.Process]:
+def mapper(quiet_redis: Redis, overpass: OverpassStub, tmp_path: Path) -> Iterator[psutil.Process]:
     url = quiet_redis.connection_pool.connection_kwargs
     env = {
         **os.environ,
@@ -103,7 +69,7 @@ def mapper(quiet_redis: Redis, overpass: HeldOverpass, tmp_path: Path) -> Iterat
             proc.wait()
 
 
-def _request_map(conn: Redis, overpass: HeldOverpass, tiny_osm: Any, name: str) -> str:
+def _request_map(conn: Redis, overpass: OverpassStub, tiny_osm: Any, name: str) -> str:
     doc = json.loads(Path(tiny_osm.json_geom).read_text())
     nodes = [e for e in doc["elements"] if e["type"] == "node"]
     lats, lons = [n["lat"] for n in nodes], [n["lon"] for n in nodes]
@@ -127,7 +93,7 @@ def _status(conn: Redis, map_id: str) -> tuple[bytes | None, bytes | None]:
 
 
 def test_a_build_killed_mid_way_frees_its_lock_within_the_ttl_and_the_retry_builds(
-    quiet_redis: Redis, overpass: HeldOverpass, mapper: psutil.Process, tiny_osm: Any
+    quiet_redis: Redis, overpass: OverpassStub, mapper: psutil.Process, tiny_osm: Any
 ) -> None:
     map_id = _request_map(quiet_redis, overpass, tiny_osm, "lock-killed")
     lock = keys.map_lock(map_id)
@@ -149,7 +115,7 @@ def test_a_build_killed_mid_way_frees_its_lock_within_the_ttl_and_the_retry_buil
 
 
 def test_a_long_build_keeps_its_lock_while_alive_and_releases_it_at_the_end(
-    quiet_redis: Redis, overpass: HeldOverpass, mapper: psutil.Process, tiny_osm: Any
+    quiet_redis: Redis, overpass: OverpassStub, mapper: psutil.Process, tiny_osm: Any
 ) -> None:
     map_id = _request_map(quiet_redis, overpass, tiny_osm, "lock-long")
     lock = keys.map_lock(map_id)
