@@ -130,3 +130,13 @@ def test_cli_tiles_a_map_with_obstacles_baked_in_and_keeps_them_when_planning(
     assert len(crossing) and crossing[:, 0].max() < 40
     assert cli.main([*plan, "--lateral-m", "6"]) == 2
     assert "lateral_m 6 m is over the 4 m" in capsys.readouterr().err
+
+
+def test_baking_by_strips_is_the_whole_maps_envelope(monkeypatch: pytest.MonkeyPatch) -> None:
+    cmap = _with_obstacles(9, h=301, w=157, gsd=0.5)
+    whole = obstacles.ObstacleConstraint(0.0, 7.0).envelope_at(cmap, 0.0, None)
+    assert whole is not None
+    monkeypatch.setattr(tiledrules, "STRIP_PX", 157 * 10)  # 10 rows a strip: many seams
+    baked = tiledrules.bake_obstacles(cmap, 7.0)
+    assert np.array_equal(baked.classes == tiledrules.BLOCKED, whole)
+    assert baked.meta[tiledrules.META_KEY]["pixels"] == int(whole.sum())

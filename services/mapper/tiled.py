@@ -2,9 +2,10 @@
 
 The class raster (1 B/px) and its obstacle layer (4 B/px) are built whole, as for a single
 file (:func:`saferoute.mapbuild.build_from_file`, without the population layers, which are
-not tiled); the obstacles are then baked into the classes (:mod:`saferoute.tiledrules`:
-every mapped obstacle impassable, grown by ``tiled_obstacle_lateral_m``), the layer dropped,
-and the classes cut into tiles stored as blobs (:func:`services.core.tiledmaps.put`). No
+not tiled); the obstacles are then baked into a copy of the classes by strips of rows
+(:mod:`saferoute.tiledrules`: every mapped obstacle impassable, grown by
+``tiled_obstacle_lateral_m``), the layer dropped, and the classes cut into tiles stored as
+blobs (:func:`services.core.tiledmaps.put`). Peak: ~6 B/px (build, then bake). No
 COG and no landmark table is made for them; the preview is subsampled from the classes, and
 the coarse grid of the city-wide search (16 px cells, 3 MB at 100 Mpx) is stored as blob
 ``coarse``.
@@ -43,6 +44,7 @@ def store(
     """
     report(0.66, "bake obstacles", force=True)
     baked = tiledrules.bake_obstacles(cmap, settings.tiled_obstacle_lateral_m)
+    cmap.layers.clear()  # the obstacle layer (4 B/px) is baked in: freed before the tiles
     report(0.75, "tiles", force=True)
     digest = tiledmaps.put(conn, settings, baked, settings.tiled_tile_px)
     store = blobs.store(settings)

@@ -18,6 +18,7 @@ a tiled map has none (risk models that need them are refused by
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -26,11 +27,14 @@ import numpy.typing as npt
 from saferoute import obstacles
 from saferoute.classes import Weights
 from saferoute.errors import InputError
-from saferoute.mapfile import ClassMap
+from saferoute.geo import Grid
+from saferoute.mapfile import ClassMap, Layer
 
 BLOCKED = 255
 """Class code of a pixel no route may enter (unknown to :class:`~saferoute.classes.Weights`,
 whose table maps it to ``inf``): the baked obstacle envelope."""
+STRIP_PX = 1 << 22
+"""Pixels per strip of rows the envelope is computed in (4 Mpx: its work arrays ~40 MB)."""
 META_KEY = "obstacles_baked"
 """The tiled map's meta entry naming the baked rule: ``{"lateral_m": ..., "pixels": ...}``."""
 
@@ -64,12 +68,32 @@ def bake_obstacles(cmap: ClassMap, lateral_m: float) -> ClassMap:
             "take-off point's ground (plan it as a single-file map)"
         )
     meta: dict[str, Any] = dict(cmap.meta)
-    env = obstacles.ObstacleConstraint(0.0, lateral_m).envelope_at(cmap, 0.0, None)
-    if env is None:
+    layer = cmap.layers.get("obstacles")
+    if layer is None:
         meta[META_KEY] = {"lateral_m": None, "pixels": 0}
         return ClassMap(cmap.classes, cmap.grid, cmap.weights, meta)
-    classes = np.where(env, np.uint8(BLOCKED), cmap.classes).astype(np.uint8)
-    meta[META_KEY] = {"lateral_m": float(lateral_m), "pixels": int(env.sum())}
+    rule = obstacles.ObstacleConstraint(0.0, lateral_m)
+    g = cmap.grid
+    H, W = g.shape
+    rows = max(1, STRIP_PX // W)
+    pad = math.ceil(lateral_m / g.gsd_m) + 1  # every obstacle that can block a strip's pixel
+    classes = cmap.classes.copy()
+    blocked = 0
+    for r0 in range(0, H, rows):  # by strips: the envelope's work arrays stay a strip's
+        a, b = max(0, r0 - pad), min(H, r0 + rows + pad)
+        strip = ClassMap(
+            cmap.classes[a:b],
+            Grid(g.crs_wkt, g.x0, g.y0 - a * g.gsd_m, g.gsd_m, W, b - a),
+            cmap.weights,
+            layers={"obstacles": Layer(layer.values[a:b], layer.unit)},
+        )
+        env = rule.envelope_at(strip, 0.0, None)
+        if env is None:
+            continue
+        mine = env[r0 - a : r0 - a + rows]
+        classes[r0 : r0 + rows][mine] = BLOCKED
+        blocked += int(mine.sum())
+    meta[META_KEY] = {"lateral_m": float(lateral_m), "pixels": blocked}
     return ClassMap(classes, cmap.grid, cmap.weights, meta)
 
 

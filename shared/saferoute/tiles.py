@@ -13,8 +13,8 @@ tiled map is
 
 A directory store keeps ``index.json`` and ``tiles/<sha256>``; its tiles are memory-mapped,
 so a reader pages in only the tiles it reads. Every tile is checked against its hash when it
-is read. Companion layers (obstacles, population) are not tiled (yet): a map with layers is
-refused with a clear error.
+is read. Companion layers are not tiled: a map's obstacles are baked into its classes first
+(:mod:`saferoute.tiledrules`), and a map that still has layers is refused with a clear error.
 """
 
 from __future__ import annotations
@@ -152,7 +152,8 @@ def split(cmap: ClassMap, tile_px: int = TILE_PX) -> tuple[TileIndex, dict[str, 
     if cmap.layers:
         raise InputError(
             f"a tiled map holds the class raster only; this map has layers {sorted(cmap.layers)}"
-            " (plan it as a single-file map)"
+            " (bake its obstacles in first, saferoute.tiledrules.bake_obstacles as `saferoute"
+            " tile` does, or plan it as a single-file map)"
         )
     if not (16 <= tile_px <= 8192):
         raise InputError(f"tile_px must be 16..8192, got {tile_px}")
