@@ -10,18 +10,20 @@ import numpy as np
 from PIL import Image
 
 from saferoute.classes import DANGER, NEUTRAL, NODATA, SAFE
-from saferoute.export.preview import GREY, overlay_png, overlay_rgba, palette
+from saferoute.export.preview import GREY, OBSTACLE_PURPLE, overlay_png, overlay_rgba, palette
 from saferoute.frames import FrameLog
 from saferoute.geo import BBox, Grid, LatLon, affine_approximation
 from saferoute.mapfile import ClassMap
 from saferoute.planner import Landmarks
 from saferoute.replay import ReplayConfig, run_replay
+from saferoute.tiledrules import BLOCKED
 from saferoute.tracks import Tracks
 
 
 def test_overlay_over_the_grey_base_is_the_preview_palette() -> None:
-    classes = np.array([[NODATA, SAFE], [NEUTRAL, DANGER]], dtype=np.uint8)
+    classes = np.array([[NODATA, SAFE], [NEUTRAL, DANGER], [BLOCKED, BLOCKED]], dtype=np.uint8)
     rgba = overlay_rgba(classes)
+    assert tuple(rgba[2, 0]) == (*OBSTACLE_PURPLE, 255)  # a tiled map's baked obstacles
     assert rgba[1, 0, 3] == 0  # neutral: transparent
     assert rgba[1, 1, 3] == 255 and tuple(rgba[1, 1, :3]) == (215, 48, 39)  # danger: red
     assert tuple(rgba[0, 1, :3]) == (26, 152, 80) and 0 < rgba[0, 1, 3] < 255  # safe: green
@@ -29,7 +31,7 @@ def test_overlay_over_the_grey_base_is_the_preview_palette() -> None:
     over_grey = a * rgba[..., :3] + (1.0 - a) * np.array(GREY, dtype=float)
     assert np.abs(over_grey - palette()[classes]).max() <= 1.0
     png = Image.open(io.BytesIO(overlay_png(classes)))
-    assert png.mode == "RGBA" and png.size == (2, 2)
+    assert png.mode == "RGBA" and png.size == (2, 3)
     np.testing.assert_array_equal(np.asarray(png), rgba)
 
 

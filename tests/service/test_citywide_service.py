@@ -19,7 +19,7 @@ from inprocess import InProcess, in_process
 from saferoute import mapbuild, obstacles, planner, tiledrules, tiles
 from saferoute.classes import Weights
 from saferoute.geo import BBox, LatLon
-from service_helpers import BBOX, GOAL, START, mission_body, weights_for
+from service_helpers import BBOX, GOAL, START, mission_body, tracks_csv, weights_for
 from services.core import blobgc, blobs, keys, tiledmaps
 from services.core.sources import OSM_LAYERS, MapSpec
 
@@ -184,6 +184,21 @@ def test_what_tiled_maps_do_not_offer_is_refused_by_name(
     assert max(Image.open(io.BytesIO(preview.content)).size) <= 1024
     view = _get(svc, f"/v1/maps/{map_id}").json()
     assert view["sizes"]["tiles_bytes"] > 0
+    # checks and replays need the whole map: refused by name, nothing filed
+    mid = done["mission_id"]
+    waypoints = _get(svc, f"/v1/missions/{mid}/route.waypoints").content
+    files = {"mission": ("route.waypoints", waypoints)}
+    check = svc.client.post(
+        "/v1/checks", data={"map_id": map_id}, files=files, headers=svc.headers["alpha"]
+    )
+    assert check.status_code == 422 and "tiled" in check.text, check.text
+    replay = svc.client.post(
+        f"/v1/missions/{mid}/replays",
+        data={"strategy": "dynamic"},
+        files={"tracks": ("t.csv", tracks_csv(2, 60))},
+        headers=svc.headers["alpha"],
+    )
+    assert replay.status_code == 422 and "tiled" in replay.text, replay.text
     for name, extra, words in (
         ("people", {"risk": "people"}, "risk"),
         ("wide", {"lateral_m": 20}, "lateral_m"),

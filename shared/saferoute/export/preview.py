@@ -34,6 +34,7 @@ from saferoute.mapfile import ClassMap
 from saferoute.mission import Mission
 from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M, ObstacleConstraint
 from saferoute.sora import DENSITY_BANDS
+from saferoute.tiledrules import BLOCKED
 from saferoute.zones.model import ZoneShape
 
 RGB = tuple[int, int, int]
@@ -81,6 +82,7 @@ def palette() -> Image8:
     lut[SAFE] = SAFE_SHOWN
     lut[NEUTRAL] = GREY
     lut[DANGER] = DANGER_RED
+    lut[BLOCKED] = OBSTACLE_PURPLE  # a tiled map's baked obstacle envelope
     return lut
 
 
@@ -96,6 +98,7 @@ def overlay_rgba(classes: npt.NDArray[np.uint8]) -> Image8:
     lut[SAFE] = (*SAFE_GREEN, round(255 * SAFE_ALPHA))
     lut[NEUTRAL] = (*GREY, 0)
     lut[DANGER] = (*DANGER_RED, 255)
+    lut[BLOCKED] = (*OBSTACLE_PURPLE, 255)
     out: Image8 = lut[classes]
     return out
 
