@@ -8,8 +8,7 @@ not tiled); the obstacles are then baked into a copy of the classes by strips of
 blobs (:func:`services.core.tiledmaps.put`). Peak: ~6 B/px (build, then bake). No
 COG and no landmark table is made for them; the preview is subsampled from the classes, and
 the coarse grid of the city-wide search (16 px cells, 3 MB at 100 Mpx) is stored as blob
-``coarse``.
-Peak memory is measured in docs/citywide.md.
+``coarse``. Peak memory measured: docs/citywide.md.
 """
 
 from __future__ import annotations
@@ -36,8 +35,9 @@ def store(
     conn: Redis, settings: Settings, cmap: ClassMap, report: Report
 ) -> tuple[ClassMap, dict[str, bytes], dict[str, str | int]]:
     """Bake, tile and store ``cmap``: the tiled map's classes (with its meta), the blobs the
-    record still has to name (the preview) and the record's tile fields (the index digest in
-    :data:`services.core.tiledmaps.FIELD`, its tiles' bytes in ``bytes_tiles``).
+    record still has to name (the preview and the coarse grid, stored with the record) and
+    the record's tile fields (the index digest in :data:`services.core.tiledmaps.FIELD`, its
+    tiles' bytes in ``bytes_tiles``). ``cmap`` loses its layers (baked in or not tiled).
 
     The tiles are stored here (each marked fresh by :func:`services.core.blobs.put`, so the
     collection keeps them until the record naming their index is filed).
