@@ -143,11 +143,20 @@ def peer_oneshot(map_path: str, r0: str, c0: str, r1: str, c1: str) -> dict[str,
     return {"cost": float(costs[goal]) * gsd, "path_len": len(path)}
 
 
-def _timed(cmd: list[str]) -> tuple[str, dict[str, float]]:
+def _installed_env(folder: Path) -> dict[str, str]:
+    """The environment of the timed processes: Python's bytecode cached (under ``folder``, never
+    beside another checkout's sources), as an installed package has it. Without it (e.g.
+    PYTHONDONTWRITEBYTECODE set) each run compiles saferoute's modules again: ~0.5 s of CPU."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(folder / "pycache")
+    return env
+
+
+def _timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[str, dict[str, float]]:
     """Run ``cmd``: its stdout, wall time, CPU time (user + sys, all threads), peak RSS."""
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         t = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True, env=env)
         timer = threading.Timer(3600.0, proc.kill)  # bounded: an hour at most
         timer.start()
         try:
@@ -203,15 +212,16 @@ def oneshot(  # noqa: PLR0915
         "|---|---|---|---|---|---|---|---|",
     ]
     cmds["load + MCP"] = peer
-    # warm-up, not timed: numba's cache, the page cache
+    env = _installed_env(folder)
+    # warm-up, not timed: numba's cache, Python's bytecode, the page cache
     for cmd in cmds.values():
-        subprocess.run(cmd, capture_output=True, check=True, timeout=3600)
+        subprocess.run(cmd, capture_output=True, check=True, timeout=3600, env=env)
     ratios: list[tuple[float, float]] = []
     for i in range(repeat):
         got: dict[str, dict[str, Any]] = {}
         receipts = []
         for name, cmd in cmds.items():
-            stdout, m = _timed(cmd)
+            stdout, m = _timed(cmd, env)
             if name.startswith("saferoute plan"):  # the receipt (JSON over several lines)
                 receipt = json.loads(stdout)
                 m["cost"] = receipt["optimal_path_cost"]

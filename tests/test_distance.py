@@ -16,7 +16,7 @@ from scipy.ndimage import distance_transform_edt
 
 from saferoute import obstacles
 from saferoute.classes import NEUTRAL
-from saferoute.distance import covers, distance_px, window
+from saferoute.distance import covers, distance_px, distance_within, window
 from saferoute.geo import BBox, Grid
 from saferoute.groundrisk import Assessment, route_mask
 from saferoute.mapfile import ClassMap, Layer
@@ -52,6 +52,27 @@ def test_distances_are_exact(seed: int) -> None:
     assert np.array_equal(got, distance_transform_edt(~mask))
 
 
+@given(SEEDS)
+@settings(max_examples=120, deadline=None)
+def test_distances_within_a_limit_are_the_whole_maps(seed: int) -> None:
+    """Computed only near the sources: the same numbers up to the limit, inf beyond it."""
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 90)), int(rng.integers(1, 90)))
+    mask = rng.random(shape) < rng.choice([0.0, 0.002, 0.02, 0.3, 1.0])
+    if rng.random() < 0.3:  # a thin line across: the band is what is measured
+        n = max(shape)
+        t = np.linspace(0.0, 1.0, 2 * n)
+        mask[(t * (shape[0] - 1)).astype(int), (t * (shape[1] - 1)).astype(int)] = True
+    limit = float(rng.choice([0.0, 1.0, 1.5, 2.0, 5.0, 40.0, 1e3, np.inf, rng.uniform(0, 30)]))
+    full = distance_px(mask)
+    assert np.array_equal(distance_within(mask, limit), np.where(full <= limit, full, np.inf))
+
+
+def test_a_distance_limit_is_a_number() -> None:
+    with pytest.raises(ValueError, match="NaN"):
+        distance_within(np.ones((3, 3), bool), float("nan"))
+
+
 def test_a_window_holds_what_is_within_its_pad() -> None:
     shape = (50, 80)
     win = window((10, 12), (30, 31), 5.7, shape)
@@ -76,11 +97,11 @@ def test_nearest_too_tall_is_the_whole_maps(seed: int) -> None:
         tops += rng.uniform(0, 3, shape)  # uneven ground: ties are rarer, each pixel counts
     limit = float(rng.uniform(0, 100))
     points = _route(rng, shape)
-    asked: list[tuple[slice, slice]] = []
+    asked: list[obstacles.Where] = []
 
-    def top(win: tuple[slice, slice]) -> npt.NDArray[np.float64]:
-        asked.append(win)
-        return tops[win]
+    def top(where: obstacles.Where) -> npt.NDArray[np.float64]:
+        asked.append(where)
+        return tops[where]
 
     got = obstacles.nearest_too_tall(top, shape, points, limit)
     # the whole map: the line's pixels as the corridor of width 0, every pixel measured
@@ -93,7 +114,7 @@ def test_nearest_too_tall_is_the_whole_maps(seed: int) -> None:
     j = int(np.argmin(dist))  # the first of the nearest in row-major order
     rc = np.unravel_index(j, shape)
     assert got == ((int(rc[0]), int(rc[1])), float(dist[rc]))
-    assert all(w[0].stop <= shape[0] and w[1].stop <= shape[1] for w in asked)
+    assert all(np.size(tops[w]) <= tops.size for w in asked)
 
 
 def _buildings(rng: np.random.Generator, shape: tuple[int, int]) -> npt.NDArray[np.float32]:
@@ -156,14 +177,15 @@ def test_nearest_too_tall_looks_in_a_window_when_the_obstacle_is_near(seed: int)
     tops = np.zeros(shape)
     tops[700:720, 790:800] = 50.0
     points = np.array([[600.0, 600.0], [800.0, 805.0 + rng.uniform(0, 5)]])
-    asked: list[tuple[slice, slice]] = []
+    asked: list[obstacles.Where] = []
 
-    def top(win: tuple[slice, slice]) -> npt.NDArray[np.float64]:
-        asked.append(win)
-        return tops[win]
+    def top(where: obstacles.Where) -> npt.NDArray[np.float64]:
+        asked.append(where)
+        return tops[where]
 
     got = obstacles.nearest_too_tall(top, shape, points, 40.0)
-    assert got is not None and len(asked) == 1 and not covers(asked[0], shape)
+    # the pixels within the pad (64 px) of the route's 250 px: a small part of the map
+    assert got is not None and len(asked) == 1 and np.size(tops[asked[0]]) < tops.size / 10
     line = obstacles.corridor(shape, points, 0.0)
     dist = np.where(tops > 40.0, distance_px(line), np.inf)
     rc = np.unravel_index(int(np.argmin(dist)), shape)

@@ -19,7 +19,7 @@ from saferoute.classes import NEUTRAL, Weights
 from saferoute.constraints import Flight
 from saferoute.errors import DataError, InputError, NoRouteError
 from saferoute.geo import BBox, Grid, LatLon
-from saferoute.groundrisk import GroundRisk
+from saferoute.groundrisk import GroundRisk, _block_sum
 from saferoute.mapfile import ClassMap
 from saferoute.route import plan_route
 from tests.test_planner import reference_cost
@@ -337,3 +337,18 @@ def test_no_route_planned_under_max_igrc_breaks_it(tmp_path: Path) -> None:
         section = route.receipt.sections["ground_risk"]
         assert section["igrc"] <= 5, (a, b, section)
     assert planned >= 3
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_block_sums_are_those_of_a_padded_copy_bit_for_bit(seed: int) -> None:
+    """The assessment grid's sums, a row of blocks at a time: the numbers of the whole map's
+    padded float64 copy, exactly (the receipts of earlier versions stay the same)."""
+    rng = np.random.default_rng(seed)
+    h, w, k = int(rng.integers(1, 700)), int(rng.integers(1, 700)), int(rng.integers(1, 260))
+    layer = (rng.random((h, w)) * rng.choice([1.0, 3e4])).astype(np.float32)
+    mapped = rng.random((h, w)) < 0.9
+    for a in (layer, mapped):
+        bh, bw = -(-h // k), -(-w // k)
+        padded = np.zeros((bh * k, bw * k))
+        padded[:h, :w] = a.astype(np.float64)
+        assert np.array_equal(_block_sum(a, k), padded.reshape(bh, k, bw, k).sum(axis=(1, 3)))

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 from tqdm import tqdm
 
 from saferoute import (
+    _numba,
     cityroute,
     citywide,
     export,
@@ -981,6 +982,7 @@ def _run_plan(args: argparse.Namespace) -> int:
             f"--mode and --precomputed are for tiled maps; {args.map} is a single-file map "
             "(make a tiled one with `saferoute tile`)"
         )
+    _numba.start()  # while the map's tiles are decoded
     cmap = mapfile.load(args.map)
     departure = args.departure or timing.now()  # "now", once, for the rules and the files
     found = _zone_list(args, cmap.grid.bbox())

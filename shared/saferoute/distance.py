@@ -79,6 +79,136 @@ def _distance(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
     return out
 
 
+@nb.njit(cache=True, nogil=True)
+def _near(
+    mask: npt.NDArray[np.bool_], limit: float, dense: bool
+) -> tuple[
+    npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64]
+]:
+    """:func:`near_pixels` (``dense``: :func:`distance_within`, the distances on the whole
+    mask, ``inf`` elsewhere): :func:`_distance`'s two passes, on the pixels near a source.
+
+    A pixel within ``limit`` of a source is within ``reach = floor(limit)`` rows and columns
+    of it, so its row needs only the columns within ``reach`` of the sources in the rows
+    within ``reach`` of it, and each such column only its sources within ``reach`` rows: the
+    same lower envelope over the parabolas that can be the lowest there, the same integers.
+    """
+    h, w = mask.shape
+    reach = int(math.floor(limit))
+    # the sources by column, each column's rows in order (compressed, two passes)
+    count = np.zeros(w + 1, dtype=np.int64)
+    first = np.full(h, w, dtype=np.int64)  # the first and last source column of each row
+    last = np.full(h, -1, dtype=np.int64)
+    for r in range(h):
+        for c in range(w):
+            if mask[r, c]:
+                count[c + 1] += 1
+                if first[r] == w:
+                    first[r] = c
+                last[r] = c
+    for c in range(w):
+        count[c + 1] += count[c]
+    rows = np.empty(count[w], dtype=np.int64)
+    fill = count[:w].copy()
+    for r in range(h):
+        for c in range(first[r], last[r] + 1):
+            if mask[r, c]:
+                rows[fill[c]] = r
+                fill[c] += 1
+    # the columns each row needs: within reach of a source within reach rows of it
+    lo = np.empty(h, dtype=np.int64)
+    hi = np.empty(h, dtype=np.int64)
+    size = 0
+    for r in range(h):
+        a, b = w, -1
+        for s in range(max(r - reach, 0), min(r + reach + 1, h)):
+            a = min(a, first[s])
+            b = max(b, last[s])
+        lo[r], hi[r] = (max(a - reach, 0), min(b + reach, w - 1)) if b >= 0 else (1, 0)
+        size += max(hi[r] - lo[r] + 1, 0)
+    if dense:
+        size = 0
+    grid = np.full((h, w) if dense else (0, 0), np.inf, dtype=np.float64)
+    out_r = np.empty(size, dtype=np.int64)
+    out_c = np.empty(size, dtype=np.int64)
+    out_d = np.empty(size, dtype=np.float64)
+    n_out = 0
+    nxt = count[:w].copy()  # per column: its first source at or below the current row
+    v = np.empty(w, dtype=np.int64)
+    f = np.empty(w, dtype=np.int64)
+    num = np.empty(w, dtype=np.int64)
+    den = np.empty(w, dtype=np.int64)
+    for r in range(h):
+        k = -1
+        for q in range(lo[r], hi[r] + 1):
+            while nxt[q] < count[q + 1] and rows[nxt[q]] < r:
+                nxt[q] += 1
+            g = np.int64(reach + 1)
+            if nxt[q] < count[q + 1]:
+                g = min(g, rows[nxt[q]] - r)
+            if nxt[q] > count[q]:
+                g = min(g, r - rows[nxt[q] - 1])
+            if g > reach:
+                continue
+            fq = g * g + q * q
+            while k > 0:
+                n = fq - f[k]
+                d = 2 * (q - v[k])
+                if n * den[k] > num[k] * d:
+                    break
+                k -= 1
+            if k >= 0:
+                n = fq - f[k]
+                d = 2 * (q - v[k])
+            else:
+                n, d = 0, 1
+            k += 1
+            v[k], f[k], num[k], den[k] = q, fq, n, d
+        if k < 0:
+            continue
+        j = 0
+        for q in range(lo[r], hi[r] + 1):
+            while j < k and num[j + 1] < q * den[j + 1]:
+                j += 1
+            p = v[j]
+            dist = math.sqrt(f[j] - 2 * q * p + q * q)
+            if dist > limit:
+                continue
+            if dense:
+                grid[r, q] = dist
+            else:
+                out_r[n_out], out_c[n_out], out_d[n_out] = r, q, dist
+                n_out += 1
+    return out_r[:n_out], out_c[:n_out], out_d[:n_out], grid
+
+
+Near = tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]]
+"""Rows, columns (row-major order) and distances [px] of the pixels near some pixels."""
+
+
+def near_pixels(mask: npt.NDArray[np.bool_], limit_px: float) -> Near:
+    """The pixels of ``mask``'s shape within ``limit_px`` of a ``True`` pixel, row-major, and
+    their distances: :func:`distance_px`'s numbers, bit for bit, computed only near the
+    ``True`` pixels (a receipt's corridor around a route across the whole map is a band)."""
+    rows, cols, dist, _ = _near(*_limited(mask, limit_px), False)
+    return rows, cols, dist
+
+
+def _limited(mask: npt.NDArray[np.bool_], limit_px: float) -> tuple[npt.NDArray[np.bool_], float]:
+    if math.isnan(limit_px):
+        raise ValueError("the distance limit is a number of pixels, got NaN")
+    m = np.ascontiguousarray(mask, dtype=np.bool_)
+    limit = min(float(limit_px), float(m.shape[0] + m.shape[1]))  # no distance is farther
+    return m, max(limit, -1.0)
+
+
+def distance_within(mask: npt.NDArray[np.bool_], limit_px: float) -> npt.NDArray[np.float64]:
+    """:func:`distance_px` where it is at most ``limit_px``, ``inf`` elsewhere (see
+    :func:`near_pixels`)."""
+    out: npt.NDArray[np.float64] = _near(*_limited(mask, limit_px), True)[3]
+    return out
+
+
 def distance_px(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
     """Euclidean distance [px] between the centre of every pixel and that of the nearest
     ``True`` pixel of ``mask`` (``inf`` everywhere when there is none); exact (see the module

@@ -41,6 +41,8 @@ DEFAULT_CELL_M = 200.0
 ADJACENT_TIME_S = 180.0
 ADJACENT_MIN_M = 5_000.0
 ADJACENT_MAX_M = 35_000.0
+_CELL_PAIRS = 200_000_000
+"""Up to this many (cell, route pixel) pairs the ground risk's reach is found cell by cell."""
 
 
 @dataclass(frozen=True)
@@ -61,9 +63,9 @@ class Assessment:
     @classmethod
     def _of(cls, cmap: ClassMap, cell_m: float) -> Assessment:
         k = max(1, int(round(cell_m / cmap.grid.gsd_m)))
-        mapped = _block_sum((cmap.classes != NODATA).astype(np.float64), k)
+        mapped = _block_sum(cmap.classes != NODATA, k)
         parts = {
-            name: _block_sum(v.astype(np.float64), k) / np.maximum(mapped, 1.0)
+            name: _block_sum(v, k) / np.maximum(mapped, 1.0)
             for name, v in population.layer_parts(cmap).items()
         }
         return cls(k, parts)
@@ -121,9 +123,13 @@ class Assessment:
         corners = [(r, c) for r in (0, shape[0] - 1) for c in (0, shape[1] - 1)]
         farthest = max(math.sqrt((r - pr) ** 2 + (c - pc) ** 2) for r, c in corners)
         everywhere = farthest <= far_px  # no pixel is farther than that from the mask pixel
+        if everywhere:
+            src = np.nonzero(inside)
+            if len(src[0]) * cells[0] * cells[1] <= _CELL_PAIRS:
+                return self._reach_by_cells(mask, (src[0] + r0, src[1] + c0), near_px)
         pad = near_px if everywhere else far_px
         win = distance.window(*box, pad, shape)
-        dist = distance.distance_px(mask[win])
+        dist = distance.distance_within(mask[win], pad)  # inf beyond pad: what is asked
         # the whole cells over the window: outside it no pixel is within near_px, and every
         # pixel is within far_px when everywhere is
         over = distance.window(*box, pad, shape, align=self.k)
@@ -134,7 +140,8 @@ class Assessment:
         near_px_over = np.zeros(size, np.bool_)
         near_px_over[inner] = dist <= near_px
         ring_px_over = np.full(size, everywhere, np.bool_)
-        ring_px_over[inner] = (dist > near_px) & (dist <= far_px)
+        # inf is beyond pad: within far_px when everywhere is, as every pixel is
+        ring_px_over[inner] = (dist > near_px) & (everywhere | (dist <= far_px))
         cr, cc = (slice(o.start // self.k, -(-o.stop // self.k)) for o in over)
         near = np.zeros(cells, np.bool_)
         near[cr, cc] = self.touched(near_px_over)
@@ -142,13 +149,79 @@ class Assessment:
         ring[cr, cc] = self.touched(ring_px_over)
         return near, ring
 
+    def _reach_by_cells(
+        self,
+        mask: npt.NDArray[np.bool_],
+        src: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]],
+        near_px: float,
+    ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+        """:meth:`reach` when every pixel is within ``far_px``, cell by cell instead of pixel
+        by pixel: the same cells. ``src``: the mask's pixels.
 
-def _block_sum(a: npt.NDArray[np.float64], k: int) -> npt.NDArray[np.float64]:
+        A cell's pixel nearest to a source pixel is the source clamped into the cell, so a
+        cell is near when that distance is within ``near_px`` for some source (compared as
+        :mod:`saferoute.distance` computes it: the square root of the integer). A cell is in
+        the ring when one of its pixels is farther than ``near_px`` from every source: one of
+        its corners is, or else (a cell within reach at all four corners) its pixels measured
+        in a window holding every source within ``near_px`` of them.
+        """
+        h, w = mask.shape
+        k = self.k
+        starts_r, starts_c = np.arange(0, h, k), np.arange(0, w, k)
+        span_r = np.column_stack([starts_r, np.minimum(starts_r + k, h) - 1])
+        span_c = np.column_stack([starts_c, np.minimum(starts_c + k, w) - 1])
+        rows, cols = (np.asarray(a, dtype=np.int64) for a in src)
+        near = np.sqrt(_min_d2(rows, cols, span_r, span_c)) <= near_px
+        ring = np.zeros(near.shape, np.bool_)
+        for a in (0, 1):  # the corners: first or last row, first or last column
+            for b in (0, 1):
+                at_r = np.repeat(span_r[:, a : a + 1], 2, axis=1)
+                at_c = np.repeat(span_c[:, b : b + 1], 2, axis=1)
+                ring |= np.sqrt(_min_d2(rows, cols, at_r, at_c)) > near_px
+        reach = math.floor(near_px) + 1
+        for i, j in zip(*np.nonzero(~ring), strict=True):
+            (r0, r1), (c0, c1) = span_r[i], span_c[j]
+            win = distance.window((r0, r1), (c0, c1), reach, (h, w))
+            d = distance.distance_within(mask[win], near_px)
+            cell = d[
+                r0 - win[0].start : r1 + 1 - win[0].start, c0 - win[1].start : c1 + 1 - win[1].start
+            ]
+            ring[i, j] = bool(np.isinf(cell).any())
+        return near, ring
+
+
+def _min_d2(
+    rows: npt.NDArray[np.int64],
+    cols: npt.NDArray[np.int64],
+    at_rows: npt.NDArray[np.int64],
+    at_cols: npt.NDArray[np.int64],
+) -> npt.NDArray[np.float64]:
+    """Per ``(at_rows[i], at_cols[j])`` pair of ranges, as ``(lo, hi)`` columns: the smallest
+    squared distance from a pixel in it to a pixel ``(rows, cols)``, as float64 (exact: below
+    2^53)."""
+    out = np.empty((len(at_rows), len(at_cols)), dtype=np.float64)
+    dc = np.maximum(np.maximum(at_cols[:, :1] - cols, cols - at_cols[:, 1:]), 0) ** 2
+    for i, (lo, hi) in enumerate(at_rows):
+        dr = np.maximum(np.maximum(lo - rows, rows - hi), 0) ** 2
+        out[i] = (dc + dr).min(axis=1)
+    return out
+
+
+def _block_sum(a: npt.NDArray[Any], k: int) -> npt.NDArray[np.float64]:
+    """Sums over ``k`` x ``k`` blocks (the last ones cropped) in float64.
+
+    One row of blocks at a time, cast (exactly, from bool or float32) into a zero-padded
+    buffer that is reused: the same sums, bit for bit, as over a padded float64 copy of the
+    whole map (each block summed in the same order), without two map-sized copies."""
     h, w = a.shape
     bh, bw = -(-h // k), -(-w // k)
-    padded = np.zeros((bh * k, bw * k), dtype=np.float64)
-    padded[:h, :w] = a
-    out: npt.NDArray[np.float64] = padded.reshape(bh, k, bw, k).sum(axis=(1, 3))
+    out = np.empty((bh, bw), dtype=np.float64)
+    buf = np.zeros((k, bw * k), dtype=np.float64)
+    for i in range(bh):
+        part = a[i * k : (i + 1) * k]
+        buf[: part.shape[0], :w] = part
+        buf[part.shape[0] :] = 0.0
+        out[i] = buf.reshape(k, bw, k).sum(axis=(0, 2))
     return out
 
 

@@ -36,12 +36,19 @@ import shapely
 from affine import Affine
 from rasterio.errors import RasterioError
 from rasterio.warp import Resampling, reproject
-from scipy.spatial import cKDTree
 
 from saferoute import discs, memo
 from saferoute.classes import NODATA
 from saferoute.constraints import Flight
-from saferoute.distance import Window, covers, distance_px, window
+from saferoute.distance import (
+    Near,
+    Window,
+    covers,
+    distance_px,
+    distance_within,
+    near_pixels,
+    window,
+)
 from saferoute.errors import DataError, InputError
 from saferoute.geo import Grid
 from saferoute.lines import densify
@@ -85,6 +92,10 @@ DEFAULT_CLEARANCE_M = 10.0
 """Vertical distance kept above every obstacle top [m]."""
 DEFAULT_LATERAL_M = 5.0
 """Horizontal distance kept from every obstacle too tall to fly over [m]."""
+Pixels = tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]
+"""Rows and columns of some pixels of the map (``array[pixels]``: their values)."""
+Where = Window | Pixels
+"""A window of the map or some of its pixels."""
 NEAREST_PAD_PX = 64
 """Pad of the first window :func:`nearest_too_tall` looks in around the line [px]."""
 
@@ -384,10 +395,10 @@ def check_margins(clearance_m: float, lateral_m: float) -> None:
 def tops(
     cmap: ClassMap,
     start: tuple[int, int] | None,
-    window: Window = (slice(None), slice(None)),
+    window: Where = (slice(None), slice(None)),
 ) -> npt.NDArray[np.float64] | None:
     """Obstacle tops above the take-off point's ground [m] (``None``: no obstacles layer), on
-    the whole map or a ``window`` of it.
+    the whole map, a ``window`` of it or some pixels (their rows and columns).
 
     With a ``terrain`` layer the ground's rise from the take-off pixel ``start`` is added: a
     flight at a fixed altitude above take-off has less room over rising ground. ``start``
@@ -403,7 +414,7 @@ def tops(
     return top
 
 
-def _tops(cmap: ClassMap, start: tuple[int, int] | None, window: Window) -> npt.NDArray[np.float64]:
+def _tops(cmap: ClassMap, start: tuple[int, int] | None, window: Where) -> npt.NDArray[np.float64]:
     top = tops(cmap, start, window)
     assert top is not None, "the caller checked the map has an obstacles layer"
     return top
@@ -548,7 +559,7 @@ def corridor(
     crosses: the same pixel-centre distances the envelope is made of."""
     line = np.zeros(shape, bool)
     line[_line_pixels(shape, points)] = True
-    return distance_px(line) <= lateral_px
+    return distance_within(line, lateral_px) <= lateral_px
 
 
 def _line_pixels(
@@ -561,38 +572,38 @@ def _line_pixels(
     return pts[ok, 0], pts[ok, 1]
 
 
-def _line_distance(
-    shape: tuple[int, int], pixels: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]], pad: float
-) -> tuple[Window, npt.NDArray[np.float64]]:
-    """The window of ``shape`` within ``pad`` of the line's ``pixels`` and the distance [px]
-    of each of its pixels to them (exact: the whole map's distances there)."""
+def _line_band(shape: tuple[int, int], pixels: Pixels, limit: float) -> Near:
+    """The pixels of ``shape`` within ``limit`` of the line's ``pixels`` (row-major) and their
+    distances [px] to them (exact: the whole map's distances, :mod:`saferoute.distance`)."""
     rows, cols = pixels
     box = (int(rows.min()), int(rows.max())), (int(cols.min()), int(cols.max()))
-    win = window(*box, pad, shape)
+    win = window(*box, math.ceil(limit), shape)  # holds every pixel within limit of the line
     line = np.zeros((win[0].stop - win[0].start, win[1].stop - win[1].start), bool)
     line[rows - win[0].start, cols - win[1].start] = True
-    return win, distance_px(line)
+    r, c, d = near_pixels(line, limit)
+    return r + win[0].start, c + win[1].start, d
 
 
 def nearest_too_tall(
-    top: Callable[[Window], npt.NDArray[np.float64]],
+    top: Callable[[Where], npt.NDArray[np.float64]],
     shape: tuple[int, int],
     points: npt.NDArray[np.float64],
     limit_m: float,
     pad_px: float = NEAREST_PAD_PX,
-    first: tuple[Window, npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
-    everywhere: Callable[[], tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]] | None = None,
+    first: tuple[Near, npt.NDArray[np.float64]] | None = None,
+    everywhere: Callable[[], Pixels] | None = None,
 ) -> tuple[tuple[int, int], float] | None:
     """The pixel whose obstacle ``top`` is above ``limit_m`` nearest to a polyline of
     ``(row, col)`` points (the first in row-major order among equals) and its distance [px]
     from the line's pixels; ``None`` when no pixel is that tall, or the line is off the map.
 
-    ``top(window)`` gives the tops on a window of the map; ``everywhere()`` the rows and
-    columns of every pixel above ``limit_m``, row-major (default: from ``top``). First the
-    window ``pad_px`` around the line is measured (``first``: that window, its distances and
-    tops, when the caller has them; :mod:`saferoute.distance`: the whole map's exact
-    distances there). Every pixel outside it is at least ``pad_px + 1`` from the line, so a
-    nearest pixel found closer than that is the whole map's. Else the too-tall pixels are
+    ``top(where)`` gives the tops on a window of the map or at some pixels; ``everywhere()``
+    the rows and columns of every pixel above ``limit_m``, row-major (default: from ``top``).
+    First the pixels within ``pad_px + 1`` of the line are measured (``first``: those pixels,
+    their distances and tops, when the caller has them; :mod:`saferoute.distance`: the whole
+    map's exact distances). Every other pixel is farther from the line, so a nearest pixel
+    found closer than that is the whole map's. Else, when the window ``pad_px`` around the
+    line is the whole map, the whole map is measured; when it is not, the too-tall pixels are
     few near the line: each one that may be nearer than the nearest found (or than one
     known) is measured to every pixel of the line.
     """
@@ -601,25 +612,35 @@ def nearest_too_tall(
         return None
     pad = math.floor(pad_px)
     if first is None:
-        win, dist = _line_distance(shape, pixels, pad)
-        tops_w = top(win)
+        band = _line_band(shape, pixels, pad + 1)
+        tops_b = top((band[0], band[1]))
     else:
-        win, dist, tops_w = first
-    tall = tops_w > limit_m
+        band, tops_b = first
+    rows, cols, dist = band
+    tall = tops_b > limit_m
     best = math.inf
     if tall.any():
         masked = np.where(tall, dist, np.inf)
-        r, c = np.unravel_index(int(np.argmin(masked)), masked.shape)
-        best = float(masked[r, c])
-        if best < pad + 1 or covers(win, shape):
-            return (int(r) + win[0].start, int(c) + win[1].start), best
-    elif covers(win, shape):
-        return None
+        i = int(np.argmin(masked))
+        best = float(masked[i])
+        if best < pad + 1:
+            return (int(rows[i]), int(cols[i])), best
+    whole = (slice(0, shape[0]), slice(0, shape[1]))
     if everywhere is None:
-        rows, cols = np.nonzero(top((slice(0, shape[0]), slice(0, shape[1]))) > limit_m)
+        t_rows, t_cols = np.nonzero(top(whole) > limit_m)
     else:
-        rows, cols = everywhere()
-    return _nearest_of(pixels, rows, cols, best)
+        t_rows, t_cols = everywhere()
+    if not len(t_rows):
+        return None
+    box = (int(pixels[0].min()), int(pixels[0].max())), (int(pixels[1].min()), int(pixels[1].max()))
+    if covers(window(*box, pad, shape), shape):
+        # the line spans the map: every too-tall pixel may be far, measure the whole map
+        line = np.zeros(shape, bool)
+        line[pixels] = True
+        d = distance_px(line)[t_rows, t_cols]
+        i = int(np.argmin(d))  # t_rows, t_cols are row-major: the first of equals
+        return (int(t_rows[i]), int(t_cols[i])), float(d[i])
+    return _nearest_of(pixels, t_rows, t_cols, best)
 
 
 def _nearest_of(
@@ -644,6 +665,8 @@ def _nearest_of(
         bound = math.sqrt(int(np.min((lr - rows[i]) ** 2 + (lc - cols[i]) ** 2)))
     near = off <= bound
     rows, cols = rows[near], cols[near]
+    from scipy.spatial import cKDTree  # rarely needed; scipy.spatial: ~0.3 s to import
+
     line = np.column_stack([lr, lc]).astype(np.float64)
     # integer coordinates: the squared distances are exact, their square roots those of
     # distance_px; np.argmin takes the first of equals, in row-major order
@@ -696,19 +719,18 @@ def clearance(
     pixels = _line_pixels(shape, points)
     if not len(pixels[0]):
         raise InputError("the line whose obstacle clearance is asked for is off the map")
-    # one window holds the corridor and is the nearest too-tall obstacle's first look
+    # one band of pixels holds the corridor and is the nearest too-tall obstacle's first look
     pad = max(NEAREST_PAD_PX, math.ceil(lateral_px) + 2)
-    win, dist = _line_distance(shape, pixels, pad)
-    lo = (win[0].start, win[1].start)
-    top_w = _tops(cmap, start, win)
+    band = _line_band(shape, pixels, pad + 1)
+    rows, cols, dist = band
+    top_b = _tops(cmap, start, (rows, cols))
     inside = dist <= lateral_px
-    i = int(np.argmax(np.where(inside, top_w, -np.inf)))
-    hr, hc = np.unravel_index(i, top_w.shape)
-    h_rc = (int(hr + lo[0]), int(hc + lo[1]))
+    i = int(np.argmax(np.where(inside, top_b, -np.inf)))  # row-major: the first of equals
+    h_rc = (int(rows[i]), int(cols[i]))
     out: dict[str, Any] = {
-        "min_clearance_m": round(altitude_m - float(top_w[hr, hc]), 2),
+        "min_clearance_m": round(altitude_m - float(top_b[i]), 2),
         "highest": {
-            "top_m": round(float(top_w[hr, hc]), 2),
+            "top_m": round(float(top_b[i]), 2),
             "height_m": round(float(heights[h_rc]), 2),
             "at": _where(cmap, h_rc),
         },
@@ -720,7 +742,7 @@ def clearance(
         points,
         altitude_m,
         pad,
-        (win, dist, top_w + clearance_m),
+        (band, top_b + clearance_m),
         lambda: _too_tall_pixels(cmap, start, altitude_m, clearance_m),
     )
     if found is not None:
@@ -742,11 +764,10 @@ def clearance(
             "take-off everywhere; on rising ground they are smaller",
         }
     else:
-        rise = terrain.values[win] - float(terrain.values[start])
+        rise = terrain.values[rows, cols] - float(terrain.values[start])
         k = int(np.argmax(np.where(inside, rise, -np.inf)))
-        kr, kc = np.unravel_index(k, rise.shape)
-        max_rise = float(rise[kr, kc])
-        at = _where(cmap, (int(kr + lo[0]), int(kc + lo[1])))
+        max_rise = float(rise[k])
+        at = _where(cmap, (int(rows[k]), int(cols[k])))
         warnings = []
         if max_rise >= clearance_m:
             warnings.append(
