@@ -142,6 +142,20 @@ services:
       start_period: 60s
       retries: 3
 
+  landmarks:
+    <<: *saferoute-service
+    image: saferoute
+    build: .
+    # landmark tables of built maps, in the background, at a lower CPU priority
+    command: ["python", "-m", "services.mapper", "--landmarks"]
+    stop_grace_period: 10m
+    healthcheck:
+      test: ["CMD", "python", "-m", "services.core.healthcheck", "landmarks"]
+      interval: 30s
+      timeout: 10s
+      start_period: 60s
+      retries: 3
+
   worker:
     <<: *saferoute-service
     image: saferoute

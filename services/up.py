@@ -1,7 +1,8 @@
 """``saferoute up``: the whole service on one machine, as child processes of this one.
 
-API (uvicorn) + mapper + one plans worker per core (:func:`cores`; each runs its jobs in its
-own process, :mod:`services.core.runner`) + replays and uploads workers + the janitor. When
+API (uvicorn) + mapper + the landmark tables' worker (niced: background work) + one plans
+worker per core (:func:`cores`; each runs its jobs in its own process,
+:mod:`services.core.runner`) + replays and uploads workers + the janitor. When
 ``REDIS_URL`` is unset a private real ``redis-server`` is started on a unix socket in a
 temporary folder (only this user can connect; a random password; AOF, ``noeviction``) and
 removed on exit, with a blob folder of its own (unless ``SAFEROUTE_BLOBS_DIR`` or ``_S3_URL``
@@ -90,6 +91,7 @@ def children(host: str, port: int, plans_workers: int = 1) -> list[Child]:
     out = [
         Child("api", [py, "-m", "services.api", "--host", host, "--port", str(port)], False),
         Child("mapper", [py, "-m", "services.mapper"], True),
+        Child("landmarks", [py, "-m", "services.mapper", "--landmarks"], True),
         Child("replays", [py, "-m", "services.worker", "replays"], True),
         Child("uploads", [py, "-m", "services.worker", "uploads"], True),
         Child("janitor", [py, "-m", "services.core.janitor"], True),

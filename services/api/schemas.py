@@ -252,6 +252,14 @@ class MapView(BaseModel):
     metadata: dict[str, Any] | None
     builds: int
     sizes: dict[str, int]
+    landmarks: Literal["queued", "building", "ready", "absent"] | None = Field(
+        default=None,
+        description="once finished, the landmark table's state: built in the background "
+        "after the map; missions plan without it (exact, slower) until it is ready; absent: "
+        "too large for one, or its build failed (landmarks_error)",
+    )
+    landmarks_progress: float | None = Field(default=None, ge=0.0, le=1.0)
+    landmarks_error: str | None = None
     created_at: float | None
     finished_at: float | None
     links: dict[str, str]

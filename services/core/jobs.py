@@ -23,6 +23,8 @@ from services.core.settings import Settings
 
 BUILD_MAP = "services.mapper.tasks.build_map"
 ON_MAP_FAILURE = "services.mapper.tasks.on_map_failure"
+BUILD_LANDMARKS = "services.mapper.landmarks.build_landmarks"
+ON_LANDMARKS_FAILURE = "services.mapper.landmarks.on_landmarks_failure"
 PLAN_MISSION = "services.worker.tasks.plan_mission"
 ON_MISSION_FAILURE = "services.worker.tasks.on_mission_failure"
 PLAN_CHUNK = "services.worker.tasks.plan_chunk"
@@ -48,6 +50,7 @@ TASKS_BY_QUEUE: dict[str, frozenset[str]] = {
     ),
     keys.QUEUE_REPLAYS: frozenset({RUN_REPLAY, ON_REPLAY_FAILURE}),
     keys.QUEUE_UPLOADS: frozenset({UPLOAD_MISSION, ON_UPLOAD_FAILURE}),
+    keys.QUEUE_LANDMARKS: frozenset({BUILD_LANDMARKS, ON_LANDMARKS_FAILURE}),
 }
 ALLOWED: frozenset[str] = frozenset().union(*TASKS_BY_QUEUE.values())
 
@@ -143,6 +146,7 @@ def job_options(settings: Settings, name: str, timeout_s: int) -> dict[str, Any]
 
 _FAILURE_CALLBACKS = {
     BUILD_MAP: ON_MAP_FAILURE,
+    BUILD_LANDMARKS: ON_LANDMARKS_FAILURE,
     PLAN_MISSION: ON_MISSION_FAILURE,
     PLAN_CHUNK: ON_CHUNK_FAILURE,
     RUN_REPLAY: ON_REPLAY_FAILURE,

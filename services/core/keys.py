@@ -16,7 +16,9 @@ QUEUE_MAPS = "maps"
 QUEUE_PLANS = "plans"
 QUEUE_REPLAYS = "replays"
 QUEUE_UPLOADS = "uploads"
-QUEUES = (QUEUE_MAPS, QUEUE_PLANS, QUEUE_REPLAYS, QUEUE_UPLOADS)
+QUEUE_LANDMARKS = "landmarks"
+"""Landmark tables of built maps: background work, its worker at a lower CPU priority."""
+QUEUES = (QUEUE_MAPS, QUEUE_PLANS, QUEUE_REPLAYS, QUEUE_UPLOADS, QUEUE_LANDMARKS)
 
 
 def canonical_json(value: Any) -> str:
@@ -34,8 +36,15 @@ def content_id(kind: str, value: Any) -> str:
 
 def map_record(map_id: str) -> str:
     """Hash: spec, status, error, permanent, meta, ``blob_<name>``/``bytes_<name>`` (the
-    digests and sizes of its blobs, :data:`services.core.maps.BLOBS`), runs (builds)."""
+    digests and sizes of its blobs, :data:`services.core.maps.BLOBS`), runs (builds), and
+    the landmark table's side state (``landmarks``, ``landmarks_token``,
+    ``landmarks_error``: :func:`services.core.records.side_start`)."""
     return f"{PREFIX}:map:{map_id}"
+
+
+def landmarks_job(map_id: str) -> str:
+    """The id of the job that builds a map's landmark table (one per map)."""
+    return f"lm-{map_id}"
 
 
 def map_waiting(map_id: str) -> str:

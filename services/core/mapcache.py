@@ -11,7 +11,10 @@ map only (``landmarks=False``): it never plans, and with an object store reading
 would download it. The landmark table -- 32 bytes a pixel, the bulk of a map -- is not even
 read by a worker: it is memory-mapped from the blob's local file
 (:func:`services.core.blobs.landmarks_from_file`), so every process on a host shares the page
-cache's one copy, and it is not counted in the bound.
+cache's one copy, and it is not counted in the bound. A map is ready before its table
+(built in the background, :mod:`services.mapper.landmarks`): a map kept while its table is
+queued or building is looked up again on the next request for it with landmarks (one
+round trip, no decoding) and gets its table once it is attached.
 
 The API serves requests on threads: the cache's book-keeping is under a lock, and a map is
 decoded by one thread at a time (the others asking for it wait and find it kept), so a burst
@@ -48,6 +51,9 @@ class _Entry:
     with_landmarks: bool
     """Whether the landmarks were read (``loaded.landmarks`` is None also for a map without)."""
     nbytes: int
+    table_final: bool = True
+    """Whether the map's table can no longer appear: read, or ``absent`` for good. False
+    while it is queued or building in the background (:mod:`services.mapper.landmarks`)."""
 
 
 def decoded_bytes(cmap: ClassMap) -> int:
@@ -93,7 +99,7 @@ class MapCache:
     def _hit(self, map_id: str, landmarks: bool) -> LoadedMap | None:
         with self._lock:
             entry = self._maps.get(map_id)
-            if entry is None or (landmarks and not entry.with_landmarks):
+            if entry is None or (landmarks and not (entry.with_landmarks and entry.table_final)):
                 return None
             self._maps.move_to_end(map_id)
             return entry.loaded
@@ -102,12 +108,14 @@ class MapCache:
         self, conn: Redis, settings: Settings, map_id: str, landmarks: bool
     ) -> LoadedMap | None:
         row: list[bytes | None] = conn.hmget(  # type: ignore[assignment]
-            keys.map_record(map_id), ["status", "blob_classes", "blob_landmarks"]
+            keys.map_record(map_id), ["status", "blob_classes", "blob_landmarks", "landmarks"]
         )
-        status, classes, lm = row
+        status, classes, lm, table_state = row
         if status != b"finished" or classes is None:
             return None
-        with self._lock:  # kept without its landmarks (by the API): the same class map
+        # kept without its landmarks (by the API), or before its table was built: the same
+        # class map, not decoded again
+        with self._lock:
             known = self._maps.get(map_id)
         store = blobs.store(settings)
         try:
@@ -120,8 +128,9 @@ class MapCache:
         except blobs.BlobMissingError as exc:
             log.warning("map %s: %s", map_id, exc)
             return None
+        final = table is not None or table_state not in (b"queued", b"building")
         loaded = LoadedMap(cmap, table)
-        self._keep(map_id, _Entry(loaded, landmarks, nbytes))
+        self._keep(map_id, _Entry(loaded, landmarks, nbytes, final))
         return loaded
 
     def _keep(self, map_id: str, entry: _Entry) -> None:

@@ -7,7 +7,9 @@ landmark table, preview, satellite mosaic) are blobs (:mod:`services.core.blobs`
 digest (``blob_<name>`` fields). A miss files the record (:mod:`services.core.records`) and
 enqueues the build job with ``job_id=<map id>, unique=True``: concurrent identical requests
 (from any number of API processes) enqueue one job, and the job itself holds a lock before
-building, so even a re-delivered job does not build twice.
+building, so even a re-delivered job does not build twice. A map is ready once its classes,
+layers and preview are stored; its landmark table follows in the background
+(:mod:`services.mapper.landmarks`) and is attached to the record when built.
 
 Map completion does not know who waits for it: :data:`ON_FINISHED` and :data:`ON_FAILED`
 are lists of callbacks (missions register theirs), run by whoever ended the map.
@@ -58,6 +60,13 @@ class MapState:
     sizes: dict[str, int]
     blobs: dict[str, str]
     """Blob name -> digest, once finished."""
+    landmarks: str | None = None
+    """Once finished, its landmark table's state (built after the map, in the background:
+    :mod:`services.mapper.landmarks`): queued, building, ready or absent (too large, or its
+    build failed: :attr:`landmarks_error`)."""
+    landmarks_progress: float | None = None
+    """The table's build progress (0..1) while it is building."""
+    landmarks_error: str | None = None
 
 
 _FIELDS = (
@@ -69,6 +78,8 @@ _FIELDS = (
     "runs",
     "created_at",
     "finished_at",
+    "landmarks",
+    "landmarks_error",
     *(f"blob_{b}" for b in BLOBS),
     *(f"bytes_{b}" for b in BLOBS),
 )
@@ -150,7 +161,13 @@ def read(conn: Redis, map_id: str) -> MapState | None:
     meta_text = text(raw, "meta")
     blobs = {b: d for b in BLOBS if (d := text(raw, f"blob_{b}"))}
     sizes = {}
+    table = table_progress = None
     if status == FINISHED:
+        # a map built before tables were built in the background has no state field
+        table = text(raw, "landmarks") or ("ready" if "landmarks" in blobs else "absent")
+        if table == "building":
+            lm_job = jobs.fetch(conn, keys.landmarks_job(map_id))
+            table_progress = float(lm_job.meta.get("progress", 0.0)) if lm_job else 0.0
         names = {"classes": "classes_tif", "landmarks": "landmarks", "preview": "preview_png"}
         names["satellite"] = "satellite_tif"
         sizes = {f"{names[b]}_bytes": int(number(raw, f"bytes_{b}") or 0) for b in BLOBS}
@@ -170,6 +187,9 @@ def read(conn: Redis, map_id: str) -> MapState | None:
         finished_at=number(raw, "finished_at"),
         sizes=sizes,
         blobs=blobs,
+        landmarks=table,
+        landmarks_progress=table_progress,
+        landmarks_error=(text(raw, "landmarks_error") or None) if table == "absent" else None,
     )
 
 

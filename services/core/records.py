@@ -24,6 +24,14 @@ moves ``queued -> running -> finished | failed`` and nothing else:
 - terminal states are never overwritten (a failed check or ended upload is *filed again*,
   as a new record under the same id, not moved).
 
+A finished record may also carry a **side** product built later by a job of its own (a
+map's landmark table): its state is the field ``<side>`` (``queued -> building -> ready |
+absent``), moved only by :func:`side_queue`, :func:`side_start`, :func:`side_end` and
+:func:`side_fail`, each one script that touches a *finished* record only -- a side job for a
+record that expired (or failed, or was filed again) writes nothing and never brings it back
+as a stub hash. ``ready`` is final (built once however many ask); a side run's token
+(``<side>_token``) fences off an earlier run of it, as a record's token does.
+
 Every transition is one script (one round trip), with the per-status indexes of the record
 (missions), the ``sr:live`` set (the live records the janitor watches) and the counts of the
 batches a mission belongs to (:data:`BATCH_COUNT`) updated in the same step. Reads are
@@ -36,7 +44,8 @@ and enqueueing its job; resubmitting it, or the janitor, gives it one.
 
 For other modules (and the throughput runner): :func:`file`, :func:`file_many`,
 :func:`park`, :func:`name_job`, :func:`start`, :func:`note`, :func:`end`, :func:`fail`,
-:func:`view`, :func:`live_state`, :func:`stranded` and :class:`Index`.
+the side moves (:func:`side_queue`, :func:`side_start`, :func:`side_end`,
+:func:`side_fail`), :func:`view`, :func:`live_state`, :func:`stranded` and :class:`Index`.
 """
 
 from __future__ import annotations
@@ -261,6 +270,39 @@ return 1
 """
 
 
+# A side product of a finished record (see the module's docstring). KEYS: record. ARGV: mode
+# (queue | start | end | fail), side (the state's field name), token, field/value pairs.
+# Returns 1 when the move happened; 0 (nothing written) when the record is not finished
+# (expired, failed, filed again), its side is ready already, or -- end -- the run holding the
+# token is not the side's current one; queue also refuses a side that is building (its job
+# runs) and leaves a queued one queued (1: its job may be enqueued again, by its unique id).
+_SIDE = """
+if redis.call('HGET', KEYS[1], 'status') ~= 'finished' then return 0 end
+local side = ARGV[2]
+local st = redis.call('HGET', KEYS[1], side)
+if st == 'ready' then return 0 end
+local mode = ARGV[1]
+local new
+if mode == 'queue' then
+  if st == 'building' then return 0 end
+  new = 'queued'
+elseif mode == 'start' then
+  redis.call('HSET', KEYS[1], side .. '_token', ARGV[3])
+  new = 'building'
+elseif mode == 'end' then
+  if st ~= 'building' or redis.call('HGET', KEYS[1], side .. '_token') ~= ARGV[3] then
+    return 0
+  end
+  new = 'ready'
+else
+  new = 'absent'
+end
+redis.call('HSET', KEYS[1], side, new)
+for i = 4, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
+return 1
+"""
+
+
 def _flat(fields: dict[str, Any]) -> list[Any]:
     out: list[Any] = []
     for k, v in fields.items():
@@ -440,6 +482,46 @@ def fail(
     with ``execute``)."""
     base = {"stage": "failed", "error": reason, "finished_at": now(), **(fields or {})}
     return _move(client, record, "fail", "", FAILED, base, 0, index)
+
+
+# ---------------------------------------------------------------------------- side products
+
+SIDE_QUEUED, SIDE_BUILDING, SIDE_READY, SIDE_ABSENT = "queued", "building", "ready", "absent"
+"""The states of a finished record's side product (its field ``<side>``)."""
+
+
+def _side(
+    conn: Redis, record: str, mode: str, side: str, token: str, fields: dict[str, Any]
+) -> bool:
+    script = conn.register_script(_SIDE)
+    return bool(script(keys=[record], args=[mode, side, token, *_flat(fields)]))
+
+
+def side_queue(conn: Redis, record: str, side: str) -> bool:
+    """The finished ``record``'s ``side`` is to be built: true when it is ``queued`` now
+    (the caller then enqueues its job under its one id: a job that exists is not enqueued
+    twice); false when it is building or ready already, or the record is not finished."""
+    return _side(conn, record, "queue", side, "", {})
+
+
+def side_start(conn: Redis, record: str, side: str) -> str | None:
+    """A side job's run begins (``building``, a fresh token, which fences off any earlier
+    run of it); None when there is nothing to do: the record is not finished (expired,
+    collected) or its side is ready already."""
+    token = uuid.uuid4().hex
+    return token if _side(conn, record, "start", side, token, {}) else None
+
+
+def side_end(conn: Redis, record: str, side: str, token: str, fields: dict[str, Any]) -> bool:
+    """The side run holding ``token`` attaches its result ``fields`` (``ready``); false
+    (nothing written) when it was fenced off or the record is not finished any more."""
+    return _side(conn, record, "end", side, token, fields)
+
+
+def side_fail(conn: Redis, record: str, side: str, reason: str) -> bool:
+    """The side product will not be built (``absent``, ``<side>_error`` says why), whatever
+    run holds it; false when the record is not finished or its side is ready."""
+    return _side(conn, record, "fail", side, "", {f"{side}_error": reason})
 
 
 # ---------------------------------------------------------------------------- reading

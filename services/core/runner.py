@@ -11,10 +11,11 @@
   timeout; a process that dies (killed, out of memory, that last resort) stops renewing its
   job's heartbeat, the janitor (:mod:`services.core.janitor`) finds the job abandoned and
   retries or fails it, and the supervisor (``saferoute up``, compose's restart) starts a new
-  worker. Records' per-run tokens fence off a run that outlived its verdict. Map builds keep
-  RQ's forking worker: a fork is nothing against a build of seconds to minutes, and a build
-  whose worker parent is killed goes on in its work horse and releases the map's build lock,
-  instead of leaving it held (and the retry waiting) until the lock's TTL;
+  worker. Records' per-run tokens fence off a run that outlived its verdict. Map builds (and
+  landmark tables, :data:`FORKING_QUEUES`) keep RQ's forking worker: a fork is nothing
+  against a build of seconds to minutes, and a build whose worker parent is killed goes on
+  in its work horse and releases the map's build lock, instead of leaving it held (and the
+  retry waiting) until the lock's TTL;
 - exactly one queue per process: only then does RQ dequeue with BLMOVE into an intermediate
   list (a worker dying between pop and start loses nothing);
 - the JSON serializer and :class:`~services.core.jobs.AllowlistJob`: a job naming any
@@ -44,10 +45,14 @@ from rq.worker import BaseWorker, WorkerStatus
 
 from services.core import jobs
 from services.core.connection import connect
-from services.core.keys import QUEUE_MAPS, QUEUES
+from services.core.keys import QUEUE_LANDMARKS, QUEUE_MAPS, QUEUES
 from services.core.settings import Settings
 
 log = logging.getLogger(__name__)
+
+FORKING_QUEUES = (QUEUE_MAPS, QUEUE_LANDMARKS)
+"""The queues whose jobs (map builds, landmark tables: seconds to minutes each) run in a
+forked work horse."""
 
 STUCK_EXIT_CODE = 70
 """The exit code of a worker whose job was stuck past its timeout + ``stuck_grace_s``
@@ -94,7 +99,7 @@ def make_worker(settings: Settings, queue_name: str, connection: Redis | None = 
     if queue_name not in QUEUES:
         raise ValueError(f"unknown queue {queue_name!r}; accepted: {', '.join(QUEUES)}")
     conn = connection if connection is not None else connect(settings, for_worker=True)
-    cls: type[BaseWorker] = Worker if queue_name == QUEUE_MAPS else SafeRouteWorker
+    cls: type[BaseWorker] = Worker if queue_name in FORKING_QUEUES else SafeRouteWorker
     worker = cls(
         [jobs.queue(conn, queue_name)],
         name=f"{queue_name}.{socket.gethostname()}.{os.getpid()}",

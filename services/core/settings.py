@@ -139,7 +139,8 @@ class Settings(BaseSettings):
     """Largest tiled map (400 Mpx: 20 km x 20 km at 1 m/px; city-wide planning keeps a
     worker's peak memory bounded, see docs/citywide.md)."""
     landmarks_max_bytes: int = Field(default=256 * 1024 * 1024, ge=0)
-    """Maps whose landmark table would be larger are planned without one (slower A*)."""
+    """Maps whose landmark table would be larger get none (planned by a slower A*); the
+    others get theirs in the background once built."""
     max_batch: int = Field(default=5000, ge=1)
     plan_chunk: int = Field(default=25, ge=1, le=1000)
     """Missions of a batch (or of a map that just finished) planned by one job: one job's
@@ -171,7 +172,8 @@ class Settings(BaseSettings):
     replay_timeout_s: int = Field(default=1800, ge=1)
     map_timeout_base_s: int = Field(default=300, ge=1)
     map_timeout_per_mpx_s: float = Field(default=60.0, ge=0)
-    """Map build timeout: base + this per million pixels (reading, rasterizing, landmarks)."""
+    """Map build timeout: base + this per million pixels (reading, rasterizing); the same
+    bounds a map's landmark table job."""
     map_lock_ttl_s: float = Field(default=30.0, ge=1, le=600)
     """TTL of a map's build lock [s], renewed every third of it while the build runs: how
     long a build that died (or lost Redis) without releasing it blocks the map's retry."""

@@ -8,7 +8,9 @@ for that one instead of building beside it). The lock is a lease (:mod:`services
 a short TTL (``map_lock_ttl_s``) renewed while the build runs, so a build killed or cut off
 from Redis frees it within that TTL, and a build that lost it stops and stores nothing. The
 record moves through the state machine of :mod:`services.core.records` (``runs`` counts
-builds); the map's bytes go to the blob store.
+builds); the map's bytes go to the blob store. The map is ready without its landmark table:
+that follows in the background (:mod:`services.mapper.landmarks`, requested once the map is
+stored).
 
 This module wires map completion to its listeners: importing :mod:`services.core.missions`
 registers the missions' callbacks (:data:`services.core.maps.ON_FINISHED`).
@@ -33,13 +35,13 @@ from saferoute.classes import Weights
 from saferoute.errors import DataError, ProviderUnavailableError, SafeRouteError
 from saferoute.imagery.build import build_from_imagery
 from saferoute.imagery.fetch import Fetcher
-from saferoute.planner import Landmarks
 from services.core import blobs, jobs, keys, maps, metrics, records
 from services.core import missions as _missions  # noqa: F401  (registers its map callbacks)
 from services.core.leases import Lease
 from services.core.settings import Settings, get_settings
 from services.core.sources import OSM_LAYERS, MapSpec, file_sha256, imagery_provider
 from services.core.status import FINISHED, Reporter
+from services.mapper import landmarks
 from services.mapper.render import preview_png
 
 log = logging.getLogger(__name__)
@@ -73,6 +75,7 @@ def build_map(map_id: str) -> None:
         time.sleep(0.5)
     if maps.is_ready(conn, map_id):  # also when a re-delivered job finds it built
         maps.finished(conn, settings, map_id)
+        landmarks.request(conn, settings, map_id)
 
 
 def _build(
@@ -129,14 +132,7 @@ def _build(
         report(0.66, "encode COG", force=True)
         data = {"classes": mapfile.to_bytes(cmap)}
         h, w = cmap.grid.shape
-        if blobs.landmarks_nbytes(h, w) <= settings.landmarks_max_bytes:
-
-            def lm_progress(fraction: float, stage: str) -> None:
-                report(0.7 + 0.25 * fraction, stage)
-
-            landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m, lm_progress)
-            data["landmarks"] = blobs.landmarks_to_bytes(landmarks)
-        report(0.96, "store", force=True)
+        report(0.9, "store", force=True)
         data["preview"] = preview_png(cmap.classes)
         if satellite:
             data["satellite"] = satellite
@@ -152,6 +148,10 @@ def _build(
         "meta": keys.canonical_json(cmap.meta),
         "width": w,
         "height": h,
+        # the table follows in the background (services.mapper.landmarks), or never
+        landmarks.SIDE: records.SIDE_QUEUED
+        if landmarks.wanted(settings, h, w)
+        else records.SIDE_ABSENT,
     }
     lease.check()  # never store the results of a build that lost its lock
     # blobs first: the record names only stored ones

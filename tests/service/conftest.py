@@ -184,6 +184,7 @@ def service(
     argv = {
         "api": [py, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port)],
         "mapper": [py, "-m", "services.mapper"],
+        "landmarks": [py, "-m", "services.mapper", "--landmarks"],
         "plans-1": [py, "-m", "services.worker", "plans"],
         "plans-2": [py, "-m", "services.worker", "plans"],
         "replays": [py, "-m", "services.worker", "replays"],

@@ -21,7 +21,7 @@ from rq.serializers import JSONSerializer
 from service_helpers import QUOTAS_FOR_THE_SUITE
 from services.api.app import create_app
 from services.core import jobs, runner, sources, tenants
-from services.core.keys import QUEUE_MAPS, QUEUES
+from services.core.keys import QUEUES
 from services.core.redis_server import RedisServer, free_port
 from services.core.settings import Settings, get_settings
 
@@ -31,11 +31,12 @@ class InProcess:
         self.settings, self.conn, self.client = settings, conn, client
         self.headers = {t: {"X-API-Key": k} for t, k in keys.items()}
 
-    def run_jobs(self, rounds: int = 4) -> None:
-        """Run every queued job (and the jobs they enqueue) to the end, in this process."""
+    def run_jobs(self, rounds: int = 4, queues: tuple[str, ...] = QUEUES) -> None:
+        """Run every queued job of ``queues`` (and the jobs they enqueue there) to the end,
+        in this process."""
         for _ in range(rounds):
-            for name in [n for n in QUEUES if jobs.queue(self.conn, n).count]:
-                if name == QUEUE_MAPS:  # production forks per build; not in this process
+            for name in [n for n in queues if jobs.queue(self.conn, n).count]:
+                if name in runner.FORKING_QUEUES:  # production forks; not in this process
                     worker: Any = SimpleWorker(
                         [jobs.queue(self.conn, name)],
                         connection=self.conn,
@@ -45,7 +46,7 @@ class InProcess:
                 else:
                     worker = runner.make_worker(self.settings, name, connection=self.conn)
                 worker.work(burst=True, logging_level="WARNING")
-            if not any(jobs.queue(self.conn, n).count for n in QUEUES):
+            if not any(jobs.queue(self.conn, n).count for n in queues):
                 return
 
     def memory(self) -> int:

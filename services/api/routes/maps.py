@@ -109,6 +109,9 @@ def get_map(map_id: MapId, conn: RedisDep) -> MapView:
         metadata=s.meta,
         builds=s.builds,
         sizes=s.sizes,
+        landmarks=s.landmarks,  # type: ignore[arg-type]
+        landmarks_progress=s.landmarks_progress,
+        landmarks_error=s.landmarks_error,
         created_at=s.created_at,
         finished_at=s.finished_at,
         links=links(s.map_id, spec.source if spec else None),
