@@ -116,7 +116,7 @@ def overpass_stub(tiny_osm: Any) -> Iterator[OverpassStub]:
     server.server_close()
 
 
-EXPECTED_WORKERS = {"maps": 1, "plans": 2, "replays": 1, "uploads": 1}
+EXPECTED_WORKERS = {"maps": 1, "plans": 2, "replays": 1, "uploads": 1, "landmarks": 1}
 
 
 def _wait_ready(url: str, procs: dict[str, subprocess.Popen[bytes]], logs: Path) -> None:

@@ -14,7 +14,8 @@ def test_health_ready_and_metrics(service: Service) -> None:
     assert service.http.get("/healthz").json() == {"status": "ok"}
     ready = service.http.get("/readyz")
     assert ready.status_code == 200, ready.text
-    assert ready.json()["workers"] == {"maps": 1, "plans": 2, "replays": 1, "uploads": 1}
+    want = {"maps": 1, "plans": 2, "replays": 1, "uploads": 1, "landmarks": 1}
+    assert ready.json()["workers"] == want
     text = service.http.get("/metrics").text
     for queue in ("maps", "plans", "replays"):
         assert metric(text, f'saferoute_queue_depth{{queue="{queue}"}}') >= 0

@@ -197,7 +197,7 @@ def test_no_key_or_password_in_the_service_logs(service: Service) -> None:
     service.http.post("/v1/missions", json=mission_body("logs"))
     service.other.get("/v1/missions")
     logs = {p.name: p.read_text(errors="replace") for p in service.logs.glob("*.log")}
-    every = {"api", "mapper", "plans-1", "plans-2", "replays", "uploads"}
+    every = {"api", "mapper", "landmarks", "plans-1", "plans-2", "replays", "uploads"}
     assert {f"{name}.log" for name in every} <= set(logs)
     for secret in (KEY_A, KEY_B, wrong, tenants.hash_key(KEY_A)):
         assert not [name for name, text in logs.items() if secret in text], secret
