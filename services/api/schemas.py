@@ -16,6 +16,7 @@ from saferoute.geo import MAX_GSD_M, MIN_GSD_M, BBox
 from saferoute.mission import MAX_ALTITUDE_M, MAX_SPEED_MPS
 from saferoute.obstacles import DEFAULT_CLEARANCE_M, DEFAULT_LATERAL_M, MAX_MARGIN_M
 from saferoute.population import RiskModel
+from services.core.records import SideState
 from services.core.settings import Source
 from services.core.status import Status
 
@@ -252,7 +253,7 @@ class MapView(BaseModel):
     metadata: dict[str, Any] | None
     builds: int
     sizes: dict[str, int]
-    landmarks: Literal["queued", "building", "ready", "absent"] | None = Field(
+    landmarks: SideState | None = Field(
         default=None,
         description="once finished, the landmark table's state: built in the background "
         "after the map; missions plan without it (exact, slower) until it is ready; absent: "

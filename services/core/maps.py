@@ -60,7 +60,7 @@ class MapState:
     sizes: dict[str, int]
     blobs: dict[str, str]
     """Blob name -> digest, once finished."""
-    landmarks: str | None = None
+    landmarks: records.SideState | None = None
     """Once finished, its landmark table's state (built after the map, in the background:
     :mod:`services.mapper.landmarks`): queued, building, ready or absent (too large, or its
     build failed: :attr:`landmarks_error`)."""
@@ -161,11 +161,11 @@ def read(conn: Redis, map_id: str) -> MapState | None:
     meta_text = text(raw, "meta")
     blobs = {b: d for b in BLOBS if (d := text(raw, f"blob_{b}"))}
     sizes = {}
-    table = table_progress = None
+    table: records.SideState | None = None
+    table_progress = None
     if status == FINISHED:
-        # a map built before tables were built in the background has no state field
-        table = text(raw, "landmarks") or ("ready" if "landmarks" in blobs else "absent")
-        if table == "building":
+        table = records.side_state(raw, "landmarks")
+        if table == records.SIDE_BUILDING:
             lm_job = jobs.fetch(conn, keys.landmarks_job(map_id))
             table_progress = float(lm_job.meta.get("progress", 0.0)) if lm_job else 0.0
         names = {"classes": "classes_tif", "landmarks": "landmarks", "preview": "preview_png"}
@@ -189,7 +189,9 @@ def read(conn: Redis, map_id: str) -> MapState | None:
         blobs=blobs,
         landmarks=table,
         landmarks_progress=table_progress,
-        landmarks_error=(text(raw, "landmarks_error") or None) if table == "absent" else None,
+        landmarks_error=(text(raw, "landmarks_error") or None)
+        if table == records.SIDE_ABSENT
+        else None,
     )
 
 

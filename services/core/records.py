@@ -54,7 +54,7 @@ import json
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from redis import Redis
 from redis.client import Pipeline
@@ -486,8 +486,24 @@ def fail(
 
 # ---------------------------------------------------------------------------- side products
 
-SIDE_QUEUED, SIDE_BUILDING, SIDE_READY, SIDE_ABSENT = "queued", "building", "ready", "absent"
+SideState = Literal["queued", "building", "ready", "absent"]
 """The states of a finished record's side product (its field ``<side>``)."""
+SIDE_QUEUED: SideState = "queued"
+SIDE_BUILDING: SideState = "building"
+SIDE_READY: SideState = "ready"
+SIDE_ABSENT: SideState = "absent"
+_SIDE_STATES: dict[str, SideState] = {
+    s: s for s in (SIDE_QUEUED, SIDE_BUILDING, SIDE_READY, SIDE_ABSENT)
+}
+
+
+def side_state(raw: dict[bytes, bytes], side: str) -> SideState:
+    """The side's state in a finished record's hash ``raw``; a record filed before its kind
+    had the side has no state field: ``ready`` when it names the side's blob, else
+    ``absent``."""
+    if found := _SIDE_STATES.get(text(raw, side) or ""):
+        return found
+    return SIDE_READY if text(raw, f"blob_{side}") else SIDE_ABSENT
 
 
 def _side(

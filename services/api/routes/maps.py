@@ -109,7 +109,7 @@ def get_map(map_id: MapId, conn: RedisDep) -> MapView:
         metadata=s.meta,
         builds=s.builds,
         sizes=s.sizes,
-        landmarks=s.landmarks,  # type: ignore[arg-type]
+        landmarks=s.landmarks,
         landmarks_progress=s.landmarks_progress,
         landmarks_error=s.landmarks_error,
         created_at=s.created_at,
