@@ -7,7 +7,9 @@ landmark table, preview, satellite mosaic) are blobs (:mod:`services.core.blobs`
 digest (``blob_<name>`` fields). A miss files the record (:mod:`services.core.records`) and
 enqueues the build job with ``job_id=<map id>, unique=True``: concurrent identical requests
 (from any number of API processes) enqueue one job, and the job itself holds a lock before
-building, so even a re-delivered job does not build twice.
+building, so even a re-delivered job does not build twice. A map is ready once its classes,
+layers and preview are stored; its landmark table follows in the background
+(:mod:`services.mapper.landmarks`) and is attached to the record when built.
 
 Map completion does not know who waits for it: :data:`ON_FINISHED` and :data:`ON_FAILED`
 are lists of callbacks (missions register theirs), run by whoever ended the map.
@@ -61,6 +63,13 @@ class MapState:
     sizes: dict[str, int]
     blobs: dict[str, str]
     """Blob name -> digest, once finished."""
+    landmarks: records.SideState | None = None
+    """Once finished, its landmark table's state (built after the map, in the background:
+    :mod:`services.mapper.landmarks`): queued, building, ready or absent (too large, or its
+    build failed: :attr:`landmarks_error`)."""
+    landmarks_progress: float | None = None
+    """The table's build progress (0..1) while it is building."""
+    landmarks_error: str | None = None
 
 
 _FIELDS = (
@@ -72,6 +81,8 @@ _FIELDS = (
     "runs",
     "created_at",
     "finished_at",
+    "landmarks",
+    "landmarks_error",
     *(f"blob_{b}" for b in BLOBS),
     *(f"bytes_{b}" for b in BLOBS),
 )
@@ -158,7 +169,13 @@ def read(conn: Redis, map_id: str) -> MapState | None:
     meta_text = text(raw, "meta")
     blobs = {b: d for b in BLOBS if (d := text(raw, f"blob_{b}"))}
     sizes = {}
+    table: records.SideState | None = None
+    table_progress = None
     if status == FINISHED:
+        table = records.side_state(raw, "landmarks")
+        if table == records.SIDE_BUILDING:
+            lm_job = jobs.fetch(conn, keys.landmarks_job(map_id))
+            table_progress = float(lm_job.meta.get("progress", 0.0)) if lm_job else 0.0
         names = {"classes": "classes_tif", "landmarks": "landmarks", "preview": "preview_png"}
         names["satellite"] = "satellite_tif"
         names["tiles"], names["coarse"] = "tiles", "coarse_npy"
@@ -180,6 +197,11 @@ def read(conn: Redis, map_id: str) -> MapState | None:
         finished_at=number(raw, "finished_at"),
         sizes=sizes,
         blobs=blobs,
+        landmarks=table,
+        landmarks_progress=table_progress,
+        landmarks_error=(text(raw, "landmarks_error") or None)
+        if table == records.SIDE_ABSENT
+        else None,
     )
 
 
