@@ -189,6 +189,7 @@ def main() -> int:  # noqa: PLR0915
                     "exact": planner.get("exact"),
                     "loaded_px": planner.get("loaded_px"),
                     "search_s": planner.get("seconds", {}).get("total"),
+                    "simplified": planner.get("simplified"),
                     "route_png": [png.status_code, len(png.content), round(png_s, 2)],
                     "load_avg": os.getloadavg(),
                 },

@@ -31,6 +31,8 @@ from saferoute.tradeoff import Budgeted, supported_front, within_length
 
 SIMPLIFY_TOLERANCE = 0.002
 """A straight leg may replace a piece of the optimal path when it costs at most 0.2 % more."""
+SIMPLIFY_PATIENCE = 400
+"""Path points the simplification scans past its last accepted leg end (:func:`lines.simplify`)."""
 
 
 @dataclass(frozen=True)
@@ -251,7 +253,7 @@ def _route(
     pts = path.astype(np.float64)
     pts[0] = s_rc
     pts[-1] = g_rc
-    keep = simplify(pts, pb.w_plan, tolerance, 400)
+    keep = simplify(pts, pb.w_plan, tolerance, SIMPLIFY_PATIENCE)
     wp = pts[keep]
     elapsed = time.perf_counter() - t0
     straight = np.array([s_rc, g_rc])
