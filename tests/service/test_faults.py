@@ -1,15 +1,17 @@
 """Fault injection: nothing accepted is lost while workers die and Redis restarts.
 
-The whole service runs for real (API, mapper, two plans workers, the janitor) on its own
-redis-server with AOF and a blob folder of its own. While 240 missions are submitted, worker
-processes (each runs its jobs in its own process: services.core.runner) are SIGKILLed at
-random, mid-job or between jobs (MIN_KILLS at the least, MIN_MID_JOB_KILLS of them mid-job),
-and redis-server is SIGKILLed and restarted from its AOF twice. Invariants:
+The whole service runs for real (API, mapper, landmarks worker, two plans workers, the janitor)
+on its own redis-server with AOF and a blob folder of its own. While 240 missions are submitted,
+worker processes (each runs its jobs in its own process: services.core.runner) are SIGKILLed at
+random, mid-job or between jobs (MIN_KILLS at the least, MIN_MID_JOB_KILLS of them mid-job), and
+redis-server is SIGKILLed and restarted from its AOF twice. Invariants:
 
 - lost == 0: every accepted mission reaches exactly one final state (finished or failed with
   its reason) within BOUND_S of its acceptance;
 - no duplicate results: one record per accepted mission, each in exactly one status index,
   and the "finished" counter (incremented with each stored result) equals the finished count;
+- the map's landmark table, built in the background while its worker may be killed too,
+  ends ready or absent, never left building;
 - every finished route loads in the real readers (MAVSDK for .plan and .waypoints,
   pymavlink, the OGC KML schema, geojson-validator).
 
@@ -76,11 +78,12 @@ class Serving(NamedTuple):
 
 
 class Chaos(threading.Thread):
-    """Every 0.7-2 s SIGKILLs the mapper (5 %) or a plans worker: one running a job when
-    there is one (its RQ state ``busy``: a kill mid-job), else an idle one that is serving;
-    never one still starting (killing those would only test restarts), nor a worker or the
-    mapper running a job a kill interrupted before (the retry of a killed job or map build
-    waits out the abandonment bound once, as BOUND_S allows for, not again and again)."""
+    """Every 0.7-2 s SIGKILLs the mapper or the landmarks worker (5 %) or a plans worker: one
+    running a job when there is one (its RQ state ``busy``: a kill mid-job), else an idle
+    one that is serving; never one still starting (killing those would only test restarts),
+    nor a worker or the mapper running a job a kill interrupted before (the retry of a
+    killed job or map build waits out the abandonment bound once, as BOUND_S allows for, not
+    again and again)."""
 
     def __init__(self, sup: Supervisor, rng: random.Random, redis_url: str) -> None:
         super().__init__(daemon=True)
@@ -172,8 +175,11 @@ class Chaos(threading.Thread):
             self.rounds += 1
             jobs: frozenset[str] = frozenset()
             if self.rng.random() < 0.05:
-                kid, what = next(k for k in self.sup.kids if k.name == "mapper"), "mapper"
-                mapper = self._serving(keys.QUEUE_MAPS).get(kid.proc.pid if kid.proc else 0)
+                what, queue = self.rng.choice(
+                    [("mapper", keys.QUEUE_MAPS), ("landmarks", keys.QUEUE_LANDMARKS)]
+                )
+                kid = next(k for k in self.sup.kids if k.name == what)
+                mapper = self._serving(queue).get(kid.proc.pid if kid.proc else 0)
                 jobs = mapper.jobs if mapper is not None else frozenset()
                 if jobs & self.interrupted:  # the retry of a build a kill interrupted
                     continue
@@ -222,6 +228,7 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
     kids = [
         Child("api", [py, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port)], False),
         Child("mapper", [py, "-m", "services.mapper"], True),
+        Child("landmarks", [py, "-m", "services.mapper", "--landmarks"], True),
         Child("plans-1", [py, "-m", "services.worker", "plans"], True),
         Child("plans-2", [py, "-m", "services.worker", "plans"], True),
         Child("janitor", [py, "-m", "services.core.janitor"], True),
@@ -283,9 +290,12 @@ def test_nothing_accepted_is_lost_while_workers_and_redis_die(
                     final_at[m["mission_id"]] = time.monotonic()
             supervise_until(time.monotonic() + 0.5)
         states = {m["mission_id"]: m for m in _listing(http)}
+        table = _wait_table_final(http, sup, next(iter(accepted)))
         _check_and_report(
             http, redis, accepted, final_at, states, chaos, sup, restarts, tmp_path, capsys
         )
+        with capsys.disabled():
+            print(f"  the map's landmark table: {table}")
         # through crashes and reconnects no process logged the Redis password or a key
         for log in logs.glob("*.log"):
             text = log.read_text(errors="replace")
@@ -323,6 +333,21 @@ def _wait_map_built(http: httpx.Client, sup: Supervisor, mission_id: str) -> Non
             assert built["status"] != "failed", built
         time.sleep(0.2)
     raise AssertionError("the missions' map was not built in 120 s")
+
+
+def _wait_table_final(http: httpx.Client, sup: Supervisor, mission_id: str) -> str:
+    """The missions' map's landmark table state once final (ready or absent): a table job
+    killed or cut off from Redis is retried or failed like any job, never left building."""
+    deadline = time.monotonic() + BOUND_S
+    state = "?"
+    while time.monotonic() < deadline:
+        assert sup.check() is None
+        map_id = http.get(f"/v1/missions/{mission_id}").json()["map_id"]
+        state = http.get(f"/v1/maps/{map_id}").json()["landmarks"]
+        if state in ("ready", "absent"):
+            return str(state)
+        time.sleep(0.5)
+    raise AssertionError(f"the map's landmark table was still {state!r} after {BOUND_S:.0f} s")
 
 
 def _submit(http: httpx.Client, sup: Supervisor, body: dict[str, Any]) -> str:
@@ -410,7 +435,9 @@ def _check_and_report(
     conn.close()
 
     with capsys.disabled():
-        print("\nfault harness (2 plans workers, mapper, janitor; redis-server with AOF)")
+        print(
+            "\nfault harness (2 plans workers, mapper, landmarks, janitor; redis-server with AOF)"
+        )
         print(f"  kills: {chaos.summary()}")
         print(f"  redis-server SIGKILLed and restarted {len(restarts)}x")
         waits = sorted(chaos.restarts_s) or [float("nan")]
