@@ -27,11 +27,12 @@ import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
-from saferoute.constrained import MAX_LABELS, close_gap
+from saferoute import bidirectional, constrained
 from saferoute.errors import InputError, NoRouteError
 from saferoute.planner import SQRT2, Landmarks, PlanResult, path_cost, plan
 
@@ -159,8 +160,9 @@ def within_length(  # noqa: PLR0913
     *,
     gap: float = BUDGET_GAP,
     max_searches: int = MAX_SEARCHES,
-    max_labels: int = MAX_LABELS,
+    max_labels: int | None = None,
     search: PricedSearch | None = None,
+    closing: Literal["bidirectional", "corridor"] = "bidirectional",
 ) -> Budgeted:
     """The least-risk path from ``start`` to ``goal`` whose length is at most ``limit_m``.
 
@@ -251,21 +253,31 @@ def within_length(  # noqa: PLR0913
         else:
             lo, long_c = c.lam, c
     labels = 0
+    if max_labels is None:
+        max_labels = (
+            bidirectional.MAX_LABELS if closing == "bidirectional" else constrained.MAX_LABELS
+        )
     if max_labels > 0 and best.cost - bound > max(gap, 1e-9) * bound:
         t0 = time.perf_counter()
-        cl = close_gap(
-            w,
-            start,
-            goal,
-            gsd_m,
-            limit_m,
-            bound_lam,
-            best.cost,
-            landmarks,
-            max_labels,
-            solve.potential,
-            gap,
-        )
+        cl: bidirectional.Closed | constrained.Closed
+        if closing == "bidirectional":
+            cl = bidirectional.close_gap(
+                w, start, goal, gsd_m, limit_m, bound_lam, best.cost, max_labels, gap
+            )
+        else:
+            cl = constrained.close_gap(
+                w,
+                start,
+                goal,
+                gsd_m,
+                limit_m,
+                bound_lam,
+                best.cost,
+                landmarks,
+                max_labels,
+                solve.potential,
+                gap,
+            )
         labels = cl.labels
         bound = max(bound, cl.lower_bound)
         if cl.path is not None:
