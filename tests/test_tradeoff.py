@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from saferoute import cli
+from saferoute import bidirectional, cli, constrained
 from saferoute.classes import NEUTRAL
 from saferoute.dynamic import DynamicParams, Engagement, predicted_approach, threats
 from saferoute.errors import InputError, NoRouteError
@@ -100,6 +100,82 @@ def test_gap_closing_out_of_labels_still_proves_a_bound(seed: int, slack: float)
     b = within_length(w, s, g, 1.0, limit, max_labels=40)
     assert b.best.length_m <= limit + 1e-9
     assert b.lower_bound <= opt + 1e-6 <= b.best.cost + 2e-6
+
+
+def _connected(path: np.ndarray, s: tuple[int, int], g: tuple[int, int]) -> bool:
+    steps = np.abs(np.diff(path, axis=0))
+    return (
+        tuple(path[0]) == s
+        and tuple(path[-1]) == g
+        and bool((steps.max(axis=1) == 1).all())
+        and len({tuple(p) for p in path.tolist()}) == len(path)  # no loops
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    slack=st.floats(1.0, 1.4),
+    lam=st.floats(0.0, 40.0),
+    over=st.floats(1e-6, 1.0),
+)
+def test_bidirectional_search_finds_the_budgeted_optimum_between_any_two_pixels(
+    seed: int, slack: float, lam: float, over: float
+) -> None:
+    # any ends (the halfway joins meet anywhere), any multiplier (only the pruning changes),
+    # any incumbent above the optimum: the optimum itself; at the optimum: nothing, the bound
+    rng = np.random.default_rng(seed)
+    H, W = (int(x) for x in rng.integers(4, 12, 2))
+    w = rng.choice([5.0, 20.0, 100.0, np.inf], size=(H, W), p=[0.3, 0.3, 0.3, 0.1])
+    s = (int(rng.integers(0, H)), int(rng.integers(0, W)))
+    g = (int(rng.integers(0, H)), int(rng.integers(0, W)))
+    if s == g:
+        return
+    w[s] = w[g] = 5.0
+    try:
+        shortest = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0)
+    except NoRouteError:
+        return  # walled off
+    limit = shortest * slack
+    opt = brute_budgeted(w, s, g, limit)
+    cl = bidirectional.close_gap(w, s, g, 1.0, limit, lam, opt * (1 + over))
+    assert cl.path is not None and _connected(cl.path, s, g)
+    assert path_length_m(cl.path, 1.0) <= limit + 1e-9
+    assert path_cost(w, cl.path, 1.0) == pytest.approx(opt, rel=1e-9)
+    assert cl.cost == pytest.approx(opt, rel=1e-9)
+    assert cl.lower_bound == pytest.approx(opt, rel=1e-9)
+    at = bidirectional.close_gap(w, s, g, 1.0, limit, lam, opt)
+    assert at.path is None and at.lower_bound <= opt * (1 + 1e-9)
+    # out of labels: whatever it found keeps the budget, and the bound stays below the optimum
+    few = bidirectional.close_gap(w, s, g, 1.0, limit, lam, opt * 2, max_labels=20)
+    assert few.lower_bound <= opt * (1 + 1e-9) <= few.cost * (1 + 1e-9)
+    if few.path is not None:
+        assert _connected(few.path, s, g) and path_length_m(few.path, 1.0) <= limit + 1e-9
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), slack=st.floats(1.0, 1.3))
+def test_bidirectional_search_agrees_with_the_one_way_corridor_search(
+    seed: int, slack: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    w = rng.choice([5.0, 20.0, 100.0, np.inf], size=(14, 16), p=[0.3, 0.3, 0.3, 0.1])
+    s, g = (0, 0), (13, 15)
+    w[s] = w[g] = 5.0
+    try:
+        shortest = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0)
+    except NoRouteError:
+        return
+    limit = shortest * slack
+    new = within_length(w, s, g, 1.0, limit, gap=0.0)
+    old = within_length(w, s, g, 1.0, limit, gap=0.0, closing="corridor")
+    assert new.best.cost == pytest.approx(old.best.cost, rel=1e-9)
+    assert new.gap_pct < 1e-6 and old.gap_pct < 1e-6
+    # and the searches alone, from the same incumbent and multiplier
+    lagr = within_length(w, s, g, 1.0, limit, max_labels=0)
+    a = bidirectional.close_gap(w, s, g, 1.0, limit, lagr.best.lam, lagr.best.cost * 1.5)
+    b = constrained.close_gap(w, s, g, 1.0, limit, lagr.best.lam, lagr.best.cost * 1.5)
+    assert a.cost == pytest.approx(b.cost, rel=1e-9)
 
 
 def test_no_route_within_a_budget_below_the_shortest_path() -> None:

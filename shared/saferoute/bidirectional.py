@@ -55,9 +55,12 @@ _TOL = 1e-12
 
 
 @nb.njit(cache=True, nogil=True)
-def _costs_from(w: FloatArray, sr: int, sc: int, gsd: float, a: float, b: float) -> FloatArray:
+def _costs_from(  # noqa: PLR0913
+    w: FloatArray, sr: int, sc: int, gsd: float, a: float, b: float, cutoff: float
+) -> FloatArray:
     """Exact least costs from ``(sr, sc)`` to every pixel, a step costing its length x
-    ``(a x`` the mean of its two weights ``+ b)``; ``inf`` where unreachable."""
+    ``(a x`` the mean of its two weights ``+ b)``; ``inf`` where unreachable or above
+    ``cutoff``."""
     H, W = w.shape
     n = H * W
     d = np.full(n, np.inf)
@@ -79,6 +82,8 @@ def _costs_from(w: FloatArray, sr: int, sc: int, gsd: float, a: float, b: float)
             hk[0] = hk[size]
             _sift_down(hn, hk, pos, 0, size)
         pos[u] = -1
+        if d[u] > cutoff:
+            break
         closed[u] = True
         ur = u // W
         uc = u - ur * W
@@ -106,6 +111,9 @@ def _costs_from(w: FloatArray, sr: int, sc: int, gsd: float, a: float, b: float)
                 hk[size] = nd
                 _sift_up(hn, hk, pos, size)
                 size += 1
+    for i in range(n):
+        if not closed[i]:
+            d[i] = np.inf
     return d
 
 
@@ -342,7 +350,7 @@ class Window:
         return cls(np.ascontiguousarray(win, dtype=np.float64), r0, c0)
 
     def flat(self, p: Pixel) -> int:
-        return (p[0] - self.row0) * self.w.shape[1] + (p[1] - self.col0)
+        return (p[0] - self.row0) * int(self.w.shape[1]) + (p[1] - self.col0)
 
     def pixels(self, flat: IntArray) -> IntArray:
         """Flat window indices -> map pixels (rows, cols)."""
@@ -406,18 +414,14 @@ def close_gap(  # noqa: PLR0913
     win = Window.around(w, start, goal, limit_m / gsd_m)
     ww = win.w
     ends = np.array([win.flat(start), win.flat(goal)], dtype=np.int64)
-    # side 0 (forward) needs the costs to the goal, side 1 (backward) those to the start
-    froms = [goal, start]
-    risk_to = np.stack([_from(ww, win, p, gsd_m, 1.0, 0.0) for p in froms])
-    length_to = np.stack([_from(ww, win, p, gsd_m, 0.0, 1.0) for p in froms])
-    lagr_to = np.stack([_from(ww, win, p, gsd_m, 1.0, lam) for p in froms])
-    corridor = int(np.isfinite(length_to[0]).sum())
+    to = _bounds(ww, win, start, goal, gsd_m, limit_m, lam, incumbent)
+    corridor = int(np.isfinite(to[0, :, 0]).sum())
     cost, bound, count, flat = _labels(
         ww,
         ends,
-        risk_to,
-        length_to,
-        lagr_to,
+        np.ascontiguousarray(to[:, :, 1]),
+        np.ascontiguousarray(to[:, :, 0]),
+        np.ascontiguousarray(to[:, :, 2]),
         lam,
         gsd_m,
         limit_m,
@@ -430,5 +434,34 @@ def close_gap(  # noqa: PLR0913
     return Closed(win.pixels(_without_loops(flat)), cost, bound, int(count), corridor)
 
 
-def _from(w: FloatArray, win: Window, p: Pixel, gsd: float, a: float, b: float) -> FloatArray:
-    return _costs_from(w, p[0] - win.row0, p[1] - win.col0, gsd, a, b)
+def _bounds(  # noqa: PLR0913
+    w: FloatArray,
+    win: Window,
+    start: Pixel,
+    goal: Pixel,
+    gsd: float,
+    limit: float,
+    lam: float,
+    ub: float,
+) -> FloatArray:
+    """``to[side, pixel]``: the exact length, risk and Lagrangian cost to the goal (side 0,
+    the forward labels' bounds) and to the start (side 1), each pair of searches on the pixels
+    the last pair left: a path within the limit cheaper than ``ub`` passes only pixels whose
+    two lengths sum to at most the limit, whose two risks sum below ``ub``, and whose two
+    Lagrangian costs sum below ``ub + lam x limit`` (so the bounds are exact on that part of
+    the map, which is all the labels need). ``inf``: no such path passes the pixel."""
+    to = np.full((2, w.size, 3), np.inf)
+    ends = [(goal[0] - win.row0, goal[1] - win.col0), (start[0] - win.row0, start[1] - win.col0)]
+    part = w
+    for j, (a, b, cutoff) in enumerate(
+        ((0.0, 1.0, limit), (1.0, 0.0, ub), (1.0, lam, ub + lam * limit))
+    ):
+        d0 = _costs_from(part, *ends[0], gsd, a, b, cutoff)
+        part = np.where(np.isfinite(d0).reshape(w.shape), part, np.inf)
+        d1 = _costs_from(part, *ends[1], gsd, a, b, cutoff)
+        ok = d0 + d1 <= cutoff * (1.0 + _TOL)
+        part = np.where(ok.reshape(w.shape), part, np.inf)
+        to[0, :, j], to[1, :, j] = d0, d1
+    gone = ~np.isfinite(part).ravel()
+    to[:, gone, :] = np.inf
+    return to
