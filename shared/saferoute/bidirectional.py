@@ -49,9 +49,12 @@ IntArray = npt.NDArray[np.int64]
 Pixel = tuple[int, int]
 
 MAX_LABELS = 8_000_000
-"""Labels one gap-closing search may create (~45 B each: ~360 MB at most)."""
+"""Labels one gap-closing search may create (~50 B each: 400 MB at most)."""
 
 _TOL = 1e-12
+_SLACK = 1e-9
+"""Relative slack of the prunings on summed bounds (a Dijkstra's sums round in another order
+than a label's): pruning a little less keeps the search exact; what a label is, is exact."""
 
 
 @nb.njit(cache=True, nogil=True)
@@ -242,7 +245,7 @@ def _labels(  # noqa: PLR0913, PLR0912, PLR0915
             no = orth[a] + (1 - (k & 1))
             nd = diag[a] + (k & 1)
             ln = (no + SQRT2 * nd) * gsd
-            if ln + lt > limit * (1.0 + _TOL):
+            if ln + lt > limit * (1.0 + _SLACK):
                 continue
             nc = cost[a] + _LEN[k] * gsd * 0.5 * (wu + w[vr, vc])
             bv = nc + max(risk_to[sd, v], lagr_to[sd, v] - lam * (limit - ln))
@@ -345,7 +348,7 @@ class Window:
         r0, r1 = max(0, min(sr, gr) - reach), min(H, max(sr, gr) + reach + 1)
         c0, c1 = max(0, min(sc, gc) - reach), min(W, max(sc, gc) + reach + 1)
         rr, cc = np.mgrid[r0:r1, c0:c1]
-        inside = _octile(rr - sr, cc - sc) + _octile(rr - gr, cc - gc) <= limit_px * (1 + _TOL)
+        inside = _octile(rr - sr, cc - sc) + _octile(rr - gr, cc - gc) <= limit_px * (1 + _SLACK)
         win = np.where(inside, w[r0:r1, c0:c1], np.inf)
         return cls(np.ascontiguousarray(win, dtype=np.float64), r0, c0)
 
@@ -456,10 +459,11 @@ def _bounds(  # noqa: PLR0913
     for j, (a, b, cutoff) in enumerate(
         ((0.0, 1.0, limit), (1.0, 0.0, ub), (1.0, lam, ub + lam * limit))
     ):
+        cutoff *= 1.0 + _SLACK
         d0 = _costs_from(part, *ends[0], gsd, a, b, cutoff)
         part = np.where(np.isfinite(d0).reshape(w.shape), part, np.inf)
         d1 = _costs_from(part, *ends[1], gsd, a, b, cutoff)
-        ok = d0 + d1 <= cutoff * (1.0 + _TOL)
+        ok = d0 + d1 <= cutoff
         part = np.where(ok.reshape(w.shape), part, np.inf)
         to[0, :, j], to[1, :, j] = d0, d1
     gone = ~np.isfinite(part).ravel()

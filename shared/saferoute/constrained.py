@@ -1,4 +1,8 @@
-"""Closing the duality gap of the detour budget: label setting inside the Lagrangian corridor.
+"""Closing the duality gap of the detour budget one way: label setting inside the Lagrangian
+corridor. The default is now the bidirectional search of :mod:`saferoute.bidirectional`
+(labels from both ends to the halfway point: far fewer labels on the hard pairs); this one
+stays as ``within_length(..., closing="corridor")``, the reference it is tested and measured
+against.
 
 :func:`saferoute.tradeoff.within_length` finds, by Lagrangian relaxation, a path within the
 length limit (cost ``UB``) and a lower bound ``LB`` on the budgeted optimum, proved by a
