@@ -347,7 +347,7 @@ class Window:
         H, W = w.shape
         r0, r1 = max(0, min(sr, gr) - reach), min(H, max(sr, gr) + reach + 1)
         c0, c1 = max(0, min(sc, gc) - reach), min(W, max(sc, gc) + reach + 1)
-        rr, cc = np.mgrid[r0:r1, c0:c1]
+        rr, cc = np.ogrid[r0:r1, c0:c1]
         inside = _octile(rr - sr, cc - sc) + _octile(rr - gr, cc - gc) <= limit_px * (1 + _SLACK)
         win = np.where(inside, w[r0:r1, c0:c1], np.inf)
         return cls(np.ascontiguousarray(win, dtype=np.float64), r0, c0)
@@ -378,7 +378,7 @@ class Closed:
     """Proved: no path within the limit costs less."""
     labels: int
     corridor: int
-    """Pixels a path within the limit can reach (the ellipse, less what is impassable)."""
+    """Pixels a candidate can pass (within the limit and below the incumbent, by the bounds)."""
 
 
 def _without_loops(path: IntArray) -> IntArray:
@@ -417,14 +417,14 @@ def close_gap(  # noqa: PLR0913
     win = Window.around(w, start, goal, limit_m / gsd_m)
     ww = win.w
     ends = np.array([win.flat(start), win.flat(goal)], dtype=np.int64)
-    to = _bounds(ww, win, start, goal, gsd_m, limit_m, lam, incumbent)
-    corridor = int(np.isfinite(to[0, :, 0]).sum())
+    length_to, risk_to, lagr_to = _bounds(ww, win, start, goal, gsd_m, limit_m, lam, incumbent)
+    corridor = int(np.isfinite(length_to[0]).sum())
     cost, bound, count, flat = _labels(
         ww,
         ends,
-        np.ascontiguousarray(to[:, :, 1]),
-        np.ascontiguousarray(to[:, :, 0]),
-        np.ascontiguousarray(to[:, :, 2]),
+        risk_to,
+        length_to,
+        lagr_to,
         lam,
         gsd_m,
         limit_m,
@@ -446,14 +446,14 @@ def _bounds(  # noqa: PLR0913
     limit: float,
     lam: float,
     ub: float,
-) -> FloatArray:
-    """``to[side, pixel]``: the exact length, risk and Lagrangian cost to the goal (side 0,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``[side, pixel]``: the exact length, risk and Lagrangian cost to the goal (side 0,
     the forward labels' bounds) and to the start (side 1), each pair of searches on the pixels
     the last pair left: a path within the limit cheaper than ``ub`` passes only pixels whose
     two lengths sum to at most the limit, whose two risks sum below ``ub``, and whose two
     Lagrangian costs sum below ``ub + lam x limit`` (so the bounds are exact on that part of
     the map, which is all the labels need). ``inf``: no such path passes the pixel."""
-    to = np.full((2, w.size, 3), np.inf)
+    to = [np.empty((2, w.size)) for _ in range(3)]
     ends = [(goal[0] - win.row0, goal[1] - win.col0), (start[0] - win.row0, start[1] - win.col0)]
     part = w
     for j, (a, b, cutoff) in enumerate(
@@ -465,7 +465,8 @@ def _bounds(  # noqa: PLR0913
         d1 = _costs_from(part, *ends[1], gsd, a, b, cutoff)
         ok = d0 + d1 <= cutoff
         part = np.where(ok.reshape(w.shape), part, np.inf)
-        to[0, :, j], to[1, :, j] = d0, d1
+        to[j][0], to[j][1] = d0, d1
     gone = ~np.isfinite(part).ravel()
-    to[:, gone, :] = np.inf
-    return to
+    for t in to:
+        t[:, gone] = np.inf
+    return to[0], to[1], to[2]
