@@ -30,7 +30,7 @@ from rq.job import Job
 
 from saferoute import mapfile
 from saferoute.planner import Landmarks
-from services.core import blobs, jobs, keys, records
+from services.core import blobs, jobs, keys, records, tiledmaps
 from services.core.settings import Settings, get_settings
 from services.core.status import Reporter
 
@@ -41,7 +41,10 @@ SIDE = "landmarks"
 
 
 def wanted(settings: Settings, height: int, width: int) -> bool:
-    """Whether a map of ``height`` x ``width`` px gets a landmark table (the size bound)."""
+    """Whether a map of ``height`` x ``width`` px gets a landmark table (the size bound; a
+    tiled map has none: its search's precomputed data is its coarse grid)."""
+    if tiledmaps.is_tiled(settings, height * width):
+        return False
     return blobs.landmarks_nbytes(height, width) <= settings.landmarks_max_bytes
 
 

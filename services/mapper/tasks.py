@@ -39,9 +39,16 @@ from services.core import blobs, jobs, keys, maps, metrics, records
 from services.core import missions as _missions  # noqa: F401  (registers its map callbacks)
 from services.core.leases import Lease
 from services.core.settings import Settings, get_settings
-from services.core.sources import OSM_LAYERS, MapSpec, file_sha256, imagery_provider
+from services.core.sources import (
+    OSM_LAYERS,
+    MapSpec,
+    check_size,
+    file_sha256,
+    imagery_provider,
+    max_pixels,
+)
 from services.core.status import FINISHED, Reporter
-from services.mapper import landmarks
+from services.mapper import landmarks, tiled
 from services.mapper.render import preview_png
 
 log = logging.getLogger(__name__)
@@ -110,16 +117,18 @@ def _build(
                         f"this mapper builds the layers {OSM_LAYERS}, not {spec.layers}"
                     )
                 path = _source_file(settings, spec, Path(tmp), report)
+                w, h = check_size(spec.bbox_obj(), spec.gsd_m, max_pixels(settings, spec.source))
                 # the layers as `saferoute map` builds them: obstacles and the population
+                # (a tiled map bakes its obstacles in and has no population: tiled.py)
                 cmap = mapbuild.build_from_file(
                     path,
                     spec.bbox_obj(),
                     spec.gsd_m,
                     Weights.from_dict(spec.weights),
-                    settings.max_map_pixels,
+                    max_pixels(settings, spec.source),
                     progress=progress,
                     layers=[obstacles.ObstacleSource()] if spec.layers else (),
-                    population=bool(spec.layers),
+                    population=bool(spec.layers) and not tiled.wanted(settings, w, h),
                 )
         cmap.meta.update(
             {
@@ -129,11 +138,15 @@ def _build(
                 "source_version": spec.source_version,
             }
         )
-        report(0.66, "encode COG", force=True)
-        data = {"classes": mapfile.to_bytes(cmap)}
         h, w = cmap.grid.shape
+        tile_fields: dict[str, str | int] = {}
+        if tiled.wanted(settings, w, h):
+            cmap, data, tile_fields = tiled.store(conn, settings, cmap, report)
+        else:
+            report(0.66, "encode COG", force=True)
+            data = {"classes": mapfile.to_bytes(cmap)}
         report(0.9, "store", force=True)
-        data["preview"] = preview_png(cmap.classes)
+        data.setdefault("preview", preview_png(cmap.classes))
         if satellite:
             data["satellite"] = satellite
     except ProviderUnavailableError as exc:
@@ -148,6 +161,7 @@ def _build(
         "meta": keys.canonical_json(cmap.meta),
         "width": w,
         "height": h,
+        **tile_fields,
         # the table follows in the background (services.mapper.landmarks), or never
         landmarks.SIDE: records.SIDE_QUEUED
         if landmarks.wanted(settings, h, w)
