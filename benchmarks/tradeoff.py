@@ -3,9 +3,7 @@
 1. ``--max-detour 10`` on random pairs 500-1400 m apart over both sample maps (0.5 m/px),
    with the map's landmark table as the service plans: each route's detour, the gap to the
    proved lower bound, the searches and the time it took. Beside it, on the same pairs, the
-   Lagrangian bisection alone (no gap-closing search: the gap it leaves), the earlier
-   gap-closing search (one way, in the Lagrangian corridor: the gap and time it gives) and
-   the peer way of
+   Lagrangian bisection alone (no gap-closing search: the gap it leaves) and the peer way of
    bounding a detour, one search at a fixed length price (weighted sum, ``lam`` = the mean
    weight), which keeps some budgets and not others.
 2. ``--alternatives 5`` on the demo pair against one route, end to end (planning,
@@ -54,18 +52,15 @@ def _pairs(cmap: ClassMap, n: int, seed: int) -> list[tuple[LatLon, LatLon]]:
 def budget(n: int, areas: list[str], per_pair: bool = False) -> None:
     print(
         "| area | pairs | budget binds | detour max | gap p50 / p95 / max |"
-        " Lagrangian alone: gap p50 / p95 / max |"
-        " one-way closing (before): gap p50 / p95 / max | searches p50 | labels max |"
-        " time p50 / max [s] | one-way closing (before): time p50 / max [s] |"
-        " fixed price: over budget | fixed price: cost vs ours |"
+        " Lagrangian alone: gap p50 / p95 / max | searches p50 | labels max |"
+        " time p50 / max [s] | fixed price: over budget | fixed price: cost vs ours |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for area in areas:
         cmap = mapbuild.build_from_file(sample_extract(area), gsd_m=0.5)
         w = cmap.weight_array()
         lm = Landmarks.build(w, cmap.grid.gsd_m)  # valid for w + lam: every search uses it
         gaps, lagr, detours, searches, labels, times = [], [], [], [], [], []
-        oneway, oneway_t = [], []
         binds, over, ratio = 0, 0, []
         for a, b in _pairs(cmap, n, seed=1):
             t = time.perf_counter()
@@ -80,17 +75,10 @@ def budget(n: int, areas: list[str], per_pair: bool = False) -> None:
             s, g = cmap.grid.pixel_of(a), cmap.grid.pixel_of(b)
             alone = within_length(w, s, g, cmap.grid.gsd_m, sec["length_limit_m"], lm, max_labels=0)
             lagr.append(alone.gap_pct)
-            t = time.perf_counter()
-            before = within_length(
-                w, s, g, cmap.grid.gsd_m, sec["length_limit_m"], lm, closing="corridor"
-            )
-            oneway_t.append(time.perf_counter() - t)
-            oneway.append(before.gap_pct)
             if per_pair:
                 print(
-                    f"  {area} pair {len(gaps) - 1}: gap {gaps[-1]:.3f} % (one-way {oneway[-1]:.3f}"
-                    f" %), labels {labels[-1]:,} ({before.labels:,}), time {times[-1]:.2f} s"
-                    f" ({oneway_t[-1]:.2f} s)",
+                    f"  {area} pair {len(gaps) - 1}: gap {gaps[-1]:.3f} %, labels"
+                    f" {labels[-1]:,}, time {times[-1]:.2f} s",
                     flush=True,
                 )
             # the peer way: one search at a fixed length price
@@ -101,9 +89,8 @@ def budget(n: int, areas: list[str], per_pair: bool = False) -> None:
             ratio.append(path_cost(w, fixed.path, cmap.grid.gsd_m) / sec["path_cost"])
         print(
             f"| {area} | {n} | {binds} | {max(detours):.2f} % | {_dist(gaps)} | {_dist(lagr)} | "
-            f"{_dist(oneway)} | {int(np.median(searches))} | {max(labels):,} | "
+            f"{int(np.median(searches))} | {max(labels):,} | "
             f"{np.median(times):.2f} / {max(times):.2f} | "
-            f"{np.median(oneway_t):.2f} / {max(oneway_t):.2f} | "
             f"{over} of {n} | {np.median(ratio):.2f}x median |"
         )
 

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from saferoute import bidirectional, cli, constrained
+from saferoute import bidirectional, cli
 from saferoute.classes import NEUTRAL
 from saferoute.dynamic import DynamicParams, Engagement, predicted_approach, threats
 from saferoute.errors import InputError, NoRouteError
@@ -151,31 +151,6 @@ def test_bidirectional_search_finds_the_budgeted_optimum_between_any_two_pixels(
     assert few.lower_bound <= opt * (1 + 1e-9) <= few.cost * (1 + 1e-9)
     if few.path is not None:
         assert _connected(few.path, s, g) and path_length_m(few.path, 1.0) <= limit + 1e-9
-
-
-@settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 10_000), slack=st.floats(1.0, 1.3))
-def test_bidirectional_search_agrees_with_the_one_way_corridor_search(
-    seed: int, slack: float
-) -> None:
-    rng = np.random.default_rng(seed)
-    w = rng.choice([5.0, 20.0, 100.0, np.inf], size=(14, 16), p=[0.3, 0.3, 0.3, 0.1])
-    s, g = (0, 0), (13, 15)
-    w[s] = w[g] = 5.0
-    try:
-        shortest = path_length_m(plan(w + 1e6, s, g, 1.0).path, 1.0)
-    except NoRouteError:
-        return
-    limit = shortest * slack
-    new = within_length(w, s, g, 1.0, limit, gap=0.0)
-    old = within_length(w, s, g, 1.0, limit, gap=0.0, closing="corridor")
-    assert new.best.cost == pytest.approx(old.best.cost, rel=1e-9)
-    assert new.gap_pct < 1e-6 and old.gap_pct < 1e-6
-    # and the searches alone, from the same incumbent and multiplier
-    lagr = within_length(w, s, g, 1.0, limit, max_labels=0)
-    a = bidirectional.close_gap(w, s, g, 1.0, limit, lagr.best.lam, lagr.best.cost * 1.5)
-    b = constrained.close_gap(w, s, g, 1.0, limit, lagr.best.lam, lagr.best.cost * 1.5)
-    assert a.cost == pytest.approx(b.cost, rel=1e-9)
 
 
 def test_no_route_within_a_budget_below_the_shortest_path() -> None:

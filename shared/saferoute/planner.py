@@ -116,7 +116,7 @@ def _grown(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
     return b
 
 
-# an indexed binary heap (positions in ``pos``, for decrease-key): saferoute.constrained's queue
+# an indexed binary heap (positions in ``pos``, for decrease-key): saferoute.bidirectional's queue
 @nb.njit(cache=True, inline="always")
 def _sift_up(
     hn: npt.NDArray[np.int32], hk: npt.NDArray[np.float64], pos: npt.NDArray[np.int32], i: int

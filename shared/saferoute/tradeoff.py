@@ -27,12 +27,11 @@ import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
-from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
-from saferoute import bidirectional, constrained
+from saferoute import bidirectional
 from saferoute.errors import InputError, NoRouteError
 from saferoute.planner import SQRT2, Landmarks, PlanResult, path_cost, plan
 
@@ -162,13 +161,12 @@ def within_length(  # noqa: PLR0913
     max_searches: int = MAX_SEARCHES,
     max_labels: int | None = None,
     search: PricedSearch | None = None,
-    closing: Literal["bidirectional", "corridor"] = "bidirectional",
 ) -> Budgeted:
     """The least-risk path from ``start`` to ``goal`` whose length is at most ``limit_m``.
 
     Lagrangian bisection until the best path is within ``gap`` of the bound (or after
     ``max_searches`` searches), then, if more is left, the gap-closing search of
-    :mod:`saferoute.constrained` down to ``gap`` (0: exact) with up to ``max_labels`` labels
+    :mod:`saferoute.bidirectional` down to ``gap`` (0: exact) with up to ``max_labels`` labels
     (0: none). ``search``: the searches of an earlier budget between the same two pixels
     on the same ``w``, reused (their paths bound and bracket this budget too).
 
@@ -254,30 +252,12 @@ def within_length(  # noqa: PLR0913
             lo, long_c = c.lam, c
     labels = 0
     if max_labels is None:
-        max_labels = (
-            bidirectional.MAX_LABELS if closing == "bidirectional" else constrained.MAX_LABELS
-        )
+        max_labels = bidirectional.MAX_LABELS
     if max_labels > 0 and best.cost - bound > max(gap, 1e-9) * bound:
         t0 = time.perf_counter()
-        cl: bidirectional.Closed | constrained.Closed
-        if closing == "bidirectional":
-            cl = bidirectional.close_gap(
-                w, start, goal, gsd_m, limit_m, bound_lam, best.cost, max_labels, gap
-            )
-        else:
-            cl = constrained.close_gap(
-                w,
-                start,
-                goal,
-                gsd_m,
-                limit_m,
-                bound_lam,
-                best.cost,
-                landmarks,
-                max_labels,
-                solve.potential,
-                gap,
-            )
+        cl = bidirectional.close_gap(
+            w, start, goal, gsd_m, limit_m, bound_lam, best.cost, max_labels, gap
+        )
         labels = cl.labels
         bound = max(bound, cl.lower_bound)
         if cl.path is not None:
