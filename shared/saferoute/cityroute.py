@@ -19,15 +19,19 @@ from datetime import datetime
 import numpy as np
 import numpy.typing as npt
 
-from saferoute import citywide
+from saferoute import citywide, timing
 from saferoute.classes import CLASS_NAMES
+from saferoute.constraints import Flight
+from saferoute.errors import InputError
 from saferoute.geo import LatLon
 from saferoute.lines import class_lengths, polyline_integral, simplify
 from saferoute.mission import Mission
 from saferoute.receipt import LegStats, Receipt
 from saferoute.route import SIMPLIFY_PATIENCE, SIMPLIFY_TOLERANCE
 from saferoute.tiledrules import measure_lut
+from saferoute.tiledzones import ZoneOverlay
 from saferoute.tiles import TiledMap
+from saferoute.zones import ZoneConstraint
 
 _PIECE_PX = 256
 """Largest extent of one measured piece [px]: its window is at most ~(256 + 4)^2 px."""
@@ -60,6 +64,7 @@ def simplify_tiled(
     tolerance: float = SIMPLIFY_TOLERANCE,
     patience: int = SIMPLIFY_PATIENCE,
     piece_px: int = SIMPLIFY_PX,
+    overlay: citywide.Overlay | None = None,
 ) -> npt.NDArray[np.int64]:
     """Indices of the ``(row, col)`` path points kept as waypoints (:func:`lines.simplify`
     on a tiled map, piece by piece).
@@ -69,15 +74,15 @@ def simplify_tiled(
     leg crosses an impassable pixel), every leg thus at most ``(1 + tolerance)`` x the
     integral of the path it replaces. A piece's last leg ends only because the piece does, so
     the next piece starts at the waypoint before it: a piece end is a waypoint only where the
-    piece is a single leg.
+    piece is a single leg. ``overlay``: the flight's zones, on each window as in the search.
     """
     pts = np.asarray(points, dtype=np.float64)
-    lut = tmap.weights.lut()
+    lut = citywide.search_lut(tmap, overlay)
     keep = [0]
     i = 0
     while i < len(pts) - 1:
         j, (r0, r1, c0, c1) = _piece(pts, i, piece_px)
-        win = tmap.window(r0, r1, c0, c1)
+        win = citywide.window(tmap, r0, r1, c0, c1, overlay)
         sub = simplify(pts[i : j + 1] - [max(r0, 0), max(c0, 0)], lut[win], tolerance, patience)
         if j == len(pts) - 1 or len(sub) <= 2:
             keep.extend(int(k) + i for k in sub[1:])
@@ -152,17 +157,35 @@ def plan(
     departure: datetime | None = None,
     progress: citywide.Progress | None = None,
     sections: dict[str, object] | None = None,
+    zones: ZoneConstraint | None = None,
 ) -> CityMission:
     """Plan over a tiled map and make the mission; the receipt's ``planner`` section names
     the mode and whether the route is the optimum. ``sections``: more receipt sections (the
-    rules kept, e.g. the baked obstacles of :func:`saferoute.tiledrules.check_flight`)."""
+    rules kept, e.g. the baked obstacles of :func:`saferoute.tiledrules.check_flight`).
+    ``zones``: the flight's UAS zones, kept as on a single-file map
+    (:mod:`saferoute.tiledzones`); the receipt gets their ``zones`` section.
+
+    Raises
+    ------
+    InputError
+        The start or goal is inside (or within the margin of) a blocking zone: it names it.
+    """
     # the mission checks altitude and speed: fail before the search, not after it
     Mission((start, goal), altitude_m, speed_mps, departure=departure)
     t0 = time.perf_counter()
     grid = tmap.grid
     s_px = grid.pixel_of(start, "start")
     g_px = grid.pixel_of(goal, "goal")
-    route = citywide.plan_city(tmap, s_px, g_px, mode, pre=pre, progress=progress)
+    overlay = None
+    if zones is not None:
+        when = timing.now() if departure is None else timing.check_departure(departure)
+        flight = Flight(start, goal, altitude_m, speed_mps, when)
+        overlay = ZoneOverlay.of(zones, grid, flight)
+        for what, px in (("start", s_px), ("goal", g_px)):
+            why = overlay.reason(px)
+            if why:
+                raise InputError(f"the {what} is where the route may not fly: {why}")
+    route = citywide.plan_city(tmap, s_px, g_px, mode, pre=pre, progress=progress, overlay=overlay)
     if progress:
         progress(0.9, "receipt")
     s_col, s_row = grid.to_pixel(start.lat, start.lon)
@@ -170,7 +193,7 @@ def plan(
     pts = route.path.astype(np.float64)
     pts[0] = (s_row, s_col)  # the exact ends, not their pixel centres
     pts[-1] = (g_row, g_col)
-    wp = pts[simplify_tiled(tmap, pts)]
+    wp = pts[simplify_tiled(tmap, pts, overlay=overlay)]
     simplified = {
         "pixel_path_px": len(pts),
         "corners": len(corners(route.path)),
@@ -184,7 +207,11 @@ def plan(
         optimal_path_cost=route.cost,
         planning_time_s=time.perf_counter() - t0,
         expanded_nodes=route.expanded,
-        sections={**(sections or {}), "planner": {**route.receipt(), "simplified": simplified}},
+        sections={
+            **(sections or {}),
+            **({} if overlay is None else {"zones": overlay.report(wp)}),
+            "planner": {**route.receipt(), "simplified": simplified},
+        },
     )
     lat, lon = grid.to_latlon(wp[:, 1], wp[:, 0])
     inner = tuple(LatLon(float(a), float(o)) for a, o in zip(lat[1:-1], lon[1:-1], strict=True))

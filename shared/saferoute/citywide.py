@@ -36,7 +36,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Protocol
 
 import cv2
 import numba as nb
@@ -63,6 +63,43 @@ METRO_GAP_MEASURED_PCT = 0.59
 """The largest gap of metro mode to exact measured by benchmarks/citywide.py (README)."""
 NODE_BYTES = 11
 """Bytes per loaded pixel held by the search (class, g, parent, closed)."""
+
+
+class Overlay(Protocol):
+    """A flight's rule laid over the map's codes as blocks are loaded (the UAS zones,
+    :class:`saferoute.tiledzones.ZoneOverlay`). It may only raise weights: then the bounds
+    the exact mode prunes with stay admissible (proved there)."""
+
+    def lut(self, base: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """The weight table of the codes :meth:`apply` writes (``base`` for the others)."""
+        ...
+
+    def apply(self, codes: npt.NDArray[np.uint8], r0: int, c0: int) -> None:
+        """Rewrite, in place, the codes of the window whose top-left pixel is ``(r0, c0)``."""
+        ...
+
+    def coarse(
+        self, coarse: npt.NDArray[np.float64], k: int, strict: bool = False
+    ) -> npt.NDArray[np.float64]:
+        """The coarse grid with cells the rule wholly blocks impassable (``strict``: every
+        cell it touches)."""
+        ...
+
+
+def search_lut(tmap: TiledMap, overlay: Overlay | None = None) -> npt.NDArray[np.float64]:
+    """The weight table of the search on ``tmap`` under ``overlay``."""
+    lut = tmap.weights.lut()
+    return lut if overlay is None else overlay.lut(lut)
+
+
+def window(
+    tmap: TiledMap, r0: int, r1: int, c0: int, c1: int, overlay: Overlay | None = None
+) -> npt.NDArray[np.uint8]:
+    """:meth:`TiledMap.window` with ``overlay`` applied (codes for :func:`search_lut`)."""
+    codes = tmap.window(r0, r1, c0, c1)
+    if overlay is not None:
+        overlay.apply(codes, max(r0, 0), max(c0, 0))
+    return codes
 
 
 @dataclass(frozen=True)
@@ -168,9 +205,10 @@ def _octile_to_boxes(
 
 
 def _load_blocks(
-    tmap: TiledMap, keep: npt.NDArray[np.bool_], b: int
+    tmap: TiledMap, keep: npt.NDArray[np.bool_], b: int, overlay: Overlay | None = None
 ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int32], npt.NDArray[np.int64]]:
-    """The ``b x b`` blocks marked in ``keep`` (block grid), read tile by tile.
+    """The ``b x b`` blocks marked in ``keep`` (block grid), read tile by tile, with
+    ``overlay`` applied to each tile read.
 
     Returns the blocks' classes ``(n, b, b)``, the block id table (-1: not loaded) and each
     loaded block's ``(block row, block col)``.
@@ -191,6 +229,8 @@ def _load_blocks(
             tile = tmap.tile(i, j)
             padded.fill(_PAD)
             padded[: tile.shape[0], : tile.shape[1]] = tile
+            if overlay is not None:
+                overlay.apply(padded[: tile.shape[0], : tile.shape[1]], i * t, j * t)
             cells = padded.reshape(per, b, per, b).transpose(0, 2, 1, 3)
             li, lj = np.nonzero(sub)
             blocks[bid[i * per + li, j * per + lj]] = cells[li, lj]
@@ -339,12 +379,14 @@ def _trace(
     return res
 
 
-def _check_pixel(tmap: TiledMap, p: tuple[int, int], what: str) -> None:
+def _check_pixel(
+    tmap: TiledMap, p: tuple[int, int], what: str, overlay: Overlay | None = None
+) -> None:
     H, W = tmap.shape
     r, c = p
     if not (0 <= r < H and 0 <= c < W):
         raise InputError(f"{what} pixel (row {r}, col {c}) is off the {H}x{W} map")
-    if not tmap.weights.lut()[tmap.window(r, r + 1, c, c + 1)[0, 0]] < np.inf:
+    if not search_lut(tmap, overlay)[window(tmap, r, r + 1, c, c + 1, overlay)[0, 0]] < np.inf:
         raise InputError(f"{what} pixel (row {r}, col {c}) is on impassable ground")
 
 
@@ -397,16 +439,18 @@ def _search_blocks(  # noqa: PLR0913
     ub: float,
     landmarks: npt.NDArray[np.float32] | None = None,
     lm_eps: float = 0.0,
+    overlay: Overlay | None = None,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int8], npt.NDArray[np.int32], int, float]:
-    """Search the blocks in ``keep`` from ``start`` (to ``goal``, or everywhere when None).
+    """Search the blocks in ``keep`` from ``start`` (to ``goal``, or everywhere when None)
+    under ``overlay``.
 
     Returns the costs and parent steps (block-sparse), the block id table, the expansions
     and the seconds spent loading the blocks.
     """
     t0 = time.perf_counter()
-    blocks, bid, borg = _load_blocks(tmap, keep, b)
+    blocks, bid, borg = _load_blocks(tmap, keep, b, overlay)
     load_s = time.perf_counter() - t0
-    lut = tmap.weights.lut()
+    lut = search_lut(tmap, overlay)
     finite = lut[np.isfinite(lut)]
     gsd = tmap.grid.gsd_m
     delta = gsd * float(finite.min())
@@ -457,12 +501,15 @@ def _route_in(
     goal: tuple[int, int],
     ub: float,
     pre: Precomputed | None = None,
+    overlay: Overlay | None = None,
 ) -> tuple[npt.NDArray[np.int64], float, int, int, float]:
-    """The least-cost path inside the blocks in ``keep``: path, cost, loaded px, expansions,
-    load seconds."""
+    """The least-cost path inside the blocks in ``keep`` under ``overlay``: path, cost,
+    loaded px, expansions, load seconds."""
     lm = pre.landmarks if pre is not None else None
     eps = pre.landmark_eps if pre is not None else 0.0
-    g, parent, bid, expanded, load_s = _search_blocks(tmap, keep, b, start, goal, ub, lm, eps)
+    g, parent, bid, expanded, load_s = _search_blocks(
+        tmap, keep, b, start, goal, ub, lm, eps, overlay
+    )
     gi = int(bid[goal[0] // b, goal[1] // b]) * b * b + (goal[0] % b) * b + goal[1] % b
     cost = float(g[gi])
     if not math.isfinite(cost):
@@ -612,11 +659,15 @@ def plan_city(
     cell_px: int = CELL_PX,
     margin_cells: int = MARGIN_CELLS,
     progress: Progress | None = None,
+    overlay: Overlay | None = None,
 ) -> CityRoute:
-    """The route from ``start`` to ``goal`` (pixels ``(row, col)``) over a tiled map.
+    """The route from ``start`` to ``goal`` (pixels ``(row, col)``) over a tiled map, under
+    the flight's ``overlay`` (its zones) when given.
 
     ``pre`` is the map's :func:`precompute` d data: its coarse grid saves reading every tile
-    first, its landmarks tighten the exact mode's bound (far fewer pixels searched).
+    first, its landmarks tighten the exact mode's bound (far fewer pixels searched). Both
+    are the map's without the overlay: the overlay only raises weights, so they stay lower
+    bounds, and the coarse grid gets the cells the overlay wholly blocks impassable.
     """
     if mode not in MODES:
         raise InputError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -626,29 +677,38 @@ def plan_city(
         raise InputError(f"cell_px must be a power of two >= 2, got {cell_px}")
     if margin_cells < 1:
         raise InputError(f"margin_cells must be >= 1, got {margin_cells}")
-    _check_pixel(tmap, start, "start")
-    _check_pixel(tmap, goal, "goal")
+    _check_pixel(tmap, start, "start", overlay)
+    _check_pixel(tmap, goal, "goal", overlay)
     k = cell_px
     secs: dict[str, float] = {}
     t_all = time.perf_counter()
     t = t_all
     coarse = pre.coarse if pre is not None else coarse_weights(tmap, k, progress)
+    if overlay is not None:
+        coarse = overlay.coarse(coarse, k)
     secs["coarse"] = time.perf_counter() - t
     if progress:
         progress(0.3, "coarse route")
     t = time.perf_counter()
     cs, cg = (start[0] // k, start[1] // k), (goal[0] // k, goal[1] // k)
-    coarse_route = planner.plan(coarse, cs, cg, tmap.grid.gsd_m * k)
-    band = np.zeros(coarse.shape, dtype=np.uint8)
-    band[coarse_route.path[:, 0], coarse_route.path[:, 1]] = 1
-    side = 2 * margin_cells + 1
-    corridor = cv2.dilate(band, np.ones((side, side), dtype=np.uint8)).astype(bool)
+    corridor = _corridor(coarse, cs, cg, tmap.grid.gsd_m * k, margin_cells)
     secs["coarse_route"] = time.perf_counter() - t
     if progress:
         progress(0.4, "corridor search")
     t = time.perf_counter()
     try:
-        path, cost, loaded, expanded, load_s = _route_in(tmap, corridor, k, start, goal, np.inf)
+        try:
+            found = _route_in(tmap, corridor, k, start, goal, np.inf, None, overlay)
+        except NoRouteError:
+            if overlay is None:
+                raise
+            # the coarse route passed cells the overlay blocks only in part: keep the
+            # corridor off every cell it touches (the ends' cells stay: they are passable)
+            strict = overlay.coarse(coarse, k, strict=True)
+            strict[cs], strict[cg] = coarse[cs], coarse[cg]
+            corridor = _corridor(strict, cs, cg, tmap.grid.gsd_m * k, margin_cells)
+            found = _route_in(tmap, corridor, k, start, goal, np.inf, None, overlay)
+        path, cost, loaded, expanded, load_s = found
     except NoRouteError:
         # the averaged cells passed where the pixels do not (a wall thinner than a cell):
         # metro says so; exact searches without an upper bound
@@ -679,9 +739,24 @@ def plan_city(
         lb_g = np.maximum(lb_g, pre.block_bound(goal))
     lb = lb_s + lb_g
     keep = (lb <= ub) & np.isfinite(coarse)
-    path, cost, loaded, expanded, load_s = _route_in(tmap, keep, k, start, goal, ub, pre)
+    path, cost, loaded, expanded, load_s = _route_in(tmap, keep, k, start, goal, ub, pre, overlay)
     secs["exact_load"] = load_s
     secs["exact_search"] = time.perf_counter() - t - load_s
     secs["total"] = time.perf_counter() - t_all
     bound = ub if math.isfinite(ub) else None
     return CityRoute("exact", True, path, cost, loaded, expanded, secs, upper_bound=bound)
+
+
+def _corridor(
+    coarse: npt.NDArray[np.float64],
+    cs: tuple[int, int],
+    cg: tuple[int, int],
+    cell_m: float,
+    margin_cells: int,
+) -> npt.NDArray[np.bool_]:
+    """The coarse route's cells widened by ``margin_cells`` (raises NoRouteError: none)."""
+    coarse_route = planner.plan(coarse, cs, cg, cell_m)
+    band = np.zeros(coarse.shape, dtype=np.uint8)
+    band[coarse_route.path[:, 0], coarse_route.path[:, 1]] = 1
+    side = 2 * margin_cells + 1
+    return cv2.dilate(band, np.ones((side, side), dtype=np.uint8)).astype(bool)

@@ -268,9 +268,7 @@ class ZoneConstraint:
                 return e
         window = self.window(flight)
         applied = self.applied(cmap.grid, flight, window, Terrain.of(cmap, flight))
-        blocking = [a.shape_m for a in applied if a.blocking]
-        blocked = self._rasterise(cmap.grid, blocking, self.margin_m, touched=True)
-        e = _Evaluation(cmap, flight, window, applied, blocked)
+        e = _Evaluation(cmap, flight, window, applied, self.blocked_cells(cmap.grid, applied))
         self._cache[:] = [e]  # one flight at a time: apply, blocked and report share it
         return e
 
@@ -299,45 +297,78 @@ class ZoneConstraint:
         self, cmap: ClassMap, weights: npt.NDArray[np.float64], flight: Flight
     ) -> npt.NDArray[np.float64]:
         e = self._evaluate(cmap, flight)
-        conditional = [a for a in e.applied if a.zone.restriction == "CONDITIONAL"]
-        if not e.blocked.any() and not conditional:
+        raised = self.raised_cells(cmap.grid, e.applied)
+        if not e.blocked.any() and raised is None:
             return weights
         out = weights.copy()
-        if conditional and self.conditional_factor > 1.0:
-            shapes = [a.shape_m for a in conditional]
-            out[self._rasterise(cmap.grid, shapes, 0.0, touched=False)] *= self.conditional_factor
+        if raised is not None:
+            out[raised] *= self.conditional_factor
         out[e.blocked] = np.inf
         return out
+
+    # The two rules on the cells of a grid: a map's, or any window of one (a tiled map
+    # applies them block by block, :mod:`saferoute.tiledzones`). A window's cells get the
+    # same answer as on the whole map: each cell is judged by its own square alone.
+
+    def blocked_cells(self, grid: Grid, applied: Sequence[Applied]) -> npt.NDArray[np.bool_]:
+        """The cells of ``grid`` no route may enter: every cell within the margin of a
+        blocking zone of ``applied``."""
+        blocking = [a.shape_m for a in applied if a.blocking]
+        return self._rasterise(grid, blocking, self.margin_m, touched=True)
+
+    def raised_cells(self, grid: Grid, applied: Sequence[Applied]) -> npt.NDArray[np.bool_] | None:
+        """The cells of ``grid`` whose weight a CONDITIONAL zone of ``applied`` multiplies by
+        ``conditional_factor`` (cell centre inside); None when no zone raises any."""
+        conditional = [a.shape_m for a in applied if a.zone.restriction == "CONDITIONAL"]
+        if not conditional or self.conditional_factor <= 1.0:
+            return None
+        return self._rasterise(grid, conditional, 0.0, touched=False)
+
+    def reason(self, grid: Grid, applied: Sequence[Applied], pixel: tuple[int, int]) -> str:
+        """Why ``pixel`` (row, col of ``grid``), a blocked cell, is impassable: the zones."""
+        r, c = pixel
+        x, y = grid.pixel_to_xy(np.array([c], float), np.array([r], float))
+        point = shapely.Point(float(x[0]), float(y[0]))
+        names = []
+        for a in applied:
+            if a.blocking and a.shape_m.distance(point) <= self.margin_m + grid.gsd_m:
+                why = "unauthorised " if a.zone.restriction == "REQ_AUTHORISATION" else ""
+                names.append(f"{why}{a.describe()}")
+        inside = f"inside or within {self.margin_m:g} m of "
+        return inside + ", ".join(names or [a.describe() for a in applied if a.blocking])
 
     def blocked(self, cmap: ClassMap, pixel: tuple[int, int], flight: Flight) -> str | None:
         e = self._evaluate(cmap, flight)
         if not e.blocked[pixel]:
             return None
-        r, c = pixel
-        x, y = cmap.grid.pixel_to_xy(np.array([c], float), np.array([r], float))
-        point = shapely.Point(float(x[0]), float(y[0]))
-        names = []
-        for a in e.applied:
-            if a.blocking and a.shape_m.distance(point) <= self.margin_m + cmap.grid.gsd_m:
-                why = "unauthorised " if a.zone.restriction == "REQ_AUTHORISATION" else ""
-                names.append(f"{why}{a.describe()}")
-        inside = f"inside or within {self.margin_m:g} m of "
-        return inside + ", ".join(names or [a.describe() for a in e.applied if a.blocking])
+        return self.reason(cmap.grid, e.applied, pixel)
 
     def report(
         self, cmap: ClassMap, waypoints: npt.NDArray[np.float64], flight: Flight
     ) -> dict[str, Any]:
         e = self._evaluate(cmap, flight)
-        line = route_line(cmap.grid, waypoints)
-        t0, t1 = e.window
+        return self.report_on(cmap.grid, e.applied, Terrain.of(cmap, flight), waypoints, flight)
+
+    def report_on(
+        self,
+        grid: Grid,
+        applied: Sequence[Applied],
+        terrain: Terrain | None,
+        waypoints: npt.NDArray[np.float64],
+        flight: Flight,
+    ) -> dict[str, Any]:
+        """:meth:`report` from the zones that apply on ``grid`` (a map without its classes
+        in memory: a tiled one)."""
+        line = route_line(grid, waypoints)
+        t0, t1 = self.window(flight)
         arrival = flight.departure + timedelta(seconds=OVERHEAD_S + line.length / flight.speed_mps)
         if arrival > t1:
-            self._recheck(cmap, flight, line, (t1, arrival))
+            self._recheck(grid, terrain, flight, line, (t1, arrival))
         # a route kept off a zone by the margin passes a little beyond it (the margin is
         # drawn in whole cells, simplified legs cut their own way): zones up to NEAR_M past
         # the margin are the ones it went around, and are listed with their distance
         reach = self.margin_m + NEAR_M
-        near = [a for a in e.applied if line.distance(a.shape_m) <= reach]
+        near = [a for a in applied if line.distance(a.shape_m) <= reach]
         entries = [a.entry(line, self.margin_m) for a in near]
         entries.sort(key=lambda x: (-x["metres_inside"], x["distance_m"], x["id"]))
         notes = []
@@ -346,7 +377,6 @@ class ZoneConstraint:
                 "some zone limits are above mean sea level; without the ground elevation they "
                 "are taken to reach from the ground through the flight altitude (conservative)"
             )
-        terrain = Terrain.of(cmap, flight)
         if terrain is not None and any(
             z.volumes and any(v.amsl for v in z.volumes) for z in self.zones
         ):
@@ -367,15 +397,16 @@ class ZoneConstraint:
             "amsl_rule": "terrain model" if terrain is not None else "conservative",
             "margin_m": self.margin_m,
             "conditional_factor": self.conditional_factor,
-            "applied": len(e.applied),
-            "blocking": sum(a.blocking for a in e.applied),
+            "applied": len(applied),
+            "blocking": sum(a.blocking for a in applied),
             "zones": entries,
             "notes": notes,
         }
 
     def _recheck(
         self,
-        cmap: ClassMap,
+        grid: Grid,
+        terrain: Terrain | None,
         flight: Flight,
         line: LineString,
         extra: tuple[datetime, datetime],
@@ -383,7 +414,7 @@ class ZoneConstraint:
         """The route outlasts the window: no zone active only in the extra time may block it."""
         late = [
             a
-            for a in self.applied(cmap.grid, flight, extra, Terrain.of(cmap, flight))
+            for a in self.applied(grid, flight, extra, terrain)
             if a.blocking and line.distance(a.shape_m) <= self.margin_m
         ]
         if late:
