@@ -5,6 +5,7 @@ refused naming it, and the receipt has the single-file ``zones`` section."""
 
 from __future__ import annotations
 
+import contextlib
 from datetime import UTC, datetime
 
 import numpy as np
@@ -125,10 +126,8 @@ def test_no_tiled_route_enters_a_blocking_zone_and_exact_is_the_single_file_opti
     assert exact.cost == pytest.approx(ref, rel=1e-9)
     assert exact.cost == pytest.approx(planner.plan(single, s, g, cmap.grid.gsd_m).cost, rel=1e-9)
     routes = [exact]
-    try:
+    with contextlib.suppress(NoRouteError):  # metro may miss a route; it never enters a zone
         routes.append(citywide.plan_city(tmap, s, g, "metro", cell_px=8, overlay=overlay))
-    except NoRouteError:
-        pass  # metro may miss a route (not exact); it never enters a zone
     for route in routes:
         assert not blocked[route.path[:, 0], route.path[:, 1]].any(), route.mode
         assert np.isfinite(single[route.path[:, 0], route.path[:, 1]]).all()

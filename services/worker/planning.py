@@ -10,13 +10,14 @@ under ``max_igrc``), and so the mission's answer.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from saferoute import obstacles, rules, sora, timing, zones
 from saferoute.errors import SafeRouteError
 from saferoute.fence import DEFAULT_BUFFER_M, FencePolygon
-from saferoute.geo import LatLon
+from saferoute.geo import Grid, LatLon
 from saferoute.mapfile import ClassMap
 from saferoute.planner import Landmarks
 from saferoute.route import Route, plan_alternatives, plan_route
@@ -31,17 +32,19 @@ class Planned:
     routes: list[Route]
     """The recommended route first, then the alternatives (one route unless asked)."""
     zone_rule: zones.ZoneConstraint | None
+    zones_on: tuple[Grid, Sequence[zones.Applied]] | None = None
+    """A tiled map's grid and the zones that apply on it (its classes are not in memory)."""
 
     def for_files(
         self, cmap: ClassMap | None, index: int
     ) -> tuple[list[zones.ZoneShape], list[FencePolygon]]:
         """What route ``index``'s files carry of the zones: the zones to draw, the exclusion
         fences of the blocking ones near its corridor (``cmap``: the map planned on, None
-        for a tiled map, which plans without zones)."""
+        for a tiled map: then :attr:`zones_on`)."""
         if self.zone_rule is None:
             return [], []
-        assert cmap is not None, "zones are applied on single-file maps only"
-        return zones.for_files(self.zone_rule, cmap, self.routes[index], DEFAULT_BUFFER_M)
+        route = self.routes[index]
+        return zones.for_files(self.zone_rule, cmap, route, DEFAULT_BUFFER_M, self.zones_on)
 
 
 def options(settings: Settings, filed: dict[str, Any]) -> rules.RuleOptions:

@@ -5,8 +5,11 @@ tiled map keeps.
   every mapped obstacle impassable, grown by the baked lateral margin);
   :func:`~saferoute.tiledrules.check_flight` refuses a flight that asks for more
   (``lateral_m`` over the baked margin, ``altitude_m`` below ``clearance_m``).
-- Zones: not applied on tiled maps yet, so a mission any of whose zones (its zone sets' and
-  the server's) reaches the map is refused by name; zones wholly off the map change nothing.
+- Zones: the mission's zones (its zone sets' and the server's) and authorisations, kept as
+  on a single-file map (:mod:`saferoute.tiledzones`: the same rule, overlaid on each block
+  the search loads); the receipt's ``zones`` section and the files' zones and exclusion
+  fences as on a single-file map. A tiled map has no terrain layer: AMSL limits are read
+  conservatively.
 - Ground risk (``risk`` people/blend, ``max_igrc``), ``max_detour_pct`` and
   ``alternatives`` > 1: refused by name (a tiled map has no population layers; the
   city-wide search makes one route).
@@ -19,23 +22,16 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-import shapely.geometry
-
-from saferoute import cityroute, citywide, timing
+from saferoute import cityroute, citywide, rules, timing
 from saferoute.errors import InputError
-from saferoute.geo import Grid, LatLon
+from saferoute.geo import LatLon
 from saferoute.route import Route
 from saferoute.tiledrules import BLOCKED, check_flight
 from saferoute.tiles import TiledMap
-from saferoute.zones import Zone
 from services.core.settings import Settings
 from services.worker import planning
 
 _UNSUPPORTED = ("max_detour_pct", "max_igrc")
-_EDGE_DEG = 0.002
-"""The map's lon/lat box is widened by this much [deg] (~200 m) before zones are matched:
-more than the zones' margin, so a zone that could block a pixel is never taken as off it."""
 
 
 def plan(
@@ -66,7 +62,6 @@ def plan(
             f"{settings.max_map_pixels} px for them"
         )
     opts = planning.options(settings, filed)
-    _refuse_zones(tmap.grid, opts.zones, opts.authorisations)
     altitude, speed = req["altitude_m"], req["speed_mps"]
     section = check_flight(tmap.index.meta, altitude, opts.clearance_m, opts.lateral_m)
     when = filed.get("departure")
@@ -93,26 +88,8 @@ def plan(
         pre,
         departure=departure,
         sections={"obstacles": section},
+        zones=rules.zone_rule(opts),
     )
     route = Route(done.mission, done.receipt, done.route.path, done.waypoint_pixels)
-    return planning.Planned([route], None)
-
-
-def _refuse_zones(grid: Grid, found: tuple[Zone, ...], authorisations: frozenset[str]) -> None:
-    rows = np.array([0.0, 0.0, grid.height, grid.height, grid.height / 2, 0.0])
-    cols = np.array([0.0, grid.width, grid.width, 0.0, grid.width / 2, grid.width / 2])
-    lat, lon = grid.to_latlon(cols, rows)
-    box = shapely.geometry.box(
-        float(lon.min()) - _EDGE_DEG,
-        float(lat.min()) - _EDGE_DEG,
-        float(lon.max()) + _EDGE_DEG,
-        float(lat.max()) + _EDGE_DEG,
-    )
-    near = [z.identifier for z in found if z.shape.intersects(box)]
-    if near or authorisations:
-        names = ", ".join(near[:5]) + (f" and {len(near) - 5} more" if len(near) > 5 else "")
-        what = f"zones {names} reach this tiled map" if near else "authorisations were given"
-        raise InputError(
-            f"{what}: zones are not applied on tiled (city-wide) maps yet; plan on a map "
-            "up to max_map_pixels for them"
-        )
+    on = None if done.zones is None else (tmap.grid, done.zones.applied)
+    return planning.Planned([route], None if done.zones is None else done.zones.rule, on)

@@ -47,6 +47,8 @@ class CityMission:
     receipt: Receipt
     route: citywide.CityRoute
     waypoint_pixels: npt.NDArray[np.float64]
+    zones: ZoneOverlay | None = None
+    """The flight's zones on the map (for the files: zones drawn, exclusion fences)."""
 
 
 def corners(path: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
@@ -218,4 +220,4 @@ def plan(
     mission = Mission(
         (start, *inner, goal), altitude_m, speed_mps, receipt.to_dict(), departure=departure
     )
-    return CityMission(mission, receipt, route, wp)
+    return CityMission(mission, receipt, route, wp, overlay)

@@ -837,9 +837,9 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, Run]]:
     _zone_options(pl, planning=True)
     _ground_risk_options(pl, planning=True)
     cw = pl.add_argument_group(
-        "city-wide tiled maps (a directory from `saferoute tile`; the options above the zone "
-        "group except --max-detour and --alternatives apply; zones, obstacles and ground risk "
-        "are not applied to tiled maps yet)"
+        "city-wide tiled maps (a directory from `saferoute tile`; the options above except "
+        "--max-detour, --alternatives, --max-igrc, --risk people|blend and the ground-risk "
+        "buffer apply: zones as on a single-file map, obstacles baked into the tiles)"
     )
     cw.add_argument(
         "--mode",
@@ -1029,9 +1029,6 @@ def _run_plan(args: argparse.Namespace) -> int:
 
 _CITY_UNSUPPORTED = (
     "max_detour",
-    "zones",
-    "osm_zones",
-    "authorisation",
     "max_igrc",
     "off_nominal_buffer",
     "takeoff_elevation",
@@ -1050,10 +1047,12 @@ def _run_plan_city(args: argparse.Namespace) -> int:
         names = ", ".join("--" + n.replace("_", "-") for n in given)
         raise InputError(
             f"{names}: not applied to tiled maps yet; a tiled map takes --start, --goal, "
-            "--mode, --precomputed, --altitude, --speed, --departure and --out"
+            "--mode, --precomputed, --altitude, --speed, --departure, the zone options and "
+            "--out"
         )
     tmap = tiles.open_dir(args.map)
     kept = tiledrules.check_flight(tmap.index.meta, args.altitude, args.clearance_m, args.lateral_m)
+    rule = rules.zone_rule(_rule_options(args, _zone_list(args, tmap.grid.bbox())))
     pre = citywide.load_precomputed(tmap, args.precomputed) if args.precomputed else None
     for out in args.out:
         export.check_path(out, with_map=False)
@@ -1069,10 +1068,19 @@ def _run_plan_city(args: argparse.Namespace) -> int:
             args.departure,
             progress,
             sections={"obstacles": kept},
+            zones=rule,
         )
         fence = corridor(done.mission.waypoints, args.fence_buffer)
+        shapes: list[zones.ZoneShape] = []
+        if done.zones is not None:
+            route = Route(done.mission, done.receipt, done.route.path, done.waypoint_pixels)
+            on = (tmap.grid, done.zones.applied)
+            shapes, exclusions = zones.for_files(
+                done.zones.rule, None, route, args.fence_buffer, on
+            )
+            fence += exclusions
         for out in args.out:
-            export.write(done.mission, out, fence=fence)
+            export.write(done.mission, out, fence=fence, zones=shapes)
     print(json.dumps(done.receipt.to_dict(), indent=2))
     return 0
 

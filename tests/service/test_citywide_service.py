@@ -6,7 +6,9 @@ is the Helsinki sample at 1 m/px with ``max_map_pixels`` lowered below it, in 64
 from __future__ import annotations
 
 import io
+import json
 import time
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -14,11 +16,15 @@ import numpy as np
 import pytest
 from PIL import Image
 from scipy import ndimage
+from test_zones import circle, ed269, volume269, zone269
 
 from inprocess import InProcess, in_process
-from saferoute import mapbuild, obstacles, planner, tiledrules, tiles
+from saferoute import mapbuild, obstacles, planner, tiledrules, tiles, zones
 from saferoute.classes import Weights
+from saferoute.constraints import Flight
+from saferoute.fence import DEFAULT_BUFFER_M
 from saferoute.geo import BBox, LatLon
+from saferoute.zones import ZoneConstraint
 from service_helpers import BBOX, GOAL, START, mission_body, tracks_csv, weights_for
 from services.core import blobgc, blobs, keys, tiledmaps
 from services.core.sources import OSM_LAYERS, MapSpec
@@ -237,3 +243,80 @@ def test_a_tiled_map_on_a_real_s3_server_is_planned_on_in_metro_mode_above_the_e
         assert "not bounded" in planner["gap"]
         png = _get(s3svc, f"/v1/missions/{done['mission_id']}/route.png")
         assert png.status_code == 200
+
+
+def test_zones_on_a_tiled_map_are_kept_as_on_a_single_file_map(
+    svc: InProcess, ends: dict[str, Any]
+) -> None:
+    baseline = _mission(svc, ends)
+    assert baseline["status"] == "finished", baseline.get("error")
+    map_id = baseline["map_id"]
+    tmap = tiledmaps.open_finished(svc.conn, svc.settings, map_id)
+    assert tmap is not None
+    path = np.asarray(
+        _get(svc, f"/v1/missions/{baseline['mission_id']}/route.json").json()["pixel_path"]
+    )
+    r, c = path[len(path) // 2]
+    lat, lon = tmap.grid.to_latlon(float(c), float(r))
+    s_lat, s_lon = ends["start"]["lat"], ends["start"]["lon"]
+    doc = ed269(
+        zone269("P1", "PROHIBITED", [volume269(circle(lat, lon, 20))]),
+        zone269("A1", "REQ_AUTHORISATION", [volume269(circle(lat, lon, 60))]),
+        zone269("C1", "CONDITIONAL", [volume269(circle(s_lat, s_lon, 150))]),
+    )
+    files = {"file": ("zones.json", io.BytesIO(json.dumps(doc).encode()), "application/json")}
+    up = svc.client.post("/v1/zones", files=files, headers=svc.headers["alpha"])
+    assert up.status_code in (200, 201), up.text
+    zid = up.json()["zone_set_id"]
+    done = _mission(svc, ends, zones=[zid])
+    assert done["status"] == "finished", done.get("error")
+    section = done["receipt"]["zones"]
+    assert section["applied"] == 3 and section["blocking"] == 2
+    # the library's single-file rule and planner on the untiled map: the same optimum, and
+    # no pixel of the service's route is one the rule blocks
+    _, baked = _untiled(svc, map_id)
+    found = zones.read_bytes(json.dumps(doc).encode()).zones
+    req = done["request"]
+    start, goal = LatLon(**ends["start"]), LatLon(**ends["goal"])
+    departure = datetime.fromisoformat(done["receipt"]["zones"]["window"]["from"])
+    flight = Flight(start, goal, req["altitude_m"], req["speed_mps"], departure)
+    weights = ZoneConstraint(tuple(found)).apply(baked, baked.weight_array(), flight)
+    s_px, g_px = baked.grid.pixel_of(start), baked.grid.pixel_of(goal)
+    ref = planner.plan(weights, s_px, g_px, baked.grid.gsd_m)
+    assert done["receipt"]["optimal_path_cost"] == pytest.approx(ref.cost, abs=1e-3)
+    assert np.isinf(weights[path[:, 0], path[:, 1]]).any(), "the zones were in the way"
+    mid = done["mission_id"]
+    doc = _get(svc, f"/v1/missions/{mid}/route.json").json()
+    got = np.asarray(doc["pixel_path"])
+    assert np.isfinite(weights[got[:, 0], got[:, 1]]).all(), "no route pixel in a zone"
+    # the receipt's section and the files' zones are the single-file rule's for this route
+    lat_w = np.array([p["lat"] for p in doc["mission"]["waypoints"]])
+    lon_w = np.array([p["lon"] for p in doc["mission"]["waypoints"]])
+    cols, rows = baked.grid.to_pixel(lat_w, lon_w)
+    wp = np.column_stack([rows, cols])
+    rule = ZoneConstraint(tuple(found))
+    single = rule.report(baked, wp, flight)
+    assert [z["id"] for z in section["zones"]] == [z["id"] for z in single["zones"]]
+    listed = {z["id"]: z for z in section["zones"]}
+    assert listed["C1"]["metres_inside"] > 0, "the route leaves the start through C1"
+    assert all(z["metres_inside"] == 0 for z in section["zones"] if z["blocking"])
+    shapes = rule.shapes(baked, wp, flight)
+    line = zones.route_line(baked.grid, wp)
+    fences = zones.exclusion_fences(
+        shapes, baked.grid, rule.margin_m, line, DEFAULT_BUFFER_M + rule.margin_m
+    )
+    plan = _get(svc, f"/v1/missions/{mid}/route.plan").json()["geoFence"]["polygons"]
+    assert len([p for p in plan if not p["inclusion"]]) == len(fences), plan
+    gj = _get(svc, f"/v1/missions/{mid}/route.geojson").json()
+    drawn = {f["properties"]["id"] for f in gj["features"] if f["properties"].get("restriction")}
+    assert drawn == {"P1", "A1", "C1"}
+    # authorised, A1 is passable: P1 still blocks
+    held = _mission(svc, ends, zones=[zid], authorisations=["A1"])
+    assert held["status"] == "finished", held.get("error")
+    entries = {z["id"]: z for z in held["receipt"]["zones"]["zones"]}
+    assert held["receipt"]["zones"]["blocking"] == 1
+    assert all(z["authorised"] == (z["id"] == "A1") for z in entries.values())
+    assert held["receipt"]["optimal_path_cost"] <= done["receipt"]["optimal_path_cost"]
+    # a start inside the prohibited zone: the mission fails naming it
+    failed = _mission(svc, {**ends, "start": {"lat": lat, "lon": lon}}, zones=[zid])
+    assert failed["status"] == "failed" and "P1" in failed["error"], failed

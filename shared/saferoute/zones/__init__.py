@@ -19,11 +19,12 @@ import shapely
 
 from saferoute.constraints import Flight
 from saferoute.fence import FencePolygon
-from saferoute.geo import BBox
+from saferoute.geo import BBox, Grid
 from saferoute.mapfile import ClassMap
 from saferoute.zones import constraint, legs, osm
 from saferoute.zones.constraint import (
     DEFAULT_MARGIN_M,
+    Applied,
     ZoneConstraint,
     exclusion_fences,
     route_line,
@@ -36,6 +37,7 @@ if TYPE_CHECKING:  # route imports the planner; zones are imported by the export
 
 __all__ = [
     "DEFAULT_MARGIN_M",
+    "Applied",
     "constraint",
     "exclusion_fences",
     "for_files",
@@ -73,17 +75,29 @@ def load(
 
 
 def for_files(
-    rule: ZoneConstraint, cmap: ClassMap, route: Route, fence_buffer_m: float
+    rule: ZoneConstraint,
+    cmap: ClassMap | None,
+    route: Route,
+    fence_buffer_m: float,
+    on: tuple[Grid, Sequence[Applied]] | None = None,
 ) -> tuple[list[ZoneShape], list[FencePolygon]]:
     """What the files of a planned ``route`` carry of ``rule``: the zones to draw, and the
-    exclusion fences of the blocking ones within the corridor (buffer + margin) of it."""
+    exclusion fences of the blocking ones within the corridor (buffer + margin) of it.
+    ``on``: the grid and the zones that apply on it, for a map without its classes in
+    memory (a tiled one, ``cmap`` None)."""
     m = route.mission
-    assert m.departure is not None, "zones are judged at a departure time: plan with one"
-    flight = Flight(m.waypoints[0], m.waypoints[-1], m.altitude_m, m.speed_mps, m.departure)
-    shapes = rule.shapes(cmap, route.waypoint_pixels, flight)
-    line = route_line(cmap.grid, route.waypoint_pixels)
+    if on is None:
+        assert cmap is not None, "a map or the zones that apply on its grid"
+        assert m.departure is not None, "zones are judged at a departure time: plan with one"
+        flight = Flight(m.waypoints[0], m.waypoints[-1], m.altitude_m, m.speed_mps, m.departure)
+        grid = cmap.grid
+        shapes = rule.shapes(cmap, route.waypoint_pixels, flight)
+    else:
+        grid = on[0]
+        shapes = rule.shapes_on(grid, on[1], route.waypoint_pixels)
+    line = route_line(grid, route.waypoint_pixels)
     near = fence_buffer_m + rule.margin_m
-    return shapes, exclusion_fences(shapes, cmap.grid, rule.margin_m, line, near)
+    return shapes, exclusion_fences(shapes, grid, rule.margin_m, line, near)
 
 
 def summary(zone_set: ZoneSet, now: datetime, bbox: BBox | None = None) -> dict[str, Any]:

@@ -431,13 +431,18 @@ class ZoneConstraint:
         self, cmap: ClassMap, waypoints: npt.NDArray[np.float64], flight: Flight
     ) -> list[ZoneShape]:
         """The zones that apply on the map, with their receipt entries, for files to draw."""
-        e = self._evaluate(cmap, flight)
-        line = route_line(cmap.grid, waypoints)
+        return self.shapes_on(cmap.grid, self._evaluate(cmap, flight).applied, waypoints)
+
+    def shapes_on(
+        self, grid: Grid, applied: Sequence[Applied], waypoints: npt.NDArray[np.float64]
+    ) -> list[ZoneShape]:
+        """:meth:`shapes` from the zones that apply on ``grid`` (a tiled map's)."""
+        line = route_line(grid, waypoints)
         return [
             ZoneShape(
                 shapely.unary_union([v.shape for v in a.volumes]), a.entry(line, self.margin_m)
             )
-            for a in e.applied
+            for a in applied
         ]
 
 
