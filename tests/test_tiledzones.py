@@ -6,12 +6,15 @@ refused naming it, and the receipt has the single-file ``zones`` section."""
 from __future__ import annotations
 
 import contextlib
+import json
 from datetime import UTC, datetime
+from pathlib import Path
 
 import numpy as np
 import pytest
 import shapely
 from test_citywide import _scipy_cost
+from test_zones import circle, ed269, square, volume269, zone269
 
 from saferoute import cityroute, citywide, planner, tiles
 from saferoute.classes import Weights
@@ -201,3 +204,37 @@ def test_a_start_inside_a_blocking_zone_is_refused_naming_it_and_the_receipt_lis
     assert section["zones"][0]["metres_inside"] > 25  # a 30 m wide band across the map
     ref = planner.plan(rule.apply(cmap, cmap.weight_array(), flight), s, g, cmap.grid.gsd_m)
     assert done.route.cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+def test_cli_plans_with_zones_on_a_tiled_map_as_on_the_single_file_map(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from saferoute import cli, mapfile
+
+    grid = Grid.for_bbox(BBox(60.160, 24.920, 60.166, 24.935), 2.0)
+    cmap = ClassMap(city_classes(grid.height, grid.width, seed=2, block_px=40), grid)
+    mapfile.save(cmap, tmp_path / "m.tif")
+    assert cli.main(["tile", "--map", str(tmp_path / "m.tif"), "--out", str(tmp_path / "t")]) == 0
+    doc = ed269(
+        zone269("P1", "PROHIBITED", [volume269(circle(60.1630, 24.9275, 80))]),
+        zone269("C1", "CONDITIONAL", [volume269(square(60.1612, 24.9230, 60))]),
+    )
+    (tmp_path / "z.json").write_text(json.dumps(doc))
+    ends = ["--start", "60.1605,24.9205", "--goal", "60.1655,24.9345"]
+    rules = ["--zones", str(tmp_path / "z.json"), "--departure", DEPARTURE.isoformat()]
+    receipts = {}
+    for name, where in (("tiled", "t"), ("single", "m.tif")):
+        capsys.readouterr()
+        out = tmp_path / f"{name}.geojson"
+        argv = ["plan", "--map", str(tmp_path / where), *ends, *rules, "--out", str(out)]
+        assert cli.main(argv) == 0
+        receipts[name] = json.loads(capsys.readouterr().out)
+        drawn = [
+            f for f in json.loads(out.read_text())["features"] if "restriction" in f["properties"]
+        ]
+        assert {f["properties"]["id"] for f in drawn} == {"P1", "C1"}, name
+    tiled, single = receipts["tiled"], receipts["single"]
+    assert tiled["optimal_path_cost"] == pytest.approx(single["optimal_path_cost"], rel=1e-9)
+    assert tiled["zones"]["blocking"] == single["zones"]["blocking"] == 1
+    assert [z["id"] for z in tiled["zones"]["zones"]] == [z["id"] for z in single["zones"]["zones"]]
+    assert "P1" in [z["id"] for z in tiled["zones"]["zones"]], "the route goes round P1"
