@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -12,10 +13,20 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from skimage.graph import MCP_Geometric
 
+from saferoute import planner
 from saferoute.classes import Weights
 from saferoute.errors import InputError, NoRouteError
 from saferoute.planner import Landmarks, path_cost, plan
 from saferoute.synthetic import city_classes
+
+
+@pytest.fixture(params=["one way", "both ways"])
+def ways(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Run the test with the search from the start alone and with both ends at once (which
+    ``plan`` uses on maps from :data:`planner.BOTH_WAYS_NODES` pixels: here on any map)."""
+    if request.param == "both ways":
+        monkeypatch.setattr(planner, "BOTH_WAYS_NODES", 0)
+    return str(request.param)
 
 
 def reference_cost(
@@ -60,7 +71,7 @@ def assert_optimal(
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_random_maps_match_dijkstra(seed: int) -> None:
+def test_random_maps_match_dijkstra(seed: int, ways: str) -> None:
     rng = np.random.default_rng(seed)
     H, W = rng.integers(20, 90, size=2)
     w = rng.choice([5.0, 20.0, 100.0], size=(H, W))
@@ -73,7 +84,7 @@ def test_random_maps_match_dijkstra(seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_maps_with_impassable_pixels_and_wide_weights_match_dijkstra(seed: int) -> None:
+def test_maps_with_impassable_pixels_and_wide_weights_match_dijkstra(seed: int, ways: str) -> None:
     """The bucket queue takes nodes of one bucket in any order and re-expands improved ones:
     still scipy's costs, with 20 % impassable pixels and weights spread over 1 to 1e6 (buckets
     wider than the cheapest step), with and without landmarks."""
@@ -97,7 +108,7 @@ def test_maps_with_impassable_pixels_and_wide_weights_match_dijkstra(seed: int) 
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_city_maps_match_dijkstra(seed: int) -> None:
+def test_city_maps_match_dijkstra(seed: int, ways: str) -> None:
     w = Weights().lut()[city_classes(160, 220, seed=seed, block_px=40)]
     lm = Landmarks.build(w, 0.5)
     for start, goal in [((0, 0), (159, 219)), ((40, 200), (150, 10)), ((80, 100), (85, 120))]:
@@ -105,7 +116,7 @@ def test_city_maps_match_dijkstra(seed: int) -> None:
         assert_optimal(w, start, goal, landmarks=lm)
 
 
-def test_impassable_cells_are_avoided_and_costs_still_optimal() -> None:
+def test_impassable_cells_are_avoided_and_costs_still_optimal(ways: str) -> None:
     rng = np.random.default_rng(7)
     w = rng.choice([5.0, 20.0, 100.0], size=(60, 60))
     w[10:50, 30] = np.inf  # a wall with gaps at both ends
@@ -122,7 +133,7 @@ def test_same_cost_as_skimage_mcp_geometric() -> None:
     assert abs(res.cost - costs[290, 280]) <= 1e-9 * res.cost
 
 
-def test_symmetric_cost() -> None:
+def test_symmetric_cost(ways: str) -> None:
     w = Weights().lut()[city_classes(120, 100, seed=4, block_px=40)]
     a = plan(w, (3, 4), (110, 90), 0.5).cost
     b = plan(w, (110, 90), (3, 4), 0.5).cost
@@ -179,16 +190,22 @@ def test_property_optimal_on_any_small_map(h: int, w_: int, seed: int) -> None:
     w = rng.uniform(0.5, 200.0, size=(h, w_))
     start = (int(rng.integers(0, h)), int(rng.integers(0, w_)))
     goal = (int(rng.integers(0, h)), int(rng.integers(0, w_)))
-    assert_optimal(w, start, goal, 1.0)
+    default = planner.BOTH_WAYS_NODES
+    try:
+        for nodes in (default, 0):  # one way, then both ways
+            planner.BOTH_WAYS_NODES = nodes
+            assert_optimal(w, start, goal, 1.0)
+    finally:
+        planner.BOTH_WAYS_NODES = default
 
 
-def test_start_equals_goal() -> None:
+def test_start_equals_goal(ways: str) -> None:
     w = np.full((5, 5), 20.0)
     res = plan(w, (2, 2), (2, 2))
     assert res.cost == 0.0 and res.path.tolist() == [[2, 2]]
 
 
-def test_errors_are_clear() -> None:
+def test_errors_are_clear(ways: str) -> None:
     w = np.full((10, 10), 20.0)
     with pytest.raises(InputError, match="start pixel .* off the 10x10 map"):
         plan(w, (-1, 0), (5, 5))
@@ -244,3 +261,100 @@ def test_landmark_bound_is_consistent_on_every_step() -> None:
             step = math.hypot(dr, dc) * gsd * 0.5 * (a + b)
             ok = np.isfinite(step) & np.isfinite(hb)
             assert np.all(ha[ok] <= step[ok] + hb[ok] + 1e-9 * np.maximum(1.0, hb[ok]))
+
+
+def _passable_pairs(
+    w: np.ndarray, rng: np.random.Generator, n: int
+) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    passable = np.argwhere(np.isfinite(w))
+    pick = [tuple(int(v) for v in passable[rng.integers(len(passable))]) for _ in range(2 * n)]
+    return [(pick[2 * i], pick[2 * i + 1]) for i in range(n)]  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_both_ways_matches_dijkstra_on_odd_maps(seed: int, ways: str) -> None:
+    """From both ends at once: scipy's cost and a real path on maps from 1 pixel to 1 row,
+    with impassable pixels that cut off parts (no route: NoRouteError), weights over 1 to 1e6,
+    start == goal, with and without landmarks and a length price."""
+    rng = np.random.default_rng(300 + seed)
+    shapes = [(1, 1), (1, 40), (40, 1), (2, 2), (17, 63), (55, 30)]
+    H, W = shapes[seed % len(shapes)]
+    w = rng.choice([5.0, 20.0, 100.0], size=(H, W))
+    if seed % 3 == 1:
+        w *= 10.0 ** rng.integers(0, 6, size=(H, W))
+    if H * W > 4:
+        w[rng.random((H, W)) < 0.25] = np.inf
+        w.flat[rng.integers(H * W)] = 5.0  # at least one passable pixel
+    lm = Landmarks.build(w, 0.3)
+    pairs = _passable_pairs(w, rng, 5)
+    pairs.append((pairs[0][0], pairs[0][0]))
+    for a, b in pairs:
+        ref = reference_cost(w, a, b, 0.3)
+        for landmarks in (None, lm):
+            if not math.isfinite(ref):
+                with pytest.raises(NoRouteError):
+                    plan(w, a, b, 0.3, landmarks)
+                continue
+            assert_optimal(w, a, b, 0.3, landmarks)
+            # a length price lam: the same search on w + lam, its bounds raised by lam x octile
+            lam = 7.0
+            priced = plan(w + lam, a, b, 0.3, landmarks, length_price=lam)
+            assert abs(priced.cost - reference_cost(w + lam, a, b, 0.3)) <= 1e-9 * max(ref, 1)
+
+
+def test_both_ways_on_one_core_stays_exact(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With one core the two sides take turns (the other thread inherits this one's CPU set):
+    the same costs as scipy's, with a wall that cuts the map but for one gap."""
+    monkeypatch.setattr(planner, "BOTH_WAYS_NODES", 0)
+    rng = np.random.default_rng(41)
+    w = Weights().lut()[city_classes(150, 170, seed=8, block_px=40)]
+    w[20:150, 85] = np.inf
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        for a, b in [((0, 0), (149, 169)), ((140, 5), (140, 160)), *_passable_pairs(w, rng, 4)]:
+            assert_optimal(w, a, b)
+    finally:
+        os.sched_setaffinity(0, cpus)
+
+
+def test_plan_searches_large_maps_from_both_ends(monkeypatch: pytest.MonkeyPatch) -> None:
+    """From :data:`planner.BOTH_WAYS_NODES` pixels up, ``plan`` runs both ways: MCP's cost,
+    fewer expansions than from one end, and a path through the middle that joins up."""
+    w = Weights().lut()[city_classes(1100, 1000, seed=9, block_px=80)]
+    assert w.size >= planner.BOTH_WAYS_NODES
+    start, goal = (3, 4), (1090, 990)
+    both = plan(w, start, goal, 0.5)
+    costs, _ = MCP_Geometric(w).find_costs([start], [goal])
+    assert abs(both.cost - 0.5 * costs[goal]) <= 1e-9 * both.cost
+    assert tuple(both.path[0]) == start and tuple(both.path[-1]) == goal
+    assert abs(path_cost(w, both.path, 0.5) - both.cost) <= 1e-9 * both.cost
+    monkeypatch.setattr(planner, "BOTH_WAYS_NODES", w.size + 1)
+    one_way = plan(w, start, goal, 0.5)
+    assert abs(one_way.cost - both.cost) <= 1e-9 * both.cost
+    assert both.expanded < one_way.expanded
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_both_ways_at_once_on_larger_maps_match_dijkstra(seed: int, ways: str) -> None:
+    """Maps big enough that both sides run at the same time for a while (on small ones one
+    side may be done before the other's thread starts): walls with gaps, impassable
+    specks, weights over 1 to 1e4, pairs near and far."""
+    rng = np.random.default_rng(500 + seed)
+    H, W = 420, 380
+    w = rng.choice([5.0, 20.0, 100.0], size=(H, W)) * 10.0 ** rng.integers(0, 3, size=(H, W))
+    w[rng.random((H, W)) < 0.1] = np.inf
+    for c in (90, 200, 310):
+        w[: H - 60, c] = np.inf
+        w[60:, c + 20] = np.inf
+    pairs = [((0, 0), (H - 1, W - 1)), ((H // 2, 5), (H // 2, W - 5)), ((H // 2, 5), (H // 2, 6))]
+    for a, b in pairs:
+        w[a] = w[b] = 5.0
+    lm = Landmarks.build(w, 0.5) if seed == 0 else None
+    for a, b in [*pairs, *_passable_pairs(w, rng, 2)]:
+        ref = reference_cost(w, a, b, 0.5)
+        if math.isfinite(ref):
+            assert_optimal(w, a, b, 0.5, lm)
+        else:
+            with pytest.raises(NoRouteError):
+                plan(w, a, b, 0.5, lm)

@@ -15,8 +15,10 @@ bucket queue on the key ``f = g + h`` with buckets as wide as the cheapest step,
 out within a bucket, and the search is label correcting (a node improved after its expansion is
 expanded again), which keeps it exact without ordering nodes within a bucket: no heap, no
 decrease-key (a small heap holds only keys beyond the ring of buckets), 9 B per node (see
-:func:`_search`). The same loop without a goal or heuristic is
-the Dijkstra that builds the landmark tables.
+:func:`_search`). On maps from :data:`BOTH_WAYS_NODES` pixels two such searches run at once
+on two threads, one from each end, pruned by what the other has done (:func:`_both_ways`;
+9 B per node each). The same loop without a goal or heuristic is the Dijkstra that builds the
+landmark tables.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numba as nb
 import numpy as np
 import numpy.typing as npt
 
+from saferoute._relaxed import load_relaxed, store_relaxed
 from saferoute.errors import InputError, NoRouteError
 
 SQRT2 = math.sqrt(2.0)
@@ -44,6 +47,7 @@ _DC = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
 _LEN = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
 _MAX_BUCKETS = 1 << 16
 _NO_POTENTIAL = np.zeros(0)
+_NO_STEPS = np.zeros(0, dtype=np.int8)
 _DONE = 8
 """Flag in ``parent`` (above the step's 3 bits): the node was expanded at its current cost."""
 
@@ -217,6 +221,10 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     parent: npt.NDArray[np.int8],
     lam_step: float,
     pot: npt.NDArray[np.float64],
+    other_g: npt.NDArray[np.float64],
+    other_parent: npt.NDArray[np.int8],
+    share: npt.NDArray[np.float64],
+    side: int,
 ) -> int:
     """A* from ``(sr, sc)`` to ``(gr, gc)`` on a bucket queue (Dial's), label correcting.
 
@@ -226,6 +234,9 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     long; ``g`` is initialised here): 9 B per node, nothing else is per node. A goal off the
     map (``gr = -1``) with ``h_scale = 0`` and no landmarks makes it Dijkstra to every pixel.
     ``lam_step`` and ``pot`` raise the heuristic (:func:`_h`; a length price, a potential).
+    ``other_g``, ``other_parent`` and ``share`` (empty: one way) make it side ``side`` of the
+    search from both ends (:func:`_both_ways`: ``g`` is then set by the caller, and the
+    search prunes and stops on what the other side shares).
 
     Keys ``f = g + h`` are filed in a ring of ``n_buckets`` buckets of width ``delta`` (the
     cheapest step's cost), first-in first-out lists of entries from a small pool that is
@@ -246,8 +257,12 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     CPU than a heap over the benchmark's replanning windows).
     """
     H, W = w.shape
-    for i in range(H * W):
-        g[i] = np.inf
+    bidir = other_g.shape[0] > 0
+    if bidir and pot.shape[0] > 0:
+        raise ValueError("a potential bounds the cost to the goal only: one side, not both")
+    if not bidir:  # both sides' costs are set before either side starts (:func:`_both_ways`)
+        for i in range(H * W):
+            g[i] = np.inf
     wf = w.reshape(H * W)  # a view (w is C-contiguous): neighbours by offset
     off = np.empty(8, dtype=np.int64)
     step = np.empty(8)
@@ -265,8 +280,16 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
         lm_goal[i] = lm[goal, i]
 
     s = sr * W + sc
+    lm_start = np.empty(lm.shape[1])  # the bound towards the start, for the other side's
+    for i in range(lm_start.shape[0]):
+        lm_start[i] = lm[s, i]
+    mine = 8 * side  # this side's slots in ``share`` (cache lines apart), then the other's
+    theirs = 8 - mine
+    f_other = 0.0  # the other side's queue bound and best meeting, as last read
+    l_other = np.inf
     f0 = _h(sr, sc, gr, gc, h_scale, lm, lm_goal, s, lm_eps, lm_scale, lam_step, pot)
     best = 0.0 if s == goal else np.inf
+    lim = best  # the best path known to either side
     g[s] = 0.0
     parent[s] = 0
     en[0] = s
@@ -311,7 +334,13 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
             if nxt == -1:
                 break
             cur = max(nxt, cur + 1) if nxt == cur else nxt
-            if f0 + (cur - 1) * delta >= best:
+            bound = f0 + (cur - 1) * delta  # at most every key left in the queue
+            if bidir:
+                store_relaxed(share, mine, bound)
+                f_other = load_relaxed(share, theirs)
+                l_other = load_relaxed(share, theirs + 1)
+                lim = min(best, l_other)
+            if max(bound, f_other) >= lim:
                 break
             while o_size > 0 and (ok[0] - f0) / delta < cur + n_buckets - 1:
                 v = on[0]
@@ -353,11 +382,17 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
         pu = parent[u]
         if pu >= _DONE:
             continue
-        parent[u] = pu | _DONE
-        expanded += 1
         gu = g[u]
         ur = u // W
         uc = u - ur * W
+        if bidir:
+            # no path through u beats lim: it reaches the other side's frontier, whose keys
+            # are >= f_other, and h towards our start is consistent (:func:`_both_ways`)
+            hs = _h(ur, uc, sr, sc, h_scale, lm, lm_start, u, lm_eps, lm_scale, lam_step, pot)
+            if gu + f_other - hs >= lim:
+                continue
+        parent[u] = pu | _DONE
+        expanded += 1
         wu = wf[u]
         inner = ur > 0 and ur < H - 1 and uc > 0 and uc < W - 1
         for d in range(8):
@@ -374,11 +409,19 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
                 continue
             g[v] = ng
             parent[v] = d
+            # the other side's step first: 1 B a pixel, mostly in cache; its costs only where set
+            if bidir and load_relaxed(other_parent, v) >= 0:
+                m = ng + load_relaxed(other_g, v)
+                if m < best:
+                    best = m
+                    lim = min(lim, m)
+                    store_relaxed(share, mine + 1, m)
             if v == goal:
-                best = ng
+                best = min(best, ng)
+                lim = min(lim, ng)
                 continue
             f = ng + _h(vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot)
-            if not f < best:
+            if not f < lim:
                 continue
             if (f - f0) / delta >= cur + n_buckets - 1:
                 if o_size == ok.shape[0]:
@@ -411,6 +454,8 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
                 ex[tail[bb]] = e
             tail[bb] = e
             listed += 1
+    if bidir:
+        store_relaxed(share, mine, np.inf)  # done: the other side prunes all it has left
     return expanded
 
 
@@ -432,6 +477,33 @@ def _trace(
         res[len(out) - 1 - i, 0] = out[i][0]
         res[len(out) - 1 - i, 1] = out[i][1]
     return res
+
+
+@nb.njit(cache=True, nogil=True)
+def _clear(g: npt.NDArray[np.float64], parent: npt.NDArray[np.int8]) -> None:
+    """Costs ``inf`` and steps -1: no pixel reached yet (what the other side reads)."""
+    for i in range(g.shape[0]):
+        g[i] = np.inf
+        parent[i] = -1
+
+
+@nb.njit(cache=True, nogil=True)
+def _meeting(
+    ga: npt.NDArray[np.float64],
+    pa: npt.NDArray[np.int8],
+    gb: npt.NDArray[np.float64],
+    pb: npt.NDArray[np.int8],
+    n: int,
+) -> tuple[float, int]:
+    """The pixel with the least ``ga + gb`` and that sum (``inf, -1`` if none is finite),
+    among the pixels both sides reached (steps ``pa``, ``pb`` set: 1 B a pixel to read)."""
+    best, at = np.inf, -1
+    for i in range(n):
+        if pa[i] >= 0 and pb[i] >= 0:
+            x = ga[i] + gb[i]
+            if x < best:
+                best, at = x, i
+    return best, at
 
 
 @nb.njit(cache=True, nogil=True)
@@ -529,14 +601,16 @@ class _Workspace:
         self.parent = np.empty(n, dtype=np.int8)
 
     @classmethod
-    def get(cls, n: int) -> _Workspace:
-        """A workspace of at least ``n`` nodes: this thread's kept one when it is big enough."""
+    def get(cls, n: int, slot: int = 0) -> _Workspace:
+        """A workspace of at least ``n`` nodes: this thread's kept one when it is big enough
+        (``slot`` 1: the second one, for the search from the goal)."""
         if n > _KEEP_NODES:
             return cls(n)
-        ws: _Workspace | None = getattr(_kept, "ws", None)
+        name = f"ws{slot}"
+        ws: _Workspace | None = getattr(_kept, name, None)
         if ws is None or ws.n < n:
             ws = cls(n)
-            _kept.ws = ws
+            setattr(_kept, name, ws)
         return ws
 
 
@@ -604,6 +678,10 @@ class Landmarks:
                 ws.parent,
                 0.0,
                 _NO_POTENTIAL,
+                _NO_POTENTIAL,
+                _NO_STEPS,
+                _NO_POTENTIAL,
+                0,
             )
             return float(_store_rounded_down(ws.g, dist, i))
 
@@ -663,6 +741,119 @@ def _potential(  # noqa: PLR0913
     return out
 
 
+BOTH_WAYS_NODES = 1 << 20
+"""Maps from this many pixels (1 Mpx) are searched from both ends at once (:func:`_both_ways`);
+on smaller ones (replanning windows) a second thread costs more than it saves."""
+
+
+def _both_ways(  # noqa: PLR0913
+    w: npt.NDArray[np.float64],
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    gsd: float,
+    h_scale: float,
+    delta: float,
+    n_buckets: int,
+    lm: npt.NDArray[np.float32],
+    lm_eps: float,
+    lm_scale: float,
+    lam_step: float,
+) -> tuple[float, npt.NDArray[np.int64] | None, int]:
+    """The least cost from ``start`` to ``goal``, its path (None if there is none) and the
+    expansions: two :func:`_search` at once, one from each end, on two threads.
+
+    **The search from the goal is the same search.** A step costs ``len x (w[a] + w[b]) / 2``
+    both ways, so the cost from ``goal`` to a pixel is the cost from that pixel to ``goal``,
+    and the side from the goal is :func:`_search` from ``goal`` with the heuristic towards
+    ``start``: the octile bound is symmetric, a landmark's ``|d(L, start) - d(L, n)|`` bounds
+    ``d(n, start)`` as it bounds ``d(start, n)``; both stay consistent.
+
+    **What the two share** (NBA*: Pijls and Post, 2009, on a bucket queue): each side ``X``
+    publishes ``F_X``, a lower bound of every key in its queue (its bucket's lower edge less a
+    bucket, ``inf`` once it stops), and ``L_X``, the least ``g_X(v) + g_Y(v)`` it saw when it
+    lowered a ``g_X(v)``, reading the other side's costs ``g_Y`` as they are. With
+    ``L = min(L_A, L_B)``, side ``A`` (from ``s``; ``h_A`` towards ``t``, ``h_B`` towards ``s``)
+
+    - files no node whose key ``g_A + h_A`` is not below ``L``,
+    - expands no node ``x`` with ``g_A(x) + F_B - h_B(x) >= L``: a path on from ``x`` meets
+      B's frontier at some ``y``, so it costs at least ``g_A(x) + d(x, y) + g_B(y) >=
+      g_A(x) + f_B(y) - h_B(x)`` (``h_B`` consistent), and ``f_B(y) >= F_B``,
+    - stops when ``max(F_A, F_B) >= L`` or its queue is empty.
+
+    **Why it is exact, with no lock.** Every value either side reads late is on the safe side:
+    ``F`` only rises, ``L`` and the costs only fall (an aligned 8-byte store is never seen
+    torn), so a late read prunes less and stops later, never wrongly. Take an optimal path
+    ``P`` of cost ``C``. If some pixel of ``P`` ends with both costs exact, the final scan for
+    the least ``g_A + g_B`` over all pixels (after both sides are done, so no read is late)
+    finds ``C``: that scan also covers a meeting neither side saw while both wrote it at once.
+    Otherwise each side's first pixel of ``P`` not expanded at its exact cost (``a`` from
+    ``s``, ``b`` from ``t``; ``a`` before ``b`` on ``P``) has its exact cost and a key at most
+    ``C``. Suppose ``L > C`` throughout. Neither rule above can drop ``a`` or ``b``: the first
+    rule needs a key ``>= L``; for the second, at the first time either side dropped its pixel
+    the other's was still queued with a key ``>= F`` (as read), so ``g_A(a) + F_B - h_B(a) <=
+    d(s, a) + d(b, t) + h_B(b) - h_B(a) <= C < L``. A side with such a pixel queued neither
+    stops nor runs dry, yet both end (label correcting terminates): so ``L`` reaches ``C``,
+    and the scan finds it. Unreachable goals end fast: the side in the smaller component runs
+    dry, publishes ``F = inf``, and the other stops.
+
+    The two threads share only the cost arrays (read, never written, across) and one small
+    array of bounds; with one core free they take turns and stay exact.
+    """
+    n = w.size
+    ws_a, ws_b = _Workspace.get(n), _Workspace.get(n, slot=1)
+    # F_A, L_A at 0, 1; F_B, L_B at 8, 9 (each side's slots on a cache line of their own)
+    share = np.zeros(16)
+    share[1] = share[9] = np.inf
+    ready = threading.Barrier(2, timeout=60.0)
+
+    def side(i: int) -> int:
+        me, other = (ws_a, ws_b) if i == 0 else (ws_b, ws_a)
+        (r, c), (gr, gc) = (start, goal) if i == 0 else (goal, start)
+        _clear(me.g, me.parent)
+        ready.wait()  # neither side reads the other's costs before they are set
+        return int(
+            _search(
+                w,
+                r,
+                c,
+                gr,
+                gc,
+                gsd,
+                h_scale,
+                delta,
+                n_buckets,
+                lm,
+                lm_eps,
+                lm_scale,
+                me.g,
+                me.parent,
+                lam_step,
+                _NO_POTENTIAL,
+                other.g,
+                other.parent,
+                share,
+                i,
+            )
+        )
+
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        back = pool.submit(side, 1)
+        try:
+            expanded = side(0)
+        except BaseException:
+            ready.abort()
+            raise
+        expanded += back.result()
+    cost, v = _meeting(ws_a.g, ws_a.parent, ws_b.g, ws_b.parent, n)
+    if v < 0:
+        return np.inf, None, expanded
+    W = w.shape[1]
+    vr, vc = divmod(int(v), W)
+    to_v = _trace(ws_a.parent, W, start[0], start[1], vr, vc)
+    to_goal = _trace(ws_b.parent, W, goal[0], goal[1], vr, vc)[::-1]
+    return float(cost), np.concatenate([to_v, to_goal[1:]]), expanded
+
+
 def plan(  # noqa: PLR0913
     weights: npt.NDArray[np.float64],
     start: tuple[int, int],
@@ -705,9 +896,16 @@ def plan(  # noqa: PLR0913
     if not (math.isfinite(length_price) and length_price >= 0):
         raise InputError(f"the length price must be >= 0, got {length_price!r}")
     t0 = time.perf_counter()
-    ws = _Workspace.get(w.size)
     lam_step = length_price * gsd_m
     h_scale = gsd_m * w_min
+    if potential is None and not keep_potential and w.size >= BOTH_WAYS_NODES:
+        cost, both, expanded = _both_ways(
+            w, start, goal, gsd_m, h_scale, delta, n_buckets, lm, lm_eps, lm_scale, lam_step
+        )
+        if both is None:
+            raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}")
+        return PlanResult(both, cost, expanded, time.perf_counter() - t0)
+    ws = _Workspace.get(w.size)
     expanded = _search(
         w,
         *start,
@@ -723,6 +921,10 @@ def plan(  # noqa: PLR0913
         ws.parent,
         lam_step,
         pot,
+        _NO_POTENTIAL,
+        _NO_STEPS,
+        _NO_POTENTIAL,
+        0,
     )
     H, W = w.shape
     cost = float(ws.g[goal[0] * W + goal[1]])
