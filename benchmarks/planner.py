@@ -5,6 +5,10 @@ Every (map, pair, method) runs in a fresh subprocess so that its peak memory is 
 map (and, for saferoute+ALT, its landmark table) was loaded. Run::
 
     python benchmarks/planner.py [--sizes 4000,8000] [--helsinki-gsd 0.25] [--out FILE.md]
+        [--methods ours,ours one way,ours+alt,pyastar2d]
+
+``ours`` is ``plan`` as shipped (from both ends at once on maps from 1 Mpx), ``ours one way``
+the same search from the start alone.
 
 ``--oneshot`` measures the whole command instead, side by side in one run: ``saferoute plan``
 on a Helsinki map file, corner to corner (a process from start to exit: imports, loading the
@@ -32,7 +36,7 @@ from typing import Any
 import numpy as np
 
 HERE = Path(__file__).resolve()
-METHODS = ["mcp", "ours", "ours+alt", "pyastar2d"]
+METHODS = ["mcp", "ours", "ours one way", "ours+alt", "pyastar2d"]
 
 
 def _rss_kb(field: str) -> int:
@@ -104,6 +108,10 @@ def worker(map_name: str, pair: str, method: str) -> dict[str, Any]:
         cost = path_cost(w, path, gsd)  # its own cost definition differs; ours of its path
         expanded = None
     else:
+        if method == "ours one way":  # the search from the start alone, for comparison
+            from saferoute import planner
+
+            planner.BOTH_WAYS_NODES = w.size + 1
         res = plan(w, start, goal, gsd, lm)
         path, cost, expanded = res.path, res.cost, res.expanded
     seconds = time.perf_counter() - t
@@ -170,7 +178,8 @@ def oneshot(  # noqa: PLR0915
     """``saferoute plan`` end to end vs load + MCP_Geometric, alternating; the table's lines.
 
     ``before``: another interpreter (an older checkout's) whose ``saferoute plan`` runs too,
-    whose receipt must equal ours but for the planning time."""
+    whose optimal cost must equal ours (the rest of the receipt too, unless the two found
+    different paths of that cost)."""
     from saferoute import mapbuild, mapfile
     from saferoute.samples import sample_extract
 
@@ -216,12 +225,15 @@ def oneshot(  # noqa: PLR0915
                 receipt = json.loads(stdout)
                 m["cost"] = receipt["optimal_path_cost"]
                 receipt.pop("planning_time_s")
+                receipt.pop("expanded_nodes")  # one way or both: other counts, same optimum
                 receipts.append(receipt)
             else:
                 m["cost"] = json.loads(stdout.strip().splitlines()[-1])["cost"]
             got[name] = m
-        if any(r != receipts[0] for r in receipts):
-            raise SystemExit("the receipts of before and now differ")
+        if any(r["optimal_path_cost"] != receipts[0]["optimal_path_cost"] for r in receipts):
+            raise SystemExit("the optimal costs of before and now differ")
+        if any(r != receipts[0] for r in receipts):  # another path of the same cost (ties)
+            print("receipts differ beyond the optimal cost (another optimal path)", flush=True)
         ref = got["load + MCP"]
         ratios.append(
             (
@@ -273,6 +285,7 @@ def main() -> None:
         "--before", help="--oneshot: also run this interpreter's saferoute plan (e.g. main's)"
     )
     ap.add_argument("--worker-peer", nargs=5)
+    ap.add_argument("--methods", default=",".join(METHODS), help=f"some of {METHODS}")
     args = ap.parse_args()
     if args.worker:
         print(json.dumps(worker(*args.worker)))
@@ -287,6 +300,9 @@ def main() -> None:
         if args.out:
             args.out.write_text("\n".join(lines) + "\n")
         return
+    methods = [m for m in args.methods.split(",") if m and m != "mcp"]
+    if unknown := set(methods) - set(METHODS):
+        raise SystemExit(f"unknown --methods {sorted(unknown)}; known: {METHODS}")
     maps = [f"city{s}" for s in args.sizes.split(",") if s] + [
         f"helsinki@{g}" for g in args.helsinki_gsd.split(",") if g
     ]
@@ -297,7 +313,7 @@ def main() -> None:
     ]
     for map_name in maps:
         for pair in ("corner-to-corner", "mid-range"):
-            rows = {m: run(map_name, pair, m) for m in METHODS}
+            rows = {m: run(map_name, pair, m) for m in ["mcp", *methods]}
             ref = rows["mcp"]
             for m, r in rows.items():
                 if "error" in r:

@@ -386,10 +386,24 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
         ur = u // W
         uc = u - ur * W
         if bidir:
+            # a meeting, checked as nodes are expanded (once each, not at every step: late
+            # is safe, :func:`_both_ways`): the other side's step first (1 B a pixel, mostly
+            # in cache), its cost only where it has one
+            if load_relaxed(other_parent, u) >= 0:
+                m = gu + load_relaxed(other_g, u)
+                if m < best:
+                    best = m
+                    lim = min(lim, m)
+                    store_relaxed(share, mine + 1, m)
             # no path through u beats lim: it reaches the other side's frontier, whose keys
             # are >= f_other, and h towards our start is consistent (:func:`_both_ways`)
-            hs = _h(ur, uc, sr, sc, h_scale, lm, lm_start, u, lm_eps, lm_scale, lam_step, pot)
-            if gu + f_other - hs >= lim:
+            if (
+                gu + f_other >= lim
+                and gu
+                + f_other
+                - _h(ur, uc, sr, sc, h_scale, lm, lm_start, u, lm_eps, lm_scale, lam_step, pot)
+                >= lim
+            ):
                 continue
         parent[u] = pu | _DONE
         expanded += 1
@@ -409,13 +423,6 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
                 continue
             g[v] = ng
             parent[v] = d
-            # the other side's step first: 1 B a pixel, mostly in cache; its costs only where set
-            if bidir and load_relaxed(other_parent, v) >= 0:
-                m = ng + load_relaxed(other_g, v)
-                if m < best:
-                    best = m
-                    lim = min(lim, m)
-                    store_relaxed(share, mine + 1, m)
             if v == goal:
                 best = min(best, ng)
                 lim = min(lim, ng)
