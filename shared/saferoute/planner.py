@@ -777,22 +777,24 @@ def _both_ways(  # noqa: PLR0913
 
     **What the two share** (NBA*: Pijls and Post, 2009, on a bucket queue): each side ``X``
     publishes ``F_X``, a lower bound of every key in its queue (its bucket's lower edge less a
-    bucket, ``inf`` once it stops), and ``L_X``, the least ``g_X(v) + g_Y(v)`` it saw when it
-    lowered a ``g_X(v)``, reading the other side's costs ``g_Y`` as they are. With
+    bucket, ``inf`` once it stops), and ``L_X``, the least ``g_X(v) + g_Y(v)`` over the nodes
+    ``v`` it expanded (and the goal), reading the other side's costs ``g_Y`` as they are
+    (:mod:`saferoute._relaxed`: never a value kept in a register, never a torn one). With
     ``L = min(L_A, L_B)``, side ``A`` (from ``s``; ``h_A`` towards ``t``, ``h_B`` towards ``s``)
 
     - files no node whose key ``g_A + h_A`` is not below ``L``,
     - expands no node ``x`` with ``g_A(x) + F_B - h_B(x) >= L``: a path on from ``x`` meets
       B's frontier at some ``y``, so it costs at least ``g_A(x) + d(x, y) + g_B(y) >=
       g_A(x) + f_B(y) - h_B(x)`` (``h_B`` consistent), and ``f_B(y) >= F_B``,
-    - stops when ``max(F_A, F_B) >= L`` or its queue is empty.
+    - stops when ``max(F_A, F_B) >= L`` (with ``F_B >= L`` the second rule drops every node
+      left, as ``h_B(x) <= d(s, x) <= g_A(x)``) or its queue is empty.
 
     **Why it is exact, with no lock.** Every value either side reads late is on the safe side:
-    ``F`` only rises, ``L`` and the costs only fall (an aligned 8-byte store is never seen
-    torn), so a late read prunes less and stops later, never wrongly. Take an optimal path
+    ``F`` only rises, ``L`` and the costs only fall, and each ``L`` is the cost of a real
+    path, so a late read prunes less and stops later, never wrongly. Take an optimal path
     ``P`` of cost ``C``. If some pixel of ``P`` ends with both costs exact, the final scan for
-    the least ``g_A + g_B`` over all pixels (after both sides are done, so no read is late)
-    finds ``C``: that scan also covers a meeting neither side saw while both wrote it at once.
+    the least ``g_A + g_B`` over the pixels both reached (after both sides are done, so no
+    read is late) finds ``C``, also where neither side saw the meeting in time.
     Otherwise each side's first pixel of ``P`` not expanded at its exact cost (``a`` from
     ``s``, ``b`` from ``t``; ``a`` before ``b`` on ``P``) has its exact cost and a key at most
     ``C``. Suppose ``L > C`` throughout. Neither rule above can drop ``a`` or ``b``: the first
