@@ -7,7 +7,9 @@ landmark table, preview, satellite mosaic) are blobs (:mod:`services.core.blobs`
 digest (``blob_<name>`` fields). A miss files the record (:mod:`services.core.records`) and
 enqueues the build job with ``job_id=<map id>, unique=True``: concurrent identical requests
 (from any number of API processes) enqueue one job, and the job itself holds a lock before
-building, so even a re-delivered job does not build twice.
+building, so even a re-delivered job does not build twice. A map is ready once its classes,
+layers and preview are stored; its landmark table follows in the background
+(:mod:`services.mapper.landmarks`) and is attached to the record when built.
 
 Map completion does not know who waits for it: :data:`ON_FINISHED` and :data:`ON_FAILED`
 are lists of callbacks (missions register theirs), run by whoever ended the map.
@@ -24,12 +26,15 @@ from redis import Redis
 
 from services.core import jobs, keys, metrics, records
 from services.core.settings import Settings
-from services.core.sources import MapSpec, check_size
+from services.core.sources import MapSpec, check_size, max_pixels
 from services.core.status import FAILED, FINISHED, Status, number, text
 
-BLOBS = ("classes", "landmarks", "preview", "satellite")
+BLOBS = ("classes", "landmarks", "preview", "satellite", "tiles", "coarse")
 """The blobs a finished map names: ``blob_<name>`` holds the digest, ``bytes_<name>`` the
-size (landmarks and satellite are optional)."""
+size (landmarks and satellite are optional). A tiled map (above ``max_map_pixels``) names
+``tiles`` (its tile index, :data:`services.core.tiledmaps.FIELD`; ``bytes_tiles``: its
+distinct tiles' bytes) and ``coarse`` (the city-wide search's coarse grid) instead of
+``classes``."""
 
 LAYER_BYTES_PER_PX = 20
 """The companion layers of an OSM map (obstacles, four population components), float32 each,
@@ -58,6 +63,13 @@ class MapState:
     sizes: dict[str, int]
     blobs: dict[str, str]
     """Blob name -> digest, once finished."""
+    landmarks: records.SideState | None = None
+    """Once finished, its landmark table's state (built after the map, in the background:
+    :mod:`services.mapper.landmarks`): queued, building, ready or absent (too large, or its
+    build failed: :attr:`landmarks_error`)."""
+    landmarks_progress: float | None = None
+    """The table's build progress (0..1) while it is building."""
+    landmarks_error: str | None = None
 
 
 _FIELDS = (
@@ -69,6 +81,8 @@ _FIELDS = (
     "runs",
     "created_at",
     "finished_at",
+    "landmarks",
+    "landmarks_error",
     *(f"blob_{b}" for b in BLOBS),
     *(f"bytes_{b}" for b in BLOBS),
 )
@@ -76,10 +90,13 @@ _FIELDS = (
 
 def estimated_bytes(settings: Settings, spec: MapSpec) -> int:
     """An upper bound of the blobs a map will hold, known before it is built: one class byte
-    per pixel (before compression), the landmark table when it fits, and the preview."""
+    per pixel (before compression), the landmark table when it fits, and the preview (a
+    tiled map: its tiles and small blobs, 2 B/px)."""
     from services.core.blobs import landmarks_nbytes
 
-    width, height = check_size(spec.bbox_obj(), spec.gsd_m, settings.max_map_pixels)
+    width, height = check_size(spec.bbox_obj(), spec.gsd_m, max_pixels(settings, spec.source))
+    if width * height > settings.max_map_pixels:  # tiled: 1 B/px of tiles, no layers nor table
+        return 2 * width * height
     lm = landmarks_nbytes(height, width)
     lm = lm if lm <= settings.landmarks_max_bytes else 0
     rgb = 3 * width * height if spec.source == "imagery" else 0
@@ -88,8 +105,10 @@ def estimated_bytes(settings: Settings, spec: MapSpec) -> int:
 
 
 def is_ready(conn: Redis, map_id: str) -> bool:
-    status, cog = conn.hmget(keys.map_record(map_id), ["status", "blob_classes"])  # type: ignore[misc]
-    return bool(status == FINISHED.encode() and cog)
+    status, cog, tiles = conn.hmget(  # type: ignore[misc]
+        keys.map_record(map_id), ["status", "blob_classes", "blob_tiles"]
+    )
+    return bool(status == FINISHED.encode() and (cog or tiles))
 
 
 def touch(conn: Redis, settings: Settings, map_id: str) -> None:
@@ -126,7 +145,7 @@ def ensure(conn: Redis, settings: Settings, spec: MapSpec) -> MapState:
         with conn.pipeline(transaction=False) as pipe:
             metrics.count(pipe, "map_cache_misses")
             pipe.execute()
-    width, height = check_size(spec.bbox_obj(), spec.gsd_m, settings.max_map_pixels)
+    width, height = check_size(spec.bbox_obj(), spec.gsd_m, max_pixels(settings, spec.source))
     timeout = settings.map_timeout_s(width * height)
     jobs.enqueue_unique(
         jobs.queue(conn, keys.QUEUE_MAPS),
@@ -150,12 +169,20 @@ def read(conn: Redis, map_id: str) -> MapState | None:
     meta_text = text(raw, "meta")
     blobs = {b: d for b in BLOBS if (d := text(raw, f"blob_{b}"))}
     sizes = {}
+    table: records.SideState | None = None
+    table_progress = None
     if status == FINISHED:
+        table = records.side_state(raw, "landmarks")
+        if table == records.SIDE_BUILDING:
+            lm_job = jobs.fetch(conn, keys.landmarks_job(map_id))
+            table_progress = float(lm_job.meta.get("progress", 0.0)) if lm_job else 0.0
         names = {"classes": "classes_tif", "landmarks": "landmarks", "preview": "preview_png"}
         names["satellite"] = "satellite_tif"
+        names["tiles"], names["coarse"] = "tiles", "coarse_npy"
         sizes = {f"{names[b]}_bytes": int(number(raw, f"bytes_{b}") or 0) for b in BLOBS}
-        if not sizes["satellite_tif_bytes"]:
-            del sizes["satellite_tif_bytes"]
+        for optional in ("satellite_tif_bytes", "tiles_bytes", "coarse_npy_bytes"):
+            if not sizes[optional]:
+                del sizes[optional]
     return MapState(
         map_id=map_id,
         status=status,
@@ -170,6 +197,11 @@ def read(conn: Redis, map_id: str) -> MapState | None:
         finished_at=number(raw, "finished_at"),
         sizes=sizes,
         blobs=blobs,
+        landmarks=table,
+        landmarks_progress=table_progress,
+        landmarks_error=(text(raw, "landmarks_error") or None)
+        if table == records.SIDE_ABSENT
+        else None,
     )
 
 

@@ -95,7 +95,7 @@ def overpass_stub(tiny_osm: Any) -> Iterator[OverpassStub]:
     stub.stop()
 
 
-EXPECTED_WORKERS = {"maps": 1, "plans": 2, "replays": 1, "uploads": 1}
+EXPECTED_WORKERS = {"maps": 1, "plans": 2, "replays": 1, "uploads": 1, "landmarks": 1}
 
 
 def _wait_ready(url: str, procs: dict[str, subprocess.Popen[bytes]], logs: Path) -> None:
@@ -163,6 +163,7 @@ def service(
     argv = {
         "api": [py, "-m", "services.api", "--host", "127.0.0.1", "--port", str(port)],
         "mapper": [py, "-m", "services.mapper"],
+        "landmarks": [py, "-m", "services.mapper", "--landmarks"],
         "plans-1": [py, "-m", "services.worker", "plans"],
         "plans-2": [py, "-m", "services.worker", "plans"],
         "replays": [py, "-m", "services.worker", "replays"],
