@@ -60,6 +60,80 @@ def map_spec(
         raise invalid([*loc, "bbox"], str(exc)) from None
 
 
+RULE_FIELDS = frozenset(
+    {
+        "zones",
+        "authorisations",
+        "departure",
+        "clearance_m",
+        "lateral_m",
+        "risk",
+        "uas",
+        "max_igrc",
+        "max_detour_pct",
+        "alternatives",
+    }
+)
+"""The request's fields :func:`flight_rules` reads (with the map's population layers)."""
+
+
+class Specs:
+    """Mission specs of one request's missions (one, or a batch's thousands), sharing what
+    they have in common: missions asking for the same map get one :class:`MapSpec` (resolved,
+    and its id computed, once) and missions with the same rules on the same map one rules
+    dict (zone sets looked up once). Errors name the first mission that has them."""
+
+    def __init__(
+        self,
+        conn: Redis,
+        settings: Settings,
+        tenant: str,
+        extracts: list[ExtractInfo] | None = None,
+    ) -> None:
+        self.conn, self.settings, self.tenant, self.extracts = conn, settings, tenant, extracts
+        self._maps: dict[tuple[Any, ...], MapSpec] = {}
+        self._rules: dict[tuple[str, str], dict[str, Any]] = {}
+
+    def spec(self, req: MissionRequest, loc: Sequence[str | int] = ("body",)) -> MissionSpec:
+        settings = self.settings
+        start = LatLon(req.start.lat, req.start.lon)
+        goal = LatLon(req.goal.lat, req.goal.lon)
+        source = req.source or settings.default_source
+        gsd_m = req.gsd_m or settings.default_gsd_m
+        weights = req.weights.model_dump_json() if req.weights is not None else ""
+        try:
+            bbox = req.bbox.to_bbox() if req.bbox else default_bbox(start, goal, settings)
+            key = (source, bbox.south, bbox.west, bbox.north, bbox.east, gsd_m, weights)
+            spec = self._maps.get(key)
+            if spec is None:
+                spec = sources.resolve(
+                    self.conn,
+                    settings,
+                    source,
+                    bbox,
+                    gsd_m,
+                    _weights(req.weights),
+                    extracts=self.extracts,
+                )
+                self._maps[key] = spec
+        except InputError as exc:
+            raise invalid([*loc, "bbox"], str(exc)) from None
+        rules_key = (spec.map_id, req.model_dump_json(include=set(RULE_FIELDS)))
+        rules = self._rules.get(rules_key)
+        if rules is None:
+            rules = flight_rules(self.conn, settings, req, self.tenant, spec, loc)
+            self._rules[rules_key] = rules
+        return MissionSpec(
+            (start.lat, start.lon),
+            (goal.lat, goal.lon),
+            req.altitude_m,
+            req.speed_mps,
+            spec,
+            self.tenant,
+            rules,
+        )
+
+
 def mission_spec(
     conn: Redis,
     settings: Settings,
@@ -68,30 +142,8 @@ def mission_spec(
     loc: Sequence[str | int] = ("body",),
     extracts: list[ExtractInfo] | None = None,
 ) -> MissionSpec:
-    start = LatLon(req.start.lat, req.start.lon)
-    goal = LatLon(req.goal.lat, req.goal.lon)
-    try:
-        bbox = req.bbox.to_bbox() if req.bbox else default_bbox(start, goal, settings)
-        spec = sources.resolve(
-            conn,
-            settings,
-            req.source or settings.default_source,
-            bbox,
-            req.gsd_m or settings.default_gsd_m,
-            _weights(req.weights),
-            extracts=extracts,
-        )
-    except InputError as exc:
-        raise invalid([*loc, "bbox"], str(exc)) from None
-    return MissionSpec(
-        (start.lat, start.lon),
-        (goal.lat, goal.lon),
-        req.altitude_m,
-        req.speed_mps,
-        spec,
-        tenant,
-        flight_rules(conn, settings, req, tenant, spec, loc),
-    )
+    """The spec of one mission (a batch's: :class:`Specs`)."""
+    return Specs(conn, settings, tenant, extracts).spec(req, loc)
 
 
 def flight_rules(

@@ -25,7 +25,12 @@ def canonical_json(value: Any) -> str:
 
 
 def content_id(kind: str, value: Any) -> str:
-    digest = hashlib.sha256(canonical_json(value).encode()).hexdigest()
+    return content_id_of_json(kind, canonical_json(value))
+
+
+def content_id_of_json(kind: str, text: str) -> str:
+    """:func:`content_id` of the value whose :func:`canonical_json` is ``text``."""
+    digest = hashlib.sha256(text.encode()).hexdigest()
     return f"{kind}-{digest[:32]}"
 
 

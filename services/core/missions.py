@@ -72,10 +72,26 @@ class MissionSpec:
         return {**req, "rules": self.rules} if self.rules else req
 
     @cached_property
+    def request_json(self) -> str:
+        """``canonical_json(self.request())`` (the record's ``request``), spliced from its
+        parts' canonical JSON in the order of their sorted keys: the map's key is computed
+        once per map spec, which a batch's missions on one map share."""
+        c = keys.canonical_json
+        parts = [
+            ("altitude_m", c(self.altitude_m)),
+            ("goal", c({"lat": self.goal[0], "lon": self.goal[1]})),
+            ("map", self.map.key_json),
+            ("rules", c(self.rules) if self.rules else ""),
+            ("speed_mps", c(self.speed_mps)),
+            ("start", c({"lat": self.start[0], "lon": self.start[1]})),
+        ]
+        return "{" + ",".join(f'"{k}":{v}' for k, v in parts if v) + "}"
+
+    @cached_property
     def mission_id(self) -> str:
         """The content address of the tenant's request (computed once: a batch names each
         mission several times while filing it)."""
-        return tenants.scoped_id("msn", self.tenant, self.request())
+        return tenants.scoped_id_of_json("msn", self.tenant, self.request_json)
 
 
 @dataclass(frozen=True)
@@ -141,10 +157,9 @@ def enqueue_plans(conn: Redis, settings: Settings, by_map: dict[str, list[str]])
     with conn.pipeline(transaction=True) as pipe:  # the jobs and the records naming them
         for name, args, job_id, _ in planned:
             if name == jobs.PLAN_CHUNK:
-                for mid in args[0]:
-                    records.name_job(pipe, keys.mission_record(mid), job_id)
+                records.name_job(pipe, [keys.mission_record(m) for m in args[0]], job_id)
             else:
-                records.name_job(pipe, keys.mission_record(job_id), None)
+                records.name_job(pipe, [keys.mission_record(job_id)], None)
         jobs.enqueue_many(jobs.queue(conn, keys.QUEUE_PLANS), planned, pipe)
 
 
@@ -224,7 +239,7 @@ def file_records(
         records.Filing(
             keys.mission_record(spec.mission_id),
             {
-                "request": keys.canonical_json(spec.request()),
+                "request": spec.request_json,
                 "map_id": spec.map.map_id,
                 "map_spec": spec.map.to_json(),
                 tenants.FIELD: spec.tenant,
@@ -323,7 +338,7 @@ def _route(
     for mid in ready:
         if mid in healed:  # one job each, unique: two janitors healing at once enqueue one
             ((name, args, job_id, opts),) = plan_jobs(settings, by_id[mid].map.map_id, [mid])
-            records.name_job(conn, keys.mission_record(mid), None)
+            records.name_job(conn, [keys.mission_record(mid)], None)
             jobs.enqueue_unique(q, name, args, job_id, opts)
 
 

@@ -172,59 +172,82 @@ return 1
 """
 )
 
-# Filing. KEYS: record, live set ('' not watched), the index's counter and tenants set (''
-# none). ARGV: ttl (0: none), created_at, statuses to file again over (comma-separated), batch
-# ('' none), index member ('' none), index per-status prefix, index listing ('' none),
-# field/value pairs. Returns 1 when this call filed the record. Filed again, a record keeps
-# its ``runs`` (every run under its id). A record that exists (and is not filed again) joins
-# ``batch`` once -- an ended one counted in it at once, a started one as running -- so a
-# batch filed again after a crash mid-filing completes its count, never counting one twice.
-_FILE = (
+# Filing a record: ``file_record(K, A)``. K: record, live set ('' not watched), the index's
+# counter and tenants set ('' none). A: ttl (0: none), created_at, statuses to file again over
+# (comma-separated), batch ('' none), index member ('' none), index per-status prefix, index
+# listing ('' none), field/value pairs. Returns 1 when this call filed the record. Filed
+# again, a record keeps its ``runs`` (every run under its id). A record that exists (and is
+# not filed again) joins ``batch`` once -- an ended one counted in it at once, a started one
+# as running -- so a batch filed again after a crash mid-filing completes its count, never
+# counting one twice.
+_FILE_RECORD = (
     BATCH_COUNT
     + """
-local st = redis.call('HGET', KEYS[1], 'status')
-local batch = ARGV[4]
-local runs = false
-if st then
-  local again = false
-  for s in string.gmatch(ARGV[3], '[^,]+') do if s == st then again = true end end
-  if not again then
-    if batch == '' then return 0 end
-    local bs = redis.call('HGET', KEYS[1], 'batches')
-    if bs then
-      for b in string.gmatch(bs, '[^,]+') do if b == batch then return 0 end end
-      bs = bs .. ',' .. batch
-    else bs = batch end
-    redis.call('HSET', KEYS[1], 'batches', bs)
-    local started = tonumber(redis.call('HGET', KEYS[1], 'runs') or 0) > 0
-    if st == 'finished' or st == 'failed' then count_end(batch, st, false)
-    elseif started then batch_start(batch) end
-    return 0
+local function file_record(K, A)
+  local st = redis.call('HGET', K[1], 'status')
+  local batch = A[4]
+  local runs = false
+  if st then
+    local again = false
+    for s in string.gmatch(A[3], '[^,]+') do if s == st then again = true end end
+    if not again then
+      if batch == '' then return 0 end
+      local bs = redis.call('HGET', K[1], 'batches')
+      if bs then
+        for b in string.gmatch(bs, '[^,]+') do if b == batch then return 0 end end
+        bs = bs .. ',' .. batch
+      else bs = batch end
+      redis.call('HSET', K[1], 'batches', bs)
+      local started = tonumber(redis.call('HGET', K[1], 'runs') or 0) > 0
+      if st == 'finished' or st == 'failed' then count_end(batch, st, false)
+      elseif started then batch_start(batch) end
+      return 0
+    end
+    runs = redis.call('HGET', K[1], 'runs')
+    redis.call('DEL', K[1])
   end
-  runs = redis.call('HGET', KEYS[1], 'runs')
-  redis.call('DEL', KEYS[1])
-end
-redis.call('HSET', KEYS[1], 'status', 'queued', 'stage', 'queued', 'created_at', ARGV[2])
-if runs then redis.call('HSET', KEYS[1], 'runs', runs) end
-for i = 8, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
-if batch ~= '' then redis.call('HSET', KEYS[1], 'batches', batch) end
-if tonumber(ARGV[1]) > 0 then redis.call('EXPIRE', KEYS[1], ARGV[1]) end
-if KEYS[2] ~= '' then redis.call('ZADD', KEYS[2], ARGV[2], KEYS[1]) end
-if ARGV[5] ~= '' then
-  local tenant = redis.call('HGET', KEYS[1], 'tenant') or ''
-  local function named(p) return (string.gsub(p, '{tenant}', function() return tenant end)) end
-  local seq = 0
-  if KEYS[3] ~= '' then
-    seq = redis.call('INCR', KEYS[3])
-    redis.call('HSET', KEYS[1], 'seq', seq)
+  redis.call('HSET', K[1], 'status', 'queued', 'stage', 'queued', 'created_at', A[2])
+  if runs then redis.call('HSET', K[1], 'runs', runs) end
+  for i = 8, #A, 2 do redis.call('HSET', K[1], A[i], A[i + 1]) end
+  if batch ~= '' then redis.call('HSET', K[1], 'batches', batch) end
+  if tonumber(A[1]) > 0 then redis.call('EXPIRE', K[1], A[1]) end
+  if K[2] ~= '' then redis.call('ZADD', K[2], A[2], K[1]) end
+  if A[5] ~= '' then
+    local tenant = redis.call('HGET', K[1], 'tenant') or ''
+    local function named(p) return (string.gsub(p, '{tenant}', function() return tenant end)) end
+    local seq = 0
+    if K[3] ~= '' then
+      seq = redis.call('INCR', K[3])
+      redis.call('HSET', K[1], 'seq', seq)
+    end
+    redis.call('ZADD', named(A[6]) .. 'queued', seq, A[5])
+    if A[7] ~= '' then redis.call('ZADD', named(A[7]), seq, A[5]) end
+    if K[4] ~= '' then redis.call('SADD', K[4], tenant) end
   end
-  redis.call('ZADD', named(ARGV[6]) .. 'queued', seq, ARGV[5])
-  if ARGV[7] ~= '' then redis.call('ZADD', named(ARGV[7]), seq, ARGV[5]) end
-  if KEYS[4] ~= '' then redis.call('SADD', KEYS[4], tenant) end
+  return 1
 end
-return 1
 """
 )
+
+# One record: KEYS and ARGV as ``file_record``'s K and A.
+_FILE = _FILE_RECORD + "return file_record(KEYS, ARGV)\n"
+
+# Many records in one call: ARGV[1] is a JSON array of [K, A] pairs (strings only), each filed
+# as ``file_record(K, A)`` (the same steps as one record, atomic together); returns one 0/1
+# each. JSON, not KEYS/ARGV: a batch's thousands of missions pack as one argument, not tens
+# of thousands (the client's packing was most of a batch's filing time).
+_FILE_MANY = (
+    _FILE_RECORD
+    + """
+local out = {}
+for i, f in ipairs(cjson.decode(ARGV[1])) do out[i] = file_record(f[1], f[2]) end
+return out
+"""
+)
+
+FILE_GROUP = 500
+"""Records filed per script call by :func:`file_many` (a call blocks Redis while it runs:
+~10 commands per record)."""
 
 # Parking. KEYS: record, the set it waits on. ARGV: its member there, stage, ttl of the set.
 # Returns 1 when the record (still queued) now waits on the set.
@@ -237,16 +260,21 @@ return 1
 """
 
 
-# Naming the job that runs a record (a chunk of missions runs under the chunk's id). KEYS:
-# record. ARGV: the job's id ('': the record's own, the field removed). Returns 1 when the
-# record was live: an expired one is not brought back as a stub hash (no tenant, no TTL), an
-# ended one keeps the job it ended under.
+# Naming the job that runs records (a chunk of missions runs under the chunk's id). KEYS: the
+# records. ARGV: the job's id ('': each record's own, the field removed). Returns how many
+# were live: an expired one is not brought back as a stub hash (no tenant, no TTL), an ended
+# one keeps the job it ended under.
 _NAME_JOB = """
-local st = redis.call('HGET', KEYS[1], 'status')
-if not st or st == 'finished' or st == 'failed' then return 0 end
-if ARGV[1] == '' then redis.call('HDEL', KEYS[1], 'job')
-else redis.call('HSET', KEYS[1], 'job', ARGV[1]) end
-return 1
+local n = 0
+for _, k in ipairs(KEYS) do
+  local st = redis.call('HGET', k, 'status')
+  if st and st ~= 'finished' and st ~= 'failed' then
+    if ARGV[1] == '' then redis.call('HDEL', k, 'job')
+    else redis.call('HSET', k, 'job', ARGV[1]) end
+    n = n + 1
+  end
+end
+return n
 """
 
 
@@ -319,16 +347,21 @@ def file_many(
     batch: str = "",
     watched: bool = True,
 ) -> list[bool]:
-    """:func:`file` for many records in one round trip (never filed again: missions); each
-    filing atomic on its own. With ``batch``, every record joins that batch (filed with it, or
-    joining it once if it exists: see :data:`_FILE`). Whether each was filed by this call."""
-    script = conn.register_script(_FILE)
+    """:func:`file` for many records in one round trip (never filed again: missions), in
+    script calls of :data:`FILE_GROUP` records (each filing atomic on its own, and each call's
+    together). With ``batch``, every record joins that batch (filed with it, or joining it
+    once if it exists: see :data:`_FILE_RECORD`). Whether each was filed by this call."""
+    script = conn.register_script(_FILE_MANY)
     at = now() if created_at is None else created_at
+    calls = [
+        [[str(v) for v in part] for part in _filing_call(f, ttl_s, at, "", batch, watched)]
+        for f in filings
+    ]
     with conn.pipeline(transaction=False) as pipe:
-        for filing in filings:
-            keys_, args = _filing_call(filing, ttl_s, at, "", batch, watched)
-            script(keys=keys_, args=args, client=pipe)
-        return [bool(c) for c in pipe.execute()]
+        for i in range(0, len(calls), FILE_GROUP):
+            group = json.dumps(calls[i : i + FILE_GROUP], separators=(",", ":"))
+            script(keys=[], args=[group], client=pipe)
+        return [bool(c) for answers in pipe.execute() for c in answers]
 
 
 def park(
@@ -342,12 +375,12 @@ def park(
     return script(keys=[record, waiting], args=[member, stage, ttl_s], client=client)
 
 
-def name_job(client: Redis | Pipeline, record: str, job_id: str | None) -> Any:
-    """The live ``record`` runs under job ``job_id`` (a chunk's), or under its own id (None);
-    1 when it is live, 0 (nothing written) when it expired or ended. Read by
-    :func:`job_of`. On a pipeline, queued."""
+def name_job(client: Redis | Pipeline, records_: Sequence[str], job_id: str | None) -> Any:
+    """The live ``records_`` run under job ``job_id`` (a chunk's), or each under its own id
+    (None); how many were live (an expired or ended one is left as it is). Read by
+    :func:`job_of`. One script call; on a pipeline, queued."""
     script = client.register_script(_NAME_JOB)
-    return script(keys=[record], args=[job_id or ""], client=client)
+    return script(keys=list(records_), args=[job_id or ""], client=client)
 
 
 def _move(

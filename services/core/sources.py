@@ -108,14 +108,24 @@ class MapSpec:
         return population.METHOD in self.layers
 
     @cached_property
+    def key_json(self) -> str:
+        """The canonical JSON of :meth:`key` (computed once per spec: a batch's missions on
+        one map share their spec, and each mission's id covers it)."""
+        return keys.canonical_json(self.key())
+
+    @cached_property
     def map_id(self) -> str:
         """The content address of the map's key (computed once per spec)."""
-        return keys.content_id("map", self.key())
+        return keys.content_id_of_json("map", self.key_json)
 
     def bbox_obj(self) -> BBox:
         return BBox(*self.bbox)
 
     def to_json(self) -> str:
+        return self._json
+
+    @cached_property
+    def _json(self) -> str:
         return keys.canonical_json({**self.key(), "source_name": self.source_name})
 
     @classmethod

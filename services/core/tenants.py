@@ -117,7 +117,14 @@ def authenticate(table: Mapping[str, str], key: str | None) -> Principal | None:
 
 def scoped_id(kind: str, tenant: str, value: Any) -> str:
     """The content address of ``value`` as sent by ``tenant``."""
-    return keys.content_id(kind, {"tenant": tenant, "request": value})
+    return scoped_id_of_json(kind, tenant, keys.canonical_json(value))
+
+
+def scoped_id_of_json(kind: str, tenant: str, value_json: str) -> str:
+    """:func:`scoped_id` of the value whose canonical JSON is ``value_json``: the canonical
+    JSON of ``{"request": value, "tenant": tenant}`` (keys sorted) spliced from its parts."""
+    text = '{"request":' + value_json + ',"tenant":' + keys.canonical_json(tenant) + "}"
+    return keys.content_id_of_json(kind, text)
 
 
 def visible(raw: Mapping[bytes, bytes], tenant: str) -> bool:

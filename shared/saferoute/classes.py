@@ -7,7 +7,7 @@ values by default and configurable per request.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import numpy.typing as npt
@@ -36,7 +36,7 @@ class Weights:
     nodata: float = 100.0
 
     def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
+        for name, value in self._items():
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise InputError(f"weight {name!r} must be a number, got {value!r}")
             if not (math.isfinite(value) and 0.01 <= value <= 1e6):
@@ -52,8 +52,12 @@ class Weights:
             table[code] = weight
         return table
 
+    def _items(self) -> list[tuple[str, float]]:
+        # not dataclasses.asdict: it deep-copies, and a batch of missions builds thousands
+        return [(f.name, getattr(self, f.name)) for f in fields(self)]
+
     def to_dict(self) -> dict[str, float]:
-        return {k: float(v) for k, v in asdict(self).items()}
+        return {k: float(v) for k, v in self._items()}
 
     @classmethod
     def from_dict(cls, data: dict[str, float]) -> Weights:

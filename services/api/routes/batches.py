@@ -32,10 +32,8 @@ def create_batch(
             f"a batch holds at most {limit} missions, got {len(req.missions)}",
         )
     extracts = convert.catalogue(conn, settings, req.missions)
-    specs = [
-        convert.mission_spec(conn, settings, m, tenant, ("body", "missions", i), extracts)
-        for i, m in enumerate(req.missions)
-    ]
+    common = convert.Specs(conn, settings, tenant, extracts)
+    specs = [common.spec(m, ("body", "missions", i)) for i, m in enumerate(req.missions)]
     convert.admit(conn, settings, tenant, specs)
     done = batches.submit(conn, settings, tenant, specs)
     return BatchAccepted(batch_id=done.batch_id, mission_ids=done.mission_ids, created=done.created)
