@@ -29,6 +29,7 @@ from services.core import mapcache
 from services.core.connection import connect
 from services.core.metrics import RedisCollector
 from services.core.settings import Settings, get_settings
+from services.core.waits import Waits
 
 DESCRIPTION = """Risk-aware UAV routes over cities.
 
@@ -60,7 +61,9 @@ def create_app(settings: Settings | None = None, host: str | None = None) -> Fas
         registry = CollectorRegistry(auto_describe=True)
         registry.register(RedisCollector(conn))
         app.state.settings, app.state.redis, app.state.registry = settings, conn, registry
+        app.state.waits = Waits(settings)  # on the loop that serves the requests
         yield
+        await app.state.waits.close()
         conn.close()
 
     app = FastAPI(

@@ -22,6 +22,7 @@ from services.core import blobs, keys
 from services.core.blobs import BlobStore
 from services.core.settings import Settings
 from services.core.tenants import Principal
+from services.core.waits import Waits
 
 _api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False)
 
@@ -36,8 +37,14 @@ def get_redis(request: Request) -> Redis:
     return conn
 
 
+def get_waits(request: Request) -> Waits:
+    waits: Waits = request.app.state.waits
+    return waits
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 RedisDep = Annotated[Redis, Depends(get_redis)]
+WaitsDep = Annotated[Waits, Depends(get_waits)]
 
 
 def get_blobs(settings: SettingsDep) -> BlobStore:

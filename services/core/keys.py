@@ -130,6 +130,13 @@ LIVE = f"{PREFIX}:live"
 janitor's worklist (:mod:`services.core.records`)."""
 
 
+def record_ended(record: str) -> str:
+    """List with a short TTL: written by the transition that ends ``record`` (one element),
+    so a request can wait for the end with a blocking pop instead of polling
+    (:mod:`services.core.waits`)."""
+    return f"{record}:ended"
+
+
 def stored_by(tenant: str) -> str:
     """Hash: object (record key) -> bytes of blobs it holds, for the tenant's quota."""
     return f"{PREFIX}:t:{tenant}:stored"

@@ -128,7 +128,12 @@ local function count_end(batch, status, had_started)
 end
 """.replace("$BATCH", keys.batch_record(""))
 
-# The transition script. KEYS: record, live set, metric counters. ARGV: mode (start | end |
+ENDED_TTL_S = 60
+"""How long the signal of a record's end (:func:`services.core.keys.record_ended`) stays: a
+waiter reads the state, then blocks on the signal, so it needs to outlive that gap only."""
+
+# The transition script. KEYS: record, live set, metric counters, the record's end signal.
+# ARGV: mode (start | end |
 # fail), token, new status, ttl (0: keep), index member ('' none), index key prefix (the
 # record's ``{tenant}`` filled in, then the status appended), counter to increment ('' none),
 # field/value pairs. Returns 0 when the transition was refused; 1 when it happened, and for
@@ -156,7 +161,12 @@ if batches then
     elseif mode == 'start' and runs == 1 then batch_start(b) end
   end
 end
-if new == 'finished' or new == 'failed' then redis.call('ZREM', KEYS[2], KEYS[1]) end
+if new == 'finished' or new == 'failed' then
+  redis.call('ZREM', KEYS[2], KEYS[1])
+  redis.call('DEL', KEYS[4])
+  redis.call('RPUSH', KEYS[4], new)
+  redis.call('EXPIRE', KEYS[4], $ENDED_TTL)
+end
 if ARGV[7] ~= '' then redis.call('HINCRBY', KEYS[3], ARGV[7], 1) end
 if ARGV[5] ~= '' then
   local tenant = redis.call('HGET', KEYS[1], 'tenant') or ''
@@ -170,7 +180,7 @@ end
 if mode == 'start' then return redis.call('HGETALL', KEYS[1]) end
 return 1
 """
-)
+).replace("$ENDED_TTL", str(ENDED_TTL_S))
 
 # Filing a record: ``file_record(K, A)``. K: record, live set ('' not watched), the index's
 # counter and tenants set ('' none). A: ttl (0: none), created_at, statuses to file again over
@@ -395,7 +405,7 @@ def _move(
     counter: str | None = None,
 ) -> Any:
     script = client.register_script(_MOVE) if isinstance(client, Redis) else None
-    keys_ = [record, keys.LIVE, keys.METRIC_COUNTERS]
+    keys_ = [record, keys.LIVE, keys.METRIC_COUNTERS, keys.record_ended(record)]
     member, prefix = (index.member, index.prefix) if index else ("", "")
     args: list[Any] = [mode, token, status, ttl_s, member, prefix, counter or "", *_flat(fields)]
     if script is not None:

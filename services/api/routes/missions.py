@@ -6,11 +6,12 @@ import re
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from fastapi.concurrency import run_in_threadpool
 from redis import Redis
 
 from saferoute import export
 from services.api import convert
-from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, blob_bytes
+from services.api.deps import BlobsDep, RedisDep, SettingsDep, TenantDep, WaitsDep, blob_bytes
 from services.api.errors import invalid
 from services.api.schemas import (
     Alternative,
@@ -21,11 +22,12 @@ from services.api.schemas import (
     MissionSummary,
     MissionView,
 )
-from services.core import alternatives, missions, routefiles
+from services.core import alternatives, keys, missions, routefiles
+from services.core import waits as waits_
 from services.core.blobs import BlobStore
 from services.core.missions import MissionView as CoreView
 from services.core.settings import Settings
-from services.core.status import FINISHED, Status
+from services.core.status import FINISHED, TERMINAL, Status
 
 router = APIRouter(prefix="/missions", tags=["missions"])
 
@@ -121,9 +123,39 @@ def _view(conn: Redis, mission_id: str, tenant: str) -> CoreView:
 
 
 @router.get("/{mission_id}", response_model=MissionView)
-def get_mission(mission_id: MissionId, conn: RedisDep, tenant: TenantDep) -> MissionView:
+async def get_mission(
+    mission_id: MissionId,
+    conn: RedisDep,
+    tenant: TenantDep,
+    waits: WaitsDep,
+    wait: Annotated[
+        str | None,
+        Query(
+            description="seconds (0 to 30) to wait for the mission to end before answering: "
+            "the answer comes as soon as it is finished or failed, else with its state "
+            "after that long. Without it: the state at once.",
+            examples=["10"],
+        ),
+    ] = None,
+) -> MissionView:
     """Status (``queued``, ``running``, ``finished``, ``failed``), stage, progress 0-1, the
-    risk receipt once finished, or the reason it failed."""
+    risk receipt once finished, or the reason it failed. ``wait=S`` waits up to S seconds
+    for the end instead of polling (no thread is held while it waits)."""
+    seconds = 0.0
+    if wait is not None:
+        try:
+            seconds = waits_.parse_wait(wait)
+        except ValueError as exc:
+            raise invalid(["query", "wait"], str(exc)) from None
+    view = await run_in_threadpool(_full_view, conn, mission_id, tenant)
+    if seconds and view.status not in TERMINAL:
+        record = keys.mission_record(mission_id)
+        if await waits.until_ended(record, seconds):
+            view = await run_in_threadpool(_full_view, conn, mission_id, tenant)
+    return view
+
+
+def _full_view(conn: Redis, mission_id: str, tenant: str) -> MissionView:
     v = _view(conn, mission_id, tenant)
     routes = alternatives.read(conn, mission_id, tenant) if v.status == FINISHED else None
     alts = []
@@ -165,7 +197,7 @@ def choose_route(
             ["body", "alternative"],
             f"mission {mission_id} has routes 0..{n - 1}, not {req.alternative}",
         )
-    return get_mission(mission_id, conn, tenant)
+    return _full_view(conn, mission_id, tenant)
 
 
 @router.get(
