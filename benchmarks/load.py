@@ -1,9 +1,10 @@
 """Load benchmark of the service: N concurrent clients against one cached map, then a batch.
 
-Each client submits a mission, polls it until its route is ready, and submits the next one
-(a closed loop), so at most N missions are in flight. Reported per client count: missions/s;
-latency from submit to route ready as the client saw it (polls every 10 ms at first, backing
-off to 50 ms: a poll costs the API what a mission costs a worker); as the service recorded it
+Each client submits a mission, waits for its end (``GET /v1/missions/{id}?wait=10``: the
+answer comes when the route is ready; ``--poll``: polls every 10 ms at first, backing off to
+50 ms, each poll costing the API CPU on the cores the workers plan on), and submits the next
+one (a closed loop), so at most N missions are in flight. Reported per client count:
+missions/s; latency from submit to route ready as the client saw it; as the service recorded it
 (``created_at -> finished_at``: queueing included) and the worker's time for the mission
 (``started_at -> finished_at``); and the planner's own time (the receipt's
 ``planning_time_s``: the A* alone), side by side. Then one batch of ``--batch`` missions over
@@ -17,7 +18,7 @@ settings (``SAFEROUTE_TENANT_LIMITS``) -- every other tenant keeps the defaults.
 points it at a running service instead (loopback only) with ``SAFEROUTE_BENCH_KEY`` as the key.
 Every run is bounded by a mission count and a time limit.
 
-    python benchmarks/load.py [--clients 1,4,16] [--missions 300] [--batch 5000]
+    python benchmarks/load.py [--clients 1,4,16] [--missions 300] [--batch 5000] [--poll]
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ LIMITS = {
 }
 """The benchmark tenant's own limits (the service's defaults stay for everyone else)."""
 TERMINAL = ("finished", "failed")
+WAIT_S = 10
+"""A client's ``GET /v1/missions/{id}?wait=`` [s]: answered at the mission's end."""
 
 
 @dataclass
@@ -100,7 +103,7 @@ def mission(rng: random.Random, tag: int) -> dict[str, object]:
 
 
 def run_level(
-    url: str, key: str, clients: int, total: int, time_limit_s: float, seed: int
+    url: str, key: str, clients: int, total: int, time_limit_s: float, seed: int, wait: bool
 ) -> Level:
     level = Level(clients)
     rng = random.Random(seed)
@@ -122,12 +125,14 @@ def run_level(
                 r.raise_for_status()
                 mid = r.json()["mission_id"]
                 while time.monotonic() < deadline:
-                    s = http.get(f"/v1/missions/{mid}")
+                    params = {"wait": WAIT_S} if wait else None
+                    s = http.get(f"/v1/missions/{mid}", params=params)
                     s.raise_for_status()
                     state = s.json()
                     if state["status"] in TERMINAL:
                         break
-                    time.sleep(min(0.05, 0.01 + (time.perf_counter() - t0) / 10))
+                    if not wait:
+                        time.sleep(min(0.05, 0.01 + (time.perf_counter() - t0) / 10))
                 else:
                     return
                 t_ready = time.perf_counter() - t0
@@ -227,7 +232,7 @@ def prime(url: str, key: str) -> float:
     return time.perf_counter() - t0
 
 
-def print_table(rows: list[Level], batch: BatchRun | None) -> None:
+def print_table(rows: list[Level], batch: BatchRun | None, wait: bool) -> None:
     print(
         "| clients | missions | failed | missions/s | submit p50 ms | ready p50 s | ready p95 s"
         " | ready p99 s | service p50 s | service p95 s | worker p50 ms | planner p50 ms"
@@ -245,7 +250,9 @@ def print_table(rows: list[Level], batch: BatchRun | None) -> None:
             f"| {pct(s, 50) / planner:.1f}x |"
         )
     print(
-        "\nready = submit to route ready as a client saw it (polls 10-50 ms apart); service = "
+        "\nready = submit to route ready as a client saw it ("
+        + (f"GET ?wait={WAIT_S}" if wait else "polls 10-50 ms apart")
+        + "); service = "
         "the mission's created_at -> finished_at (queueing included); worker = started_at -> "
         "finished_at; planner = the receipt's planning_time_s (the A* alone)."
     )
@@ -269,6 +276,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=None, help="plans workers; default per core")
     p.add_argument("--url", help="a running service (loopback only); default: start one")
     p.add_argument("--seed", type=int, default=7)
+    p.add_argument(
+        "--poll",
+        dest="wait",
+        action="store_false",
+        help="clients poll (10-50 ms apart) instead of waiting (?wait=) for the end",
+    )
     args = p.parse_args(argv)
     levels = [int(c) for c in args.clients.split(",")]
     if not all(1 <= c <= 64 for c in levels) or not 1 <= args.missions <= 5000:
@@ -304,7 +317,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         rows = []
         for i, c in enumerate(levels):
-            rows.append(run_level(url, key, c, args.missions, args.time_limit, args.seed + i))
+            rows.append(
+                run_level(url, key, c, args.missions, args.time_limit, args.seed + i, args.wait)
+            )
             print(f"  {c} clients: {rows[-1].missions} missions", flush=True)
         if args.batch:
             batch = run_batch(url, key, args.batch, args.batch_time_limit, args.seed + 99)
@@ -313,7 +328,7 @@ def main(argv: list[str] | None = None) -> int:
             proc.send_signal(signal.SIGINT)
             proc.wait(60)
     print()
-    print_table(rows, batch)
+    print_table(rows, batch, args.wait)
     return 0
 
 

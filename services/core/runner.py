@@ -34,6 +34,7 @@ import threading
 import time
 
 from redis import Redis
+from redis.client import Pipeline
 from redis.exceptions import RedisError
 from rq import SimpleWorker, Worker
 from rq.executions import Execution
@@ -54,9 +55,37 @@ STUCK_EXIT_CODE = 70
 (EX_SOFTWARE)."""
 
 
+HEARTBEAT_EVERY_S = 1.0
+"""A worker's own heartbeat (its key's TTL renewed) is sent at most this often with the same
+TTL [s]."""
+
+
 class SafeRouteWorker(SimpleWorker):
     stuck_grace_s: float = 60.0
     """How long past its timeout a job runs before the heartbeat thread ends the process."""
+    _last_beat: tuple[float, int] | None = None
+    """(monotonic time, TTL) of the last heartbeat sent."""
+
+    def heartbeat(self, timeout: int | None = None, pipeline: Pipeline | None = None) -> None:
+        # RQ renews the worker's key before and after every dequeue (and more), three round
+        # trips each (HSET, EXPIRE, EXPIRE), in the time between a mission's filing and its
+        # start: here one pipeline, and none within HEARTBEAT_EVERY_S of the last one with the
+        # same TTL (worker_ttl + 60 s: a second more or less of it guards nothing)
+        ttl = timeout or self.worker_ttl + 60
+        t = time.monotonic()
+        if pipeline is not None:
+            super().heartbeat(timeout, pipeline)
+        elif not (
+            self._last_beat is not None
+            and self._last_beat[1] == ttl
+            and t - self._last_beat[0] < HEARTBEAT_EVERY_S
+        ):
+            with self.connection.pipeline(transaction=False) as pipe:
+                super().heartbeat(timeout, pipe)
+                pipe.execute()
+        else:
+            return
+        self._last_beat = (t, ttl)
 
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
         # a forking worker's (monitoring interval + 60 s), not SimpleWorker's (the job's
