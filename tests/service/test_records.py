@@ -226,3 +226,43 @@ def test_a_runs_note_is_written_only_while_it_holds_the_record(quiet_redis: Redi
     conn.delete(record)  # expired
     assert not records.note(conn, record, retry.token, {"attempted": "1"})
     assert not conn.exists(record), "no stub hash"
+
+
+def test_a_missions_request_text_and_id_are_those_of_its_canonical_request() -> None:
+    """The record's ``request`` and the id are spliced from cached parts (the map's key once
+    per spec): the same text as the canonical JSON of the whole request, so ids do not move."""
+    rules = {"zones": [], "risk": "classes", "uas": {"dimension_m": 1.0}, "max_igrc": None}
+    specs = [
+        _spec(3),
+        MissionSpec((60.1, 24.9), (-60.25, -0.5), 1e-3, 19.5, MAP, TENANT, rules),
+        MissionSpec((0.0, 1e-7), (89.9999999, 179.0), 120.0, 8.0, MAP, "t\u00e9nant", rules),
+    ]
+    for spec in specs:
+        assert spec.request_json == keys.canonical_json(spec.request())
+        assert spec.mission_id == tenants.scoped_id("msn", spec.tenant, spec.request())
+    assert MAP.map_id == keys.content_id("map", MAP.key())
+
+
+def test_a_batch_larger_than_a_filing_script_is_filed_whole(quiet_redis: Redis) -> None:
+    """More missions than one filing script takes (records.FILE_GROUP): every one filed once,
+    numbered once, listed, and counted in its batch, before submit returns."""
+    conn, settings = quiet_redis, _settings(quiet_redis)
+    n = 2 * records.FILE_GROUP + 7
+    specs = [_spec(1000 + i) for i in range(n)]
+    seq0 = int(conn.get(keys.MISSION_SEQ) or 0)
+    done = batches.submit(conn, settings, TENANT, specs)
+    assert done.created == n and len(done.mission_ids) == n
+    with conn.pipeline() as pipe:
+        for mid in done.mission_ids:
+            pipe.hmget(keys.mission_record(mid), ["status", "seq", "batches", "request"])
+        rows = pipe.execute()
+    assert all(st == b"queued" and b == done.batch_id.encode() for st, _, b, _ in rows)
+    assert sorted(int(s) for _, s, _, _ in rows) == list(range(seq0 + 1, seq0 + n + 1))
+    assert [r[3].decode() for r in rows] == [s.request_json for s in specs]
+    listed = conn.zmscore(keys.missions_of(TENANT), done.mission_ids)
+    assert None not in listed
+    state = batches.read(conn, done.batch_id, TENANT)
+    assert state is not None and state.total == n and state.counts["queued"] == n
+    again = batches.submit(conn, settings, TENANT, specs)
+    assert again.batch_id == done.batch_id and again.created == 0
+    assert int(conn.get(keys.MISSION_SEQ) or 0) == seq0 + n, "nothing filed twice"
