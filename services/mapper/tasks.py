@@ -8,7 +8,9 @@ for that one instead of building beside it). The lock is a lease (:mod:`services
 a short TTL (``map_lock_ttl_s``) renewed while the build runs, so a build killed or cut off
 from Redis frees it within that TTL, and a build that lost it stops and stores nothing. The
 record moves through the state machine of :mod:`services.core.records` (``runs`` counts
-builds); the map's bytes go to the blob store.
+builds); the map's bytes go to the blob store. The map is ready without its landmark table:
+that follows in the background (:mod:`services.mapper.landmarks`, requested once the map is
+stored).
 
 This module wires map completion to its listeners: importing :mod:`services.core.missions`
 registers the missions' callbacks (:data:`services.core.maps.ON_FINISHED`).
@@ -33,13 +35,20 @@ from saferoute.classes import Weights
 from saferoute.errors import DataError, ProviderUnavailableError, SafeRouteError
 from saferoute.imagery.build import build_from_imagery
 from saferoute.imagery.fetch import Fetcher
-from saferoute.planner import Landmarks
 from services.core import blobs, jobs, keys, maps, metrics, records
 from services.core import missions as _missions  # noqa: F401  (registers its map callbacks)
 from services.core.leases import Lease
 from services.core.settings import Settings, get_settings
-from services.core.sources import OSM_LAYERS, MapSpec, file_sha256, imagery_provider
+from services.core.sources import (
+    OSM_LAYERS,
+    MapSpec,
+    check_size,
+    file_sha256,
+    imagery_provider,
+    max_pixels,
+)
 from services.core.status import FINISHED, Reporter
+from services.mapper import landmarks, tiled
 from services.mapper.render import preview_png
 
 log = logging.getLogger(__name__)
@@ -73,6 +82,7 @@ def build_map(map_id: str) -> None:
         time.sleep(0.5)
     if maps.is_ready(conn, map_id):  # also when a re-delivered job finds it built
         maps.finished(conn, settings, map_id)
+        landmarks.request(conn, settings, map_id)
 
 
 def _build(
@@ -107,16 +117,18 @@ def _build(
                         f"this mapper builds the layers {OSM_LAYERS}, not {spec.layers}"
                     )
                 path = _source_file(settings, spec, Path(tmp), report)
+                w, h = check_size(spec.bbox_obj(), spec.gsd_m, max_pixels(settings, spec.source))
                 # the layers as `saferoute map` builds them: obstacles and the population
+                # (a tiled map bakes its obstacles in and has no population: tiled.py)
                 cmap = mapbuild.build_from_file(
                     path,
                     spec.bbox_obj(),
                     spec.gsd_m,
                     Weights.from_dict(spec.weights),
-                    settings.max_map_pixels,
+                    max_pixels(settings, spec.source),
                     progress=progress,
                     layers=[obstacles.ObstacleSource()] if spec.layers else (),
-                    population=bool(spec.layers),
+                    population=bool(spec.layers) and not tiled.wanted(settings, w, h),
                 )
         cmap.meta.update(
             {
@@ -126,18 +138,15 @@ def _build(
                 "source_version": spec.source_version,
             }
         )
-        report(0.66, "encode COG", force=True)
-        data = {"classes": mapfile.to_bytes(cmap)}
         h, w = cmap.grid.shape
-        if blobs.landmarks_nbytes(h, w) <= settings.landmarks_max_bytes:
-
-            def lm_progress(fraction: float, stage: str) -> None:
-                report(0.7 + 0.25 * fraction, stage)
-
-            landmarks = Landmarks.build(cmap.weight_array(), cmap.grid.gsd_m, lm_progress)
-            data["landmarks"] = blobs.landmarks_to_bytes(landmarks)
-        report(0.96, "store", force=True)
-        data["preview"] = preview_png(cmap.classes)
+        tile_fields: dict[str, str | int] = {}
+        if tiled.wanted(settings, w, h):
+            cmap, data, tile_fields = tiled.store(conn, settings, cmap, report)
+        else:
+            report(0.66, "encode COG", force=True)
+            data = {"classes": mapfile.to_bytes(cmap)}
+        report(0.9, "store", force=True)
+        data.setdefault("preview", preview_png(cmap.classes))
         if satellite:
             data["satellite"] = satellite
     except ProviderUnavailableError as exc:
@@ -152,6 +161,11 @@ def _build(
         "meta": keys.canonical_json(cmap.meta),
         "width": w,
         "height": h,
+        **tile_fields,
+        # the table follows in the background (services.mapper.landmarks), or never
+        landmarks.SIDE: records.SIDE_QUEUED
+        if landmarks.wanted(settings, h, w)
+        else records.SIDE_ABSENT,
     }
     lease.check()  # never store the results of a build that lost its lock
     # blobs first: the record names only stored ones

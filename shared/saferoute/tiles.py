@@ -13,8 +13,8 @@ tiled map is
 
 A directory store keeps ``index.json`` and ``tiles/<sha256>``; its tiles are memory-mapped,
 so a reader pages in only the tiles it reads. Every tile is checked against its hash when it
-is read. Companion layers (obstacles, population) are not tiled (yet): a map with layers is
-refused with a clear error.
+is read. Companion layers are not tiled: a map's obstacles are baked into its classes first
+(:mod:`saferoute.tiledrules`), and a map that still has layers is refused with a clear error.
 """
 
 from __future__ import annotations
@@ -152,7 +152,8 @@ def split(cmap: ClassMap, tile_px: int = TILE_PX) -> tuple[TileIndex, dict[str, 
     if cmap.layers:
         raise InputError(
             f"a tiled map holds the class raster only; this map has layers {sorted(cmap.layers)}"
-            " (plan it as a single-file map)"
+            " (bake its obstacles in first, saferoute.tiledrules.bake_obstacles as `saferoute"
+            " tile` does, or plan it as a single-file map)"
         )
     if not (16 <= tile_px <= 8192):
         raise InputError(f"tile_px must be 16..8192, got {tile_px}")
@@ -216,6 +217,39 @@ class TiledMap:
                     ar0 - i * t : ar1 - i * t, ac0 - j * t : ac1 - j * t
                 ]
         return out
+
+    def overview(self, r0: int, r1: int, c0: int, c1: int, max_px: int) -> tuple[ClassMap, int]:
+        """Rows ``r0:r1`` and columns ``c0:c1`` (clipped to the map) as a class map of at
+        most ``max_px`` pixels: every ``step``-th pixel, read tile by tile (never more than
+        one tile besides the result in memory); the map and its ``step``."""
+        H, W = self.shape
+        r0, r1, c0, c1 = max(r0, 0), min(r1, H), max(c0, 0), min(c1, W)
+        if r1 <= r0 or c1 <= c0:
+            raise InputError(f"the window rows {r0}:{r1}, columns {c0}:{c1} is empty")
+        step = max(1, math.ceil(math.sqrt((r1 - r0) * (c1 - c0) / max(max_px, 1))))
+        rows = np.arange(r0, r1, step)
+        cols = np.arange(c0, c1, step)
+        out = np.empty((len(rows), len(cols)), dtype=np.uint8)
+        t = self.index.tile_px
+        for i in range(r0 // t, (r1 - 1) // t + 1):
+            ri = np.nonzero((rows >= i * t) & (rows < (i + 1) * t))[0]
+            if not len(ri):
+                continue
+            for j in range(c0 // t, (c1 - 1) // t + 1):
+                cj = np.nonzero((cols >= j * t) & (cols < (j + 1) * t))[0]
+                if len(cj):
+                    tile = self.tile(i, j)
+                    out[np.ix_(ri, cj)] = tile[np.ix_(rows[ri] - i * t, cols[cj] - j * t)]
+        g = self.grid
+        grid = Grid(
+            g.crs_wkt,
+            g.x0 + c0 * g.gsd_m,
+            g.y0 - r0 * g.gsd_m,
+            g.gsd_m * step,
+            len(cols),
+            len(rows),
+        )
+        return ClassMap(out, grid, self.weights, dict(self.index.meta)), step
 
     def to_classmap(self) -> ClassMap:
         """The whole map in memory (small maps, tests)."""
