@@ -390,6 +390,15 @@ def file(
     return bool(conn.register_script(_FILE)(keys=keys_, args=args))
 
 
+def _text(value: Any) -> str:
+    """A script argument as text inside JSON, as redis-py would send it."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return repr(value)
+    raise TypeError(f"a filed field is text or a number, not {type(value).__name__}")
+
+
 def file_many(
     conn: Redis,
     filings: Sequence[Filing],
@@ -406,7 +415,7 @@ def file_many(
     script = conn.register_script(_FILE_MANY)
     at = now() if created_at is None else created_at
     calls = [
-        [[str(v) for v in part] for part in _filing_call(f, ttl_s, at, "", batch, watched)]
+        [[_text(v) for v in part] for part in _filing_call(f, ttl_s, at, "", batch, watched)]
         for f in filings
     ]
     with conn.pipeline(transaction=False) as pipe:
