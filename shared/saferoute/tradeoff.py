@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from saferoute.constrained import MAX_LABELS, close_gap
+from saferoute import bidirectional
 from saferoute.errors import InputError, NoRouteError
 from saferoute.planner import SQRT2, Landmarks, PlanResult, path_cost, plan
 
@@ -159,14 +159,14 @@ def within_length(  # noqa: PLR0913
     *,
     gap: float = BUDGET_GAP,
     max_searches: int = MAX_SEARCHES,
-    max_labels: int = MAX_LABELS,
+    max_labels: int | None = None,
     search: PricedSearch | None = None,
 ) -> Budgeted:
     """The least-risk path from ``start`` to ``goal`` whose length is at most ``limit_m``.
 
     Lagrangian bisection until the best path is within ``gap`` of the bound (or after
     ``max_searches`` searches), then, if more is left, the gap-closing search of
-    :mod:`saferoute.constrained` down to ``gap`` (0: exact) with up to ``max_labels`` labels
+    :mod:`saferoute.bidirectional` down to ``gap`` (0: exact) with up to ``max_labels`` labels
     (0: none). ``search``: the searches of an earlier budget between the same two pixels
     on the same ``w``, reused (their paths bound and bracket this budget too).
 
@@ -251,20 +251,12 @@ def within_length(  # noqa: PLR0913
         else:
             lo, long_c = c.lam, c
     labels = 0
+    if max_labels is None:
+        max_labels = bidirectional.MAX_LABELS
     if max_labels > 0 and best.cost - bound > max(gap, 1e-9) * bound:
         t0 = time.perf_counter()
-        cl = close_gap(
-            w,
-            start,
-            goal,
-            gsd_m,
-            limit_m,
-            bound_lam,
-            best.cost,
-            landmarks,
-            max_labels,
-            solve.potential,
-            gap,
+        cl = bidirectional.close_gap(
+            w, start, goal, gsd_m, limit_m, bound_lam, best.cost, max_labels, gap
         )
         labels = cl.labels
         bound = max(bound, cl.lower_bound)
