@@ -2,8 +2,9 @@
 
 Idempotency: a mission id is the content address of its canonical request (map spec
 included), and filing its record (:func:`services.core.records.file_many`: the same steps
-for every record, atomic per record) claims it atomically: of any number of identical submissions, on any API process,
-exactly one creates the record and enqueues the job; the others answer with the same id.
+for every record, atomic per record) claims it atomically: of any number of identical
+submissions, on any API process, exactly one creates the record and enqueues the job; the
+others answer with the same id.
 Batches (:mod:`services.core.batches`) file all their missions in one pipeline round trip
 (a script call per 500), and enqueue all their jobs in another.
 
