@@ -27,7 +27,12 @@ def canonical_json(value: Any) -> str:
 
 
 def content_id(kind: str, value: Any) -> str:
-    digest = hashlib.sha256(canonical_json(value).encode()).hexdigest()
+    return content_id_of_json(kind, canonical_json(value))
+
+
+def content_id_of_json(kind: str, text: str) -> str:
+    """:func:`content_id` of the value whose :func:`canonical_json` is ``text``."""
+    digest = hashlib.sha256(text.encode()).hexdigest()
     return f"{kind}-{digest[:32]}"
 
 
@@ -132,6 +137,13 @@ def zone_set_record(zone_set_id: str) -> str:
 LIVE = f"{PREFIX}:live"
 """Sorted set: every live (queued or running) record's key, scored by filing time; the
 janitor's worklist (:mod:`services.core.records`)."""
+
+
+def record_ended(record: str) -> str:
+    """List with a short TTL: written by the transition that ends ``record`` (one element),
+    so a request can wait for the end with a blocking pop instead of polling
+    (:mod:`services.core.waits`)."""
+    return f"{record}:ended"
 
 
 def stored_by(tenant: str) -> str:
