@@ -61,6 +61,8 @@ _DC = np.array([0, 1, 1, 1, 0, -1, -1, -1], dtype=np.int64)
 _LEN = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
 METRO_GAP_MEASURED_PCT = 0.59
 """The largest gap of metro mode to exact measured by benchmarks/citywide.py (README)."""
+METRO_GAP_ZONES_MEASURED_PCT = 2.14
+"""Metro's gap to exact under 30 random zones, benchmarks/tiledzones.py (docs/citywide.md)."""
 NODE_BYTES = 11
 """Bytes per loaded pixel held by the search (class, g, parent, closed)."""
 
@@ -143,7 +145,8 @@ class CityRoute:
             out["gap"] = (
                 "not bounded: the optimum inside a corridor around a coarse route; measured "
                 f"up to +{METRO_GAP_MEASURED_PCT} % against exact on the 100 Mpx benchmark "
-                "pairs (README, benchmarks/citywide.py)"
+                "pairs without zones (README, benchmarks/citywide.py), "
+                f"+{METRO_GAP_ZONES_MEASURED_PCT} % under 30 zones (benchmarks/tiledzones.py)"
             )
         if self.upper_bound is not None:
             out["metro_gap_pct"] = self.metro_gap_pct
