@@ -28,7 +28,7 @@ from saferoute.errors import InputError, NoRouteError
 from saferoute.export import preview
 from saferoute.export._common import summary_lines
 from saferoute.geo import BBox, Grid, LatLon, local_crs
-from saferoute.lines import densify
+from saferoute.lines import densify, polyline_integral
 from saferoute.mapfile import ClassMap, Layer
 from saferoute.obstacles import ObstacleConstraint, ObstacleSource, feature_height, parse_height
 from saferoute.osm import Feature
@@ -203,9 +203,10 @@ def test_the_envelope_is_the_distance_rule_and_the_routes_are_the_same(
         _distance_rule(tall, helsinki.grid.gsd_m, rule.lateral_m), np.inf, helsinki.weight_array()
     )
     ref = plan_route(helsinki, DEMO_START, DEMO_GOAL, altitude, weights=blocked)
-    assert np.array_equal(kept.pixel_path, ref.pixel_path)
-    assert kept.mission.waypoints == ref.mission.waypoints
-    assert kept.receipt.optimal_path_cost == ref.receipt.optimal_path_cost
+    # the same optimum (which path of that cost the two-way search returns depends on its
+    # threads' timing), and the route keeps out of the old rule's pixels
+    assert kept.receipt.optimal_path_cost == pytest.approx(ref.receipt.optimal_path_cost)
+    assert not _enters(kept, np.isinf(blocked))
 
 
 @settings(max_examples=60, deadline=None)
@@ -243,6 +244,18 @@ def _route_pixels(route: Route) -> npt.NDArray[np.int64]:
     return np.vstack([pts, route.pixel_path])
 
 
+def _enters(route: Route, env: npt.NDArray[np.bool_]) -> bool:
+    """Whether the route runs over a pixel of ``env``: the planner's path visits one, or the
+    flown polyline has any length over one (the exact grid walk of the receipts; a leg
+    through a pixel corner touches the two pixels beside it over no length, as the
+    planner's own diagonal steps do, and a sample rounded to a pixel there would take the
+    touch for a crossing). Up to 1e-6 px: the route's exact ends are a hair off their pixel
+    centres, so a leg from one through a corner runs ~1e-9 px over a pixel beside it."""
+    path = route.pixel_path
+    over = polyline_integral(route.waypoint_pixels, env.astype(np.float64))[1]
+    return bool(env[path[:, 0], path[:, 1]].any() or over > 1e-6)
+
+
 @pytest.mark.parametrize("altitude", [40.0, 50.0, 65.0, 85.0])
 def test_routes_at_several_altitudes_keep_the_clearance(
     helsinki: ClassMap, altitude: float
@@ -250,8 +263,8 @@ def test_routes_at_several_altitudes_keep_the_clearance(
     rule = ObstacleConstraint()
     route = plan_route(helsinki, DEMO_START, DEMO_GOAL, altitude, constraints=[rule])
     env = _envelope(helsinki, altitude, rule)
+    assert not _enters(route, env)
     px = _route_pixels(route)
-    assert not env[px[:, 0], px[:, 1]].any()
     section = route.receipt.to_dict()["obstacles"]
     assert section["known"] is True
     assert section["min_clearance_m"] >= rule.clearance_m
@@ -270,8 +283,9 @@ def test_routes_at_several_altitudes_keep_the_clearance(
 def test_above_every_obstacle_the_route_is_todays(helsinki: ClassMap) -> None:
     free = plan_route(helsinki, DEMO_START, DEMO_GOAL, 90.0)
     kept = plan_route(helsinki, DEMO_START, DEMO_GOAL, 90.0, constraints=[ObstacleConstraint()])
-    assert kept.mission.waypoints == free.mission.waypoints
-    assert kept.receipt.optimal_path_cost == free.receipt.optimal_path_cost
+    # nothing blocked, so the same optimum (the path itself may be another of that cost: the
+    # two-way search's choice among equal-cost paths depends on its threads' timing)
+    assert kept.receipt.optimal_path_cost == pytest.approx(free.receipt.optimal_path_cost)
     assert kept.receipt.to_dict()["obstacles"]["nearest_too_tall"] is None
 
 
@@ -285,8 +299,7 @@ def test_west_to_east_across_the_tower_now_goes_around(helsinki: ClassMap) -> No
     px = _route_pixels(free)
     assert tower[px[:, 0], px[:, 1]].any()  # today: straight through the 70 m tower
     kept = plan_route(helsinki, west, east, 50.0, constraints=[rule])
-    px = _route_pixels(kept)
-    assert not env[px[:, 0], px[:, 1]].any()
+    assert not _enters(kept, env)
     assert kept.receipt.route.length_m > free.receipt.route.length_m
     near = kept.receipt.to_dict()["obstacles"]["nearest_too_tall"]
     assert near["distance_m"] > rule.lateral_m and near["top_m"] > 40.0
@@ -385,8 +398,7 @@ def test_no_route_enters_the_envelope_and_it_is_optimal_outside(
     free = reference_cost(cmap.weight_array(), s, g, cmap.grid.gsd_m)
     event("detour" if ref > free + 1e-9 else "same cost as without obstacles")
     assert route.receipt.optimal_path_cost == pytest.approx(ref, rel=1e-9, abs=1e-9)
-    px = _route_pixels(route)
-    assert not env[px[:, 0], px[:, 1]].any()
+    assert not _enters(route, env)
 
 
 # ---------------------------------------------------------------------------- DSM / DTM

@@ -17,7 +17,9 @@ expanded again), which keeps it exact without ordering nodes within a bucket: no
 decrease-key (a small heap holds only keys beyond the ring of buckets), 9 B per node (see
 :func:`_search`). On maps from :data:`BOTH_WAYS_NODES` pixels two such searches run at once
 on two threads, one from each end, pruned by what the other has done (:func:`_both_ways`;
-9 B per node each). The same loop without a goal or heuristic is the Dijkstra that builds the
+9 B per node each). Where several paths share the optimal cost, which one the two-way search
+returns depends on the threads' timing: the cost is exact and the same on every run, the path
+(and so the waypoints and the receipt's other figures) may be another optimum next time. The same loop without a goal or heuristic is the Dijkstra that builds the
 landmark tables.
 """
 
