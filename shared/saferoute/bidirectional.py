@@ -42,7 +42,7 @@ import numba as nb
 import numpy as np
 import numpy.typing as npt
 
-from saferoute.planner import _DC, _DR, _LEN, SQRT2, _sift_down, _sift_up
+from saferoute.planner import _DC, _DR, _LEN, SQRT2, _heap_down, _heap_up, _sift_down, _sift_up
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -122,38 +122,19 @@ def _costs_from(  # noqa: PLR0913
 
 @nb.njit(cache=True, inline="always")
 def _push(hk: FloatArray, hl: npt.NDArray[np.int32], size: int, key: float, lab: int) -> None:
-    i = size
-    while i > 0:
-        p = (i - 1) >> 1
-        if hk[p] <= key:
-            break
-        hk[i] = hk[p]
-        hl[i] = hl[p]
-        i = p
-    hk[i] = key
-    hl[i] = lab
+    """Add ``(key, lab)`` to a heap of ``size`` entries (the planner's overflow heap)."""
+    hk[size] = key
+    hl[size] = lab
+    _heap_up(hk, hl, size)
 
 
 @nb.njit(cache=True, inline="always")
 def _pop(hk: FloatArray, hl: npt.NDArray[np.int32], size: int) -> None:
     """Remove the root of a heap of ``size`` entries (the caller reads it first)."""
     size -= 1
-    key = hk[size]
-    lab = hl[size]
-    i = 0
-    while True:
-        c = 2 * i + 1
-        if c >= size:
-            break
-        if c + 1 < size and hk[c + 1] < hk[c]:
-            c += 1
-        if hk[c] >= key:
-            break
-        hk[i] = hk[c]
-        hl[i] = hl[c]
-        i = c
-    hk[i] = key
-    hl[i] = lab
+    hk[0] = hk[size]
+    hl[0] = hl[size]
+    _heap_down(hk, hl, size)
 
 
 @nb.njit(cache=True, nogil=True)

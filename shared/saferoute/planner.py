@@ -19,8 +19,8 @@ decrease-key (a small heap holds only keys beyond the ring of buckets), 9 B per 
 on two threads, one from each end, pruned by what the other has done (:func:`_both_ways`;
 9 B per node each). Where several paths share the optimal cost, which one the two-way search
 returns depends on the threads' timing: the cost is exact and the same on every run, the path
-(and so the waypoints and the receipt's other figures) may be another optimum next time. The same loop without a goal or heuristic is the Dijkstra that builds the
-landmark tables.
+(and so the waypoints and the receipt's other figures) may be another optimum next time. The
+same loop without a goal or heuristic is the Dijkstra that builds the landmark tables.
 """
 
 from __future__ import annotations
