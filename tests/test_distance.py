@@ -17,6 +17,7 @@ from scipy.ndimage import distance_transform_edt
 from saferoute import obstacles
 from saferoute.classes import NEUTRAL
 from saferoute.distance import covers, distance_px, distance_within, window
+from saferoute.errors import InputError
 from saferoute.geo import BBox, Grid
 from saferoute.groundrisk import Assessment, route_mask
 from saferoute.mapfile import ClassMap, Layer
@@ -146,6 +147,11 @@ def test_clearance_is_the_whole_maps(seed: int) -> None:
     )
     altitude, clearance_m = float(rng.uniform(15, 90)), float(rng.choice([0.0, 10.0]))
     lateral_m = float(rng.choice([0.0, 5.0, rng.uniform(0, 80)]))
+    if not obstacles.corridor(shape, points, 0.0).any():
+        # e.g. along the map's far edge, half a pixel past its last row: on no pixel
+        with pytest.raises(InputError, match="off the map"):
+            obstacles.clearance(cmap, points, altitude, clearance_m, lateral_m, start)
+        return
     got = obstacles.clearance(cmap, points, altitude, clearance_m, lateral_m, start)
     top = obstacles.tops(cmap, start)
     assert top is not None

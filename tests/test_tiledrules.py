@@ -74,8 +74,7 @@ def test_exact_search_on_a_baked_tiled_map_equals_scipy_dijkstra(seed: int) -> N
     ok = np.argwhere(np.isfinite(w))
     s, g = tuple(int(x) for x in ok[0]), tuple(int(x) for x in ok[-1])
     ref = _scipy_cost(w, s, g, baked.grid.gsd_m)
-    if not np.isfinite(ref):
-        pytest.skip("the random ends are not connected")  # never with these seeds
+    assert np.isfinite(ref), "these seeds' ends are connected: the test compares a route"
     route = citywide.plan_city(tmap, s, g, "exact")
     assert route.cost == pytest.approx(ref, rel=1e-9)
     assert not np.any(baked.classes[route.path[:, 0], route.path[:, 1]] == tiledrules.BLOCKED)

@@ -22,6 +22,35 @@ Window = tuple[slice, slice]
 """Rows and columns of a rectangle of the map (``array[window]``)."""
 
 
+@nb.njit(cache=True, inline="always")
+def _add_parabola(
+    v: npt.NDArray[np.int64],
+    f: npt.NDArray[np.int64],
+    num: npt.NDArray[np.int64],
+    den: npt.NDArray[np.int64],
+    k: int,
+    q: int,
+    fq: int | np.int64,
+) -> int:
+    """Add the parabola of column ``q`` (value ``fq`` at ``q``) to a row's lower envelope of
+    ``k + 1`` parabolas (columns ``v``, values ``f``, breakpoints ``num / den``, compared
+    exactly); the index of its last parabola, the new one."""
+    while k > 0:
+        n = fq - f[k]
+        d = 2 * (q - v[k])
+        if n * den[k] > num[k] * d:
+            break
+        k -= 1  # parabola v[k] is nowhere the lowest
+    if k >= 0:
+        n = fq - f[k]
+        d = 2 * (q - v[k])
+    else:
+        n, d = 0, 1
+    k += 1
+    v[k], f[k], num[k], den[k] = q, fq, n, d
+    return k
+
+
 @nb.njit(cache=True, nogil=True)
 def _distance(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
     """:func:`distance_px` (the square root of an exact integer: correctly rounded)."""
@@ -53,20 +82,7 @@ def _distance(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
             g = np.int64(col[r, q])
             if g >= none:
                 continue
-            fq = g * g + q * q
-            while k > 0:
-                n = fq - f[k]
-                d = 2 * (q - v[k])
-                if n * den[k] > num[k] * d:
-                    break
-                k -= 1  # parabola v[k] is nowhere the lowest
-            if k >= 0:
-                n = fq - f[k]
-                d = 2 * (q - v[k])
-            else:
-                n, d = 0, 1
-            k += 1
-            v[k], f[k], num[k], den[k] = q, fq, n, d
+            k = _add_parabola(v, f, num, den, k, q, g * g + q * q)
         if k < 0:
             out[r, :] = np.inf
             continue
@@ -150,20 +166,7 @@ def _near(
                 g = min(g, r - rows[nxt[q] - 1])
             if g > reach:
                 continue
-            fq = g * g + q * q
-            while k > 0:
-                n = fq - f[k]
-                d = 2 * (q - v[k])
-                if n * den[k] > num[k] * d:
-                    break
-                k -= 1
-            if k >= 0:
-                n = fq - f[k]
-                d = 2 * (q - v[k])
-            else:
-                n, d = 0, 1
-            k += 1
-            v[k], f[k], num[k], den[k] = q, fq, n, d
+            k = _add_parabola(v, f, num, den, k, q, g * g + q * q)
         if k < 0:
             continue
         j = 0
