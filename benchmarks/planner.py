@@ -189,19 +189,18 @@ def oneshot(  # noqa: PLR0915
     ``before``: another interpreter (an older checkout's) whose ``saferoute plan`` runs too,
     whose optimal cost must equal ours (the rest of the receipt too, unless the two found
     different paths of that cost)."""
-    from saferoute import mapbuild, mapfile
-    from saferoute.obstacles import ObstacleSource
+    from saferoute import mapfile
     from saferoute.samples import sample_extract
 
     folder = map_dir or Path(tempfile.gettempdir()) / "saferoute-bench"
     folder.mkdir(parents=True, exist_ok=True)
     map_path = folder / f"helsinki-{gsd:g}-layers.tif"
-    if not map_path.exists():  # as `saferoute map` builds it: obstacles and population layers
+    if not map_path.exists():  # by `saferoute map`: obstacles and population layers
         print(f"building {map_path} ...", file=sys.stderr, flush=True)
-        built = mapbuild.build_from_file(
-            sample_extract("helsinki"), gsd_m=gsd, layers=[ObstacleSource()], population=True
-        )
-        mapfile.save(built, map_path)
+        build = [sys.executable, "-m", "saferoute.cli", "map", "--osm"]
+        build += [str(sample_extract("helsinki")), "--gsd", f"{gsd:g}", "--out", str(map_path)]
+        # in a process of its own: a child's peak RSS starts at its parent's (fork)
+        subprocess.run(build, check=True, timeout=3600, capture_output=True)
     cmap = mapfile.load(map_path)
     H, W = cmap.grid.shape
     (r0, c0), (r1, c1) = pairs_for((H, W))["corner-to-corner"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -178,7 +179,7 @@ def test_load_refuses_what_is_not_a_class_map(
 
 def test_load_refuses_a_reprojected_map(tmp_path: Path) -> None:
     path = _write_tif(tmp_path / "moved.tif")
-    with rasterio.open(path, "r+") as dst:
+    with rasterio.open(path, "r+", IGNORE_COG_LAYOUT_BREAK="YES") as dst:
         dst.update_tags(SAFEROUTE_CRS_WKT=rasterio.crs.CRS.from_epsg(32635).to_wkt())
     with pytest.raises(DataError, match="CRS was changed"):
         mapfile.load(path)
@@ -186,7 +187,7 @@ def test_load_refuses_a_reprojected_map(tmp_path: Path) -> None:
 
 def test_load_refuses_unknown_codes(tmp_path: Path) -> None:
     path = _write_tif(tmp_path / "codes.tif")
-    with rasterio.open(path, "r+") as dst:
+    with rasterio.open(path, "r+", IGNORE_COG_LAYOUT_BREAK="YES") as dst:
         dst.write(np.full((1, 8, 8), 7, dtype=np.uint8))
     with pytest.raises(DataError, match=r"unknown class codes \[7\]"):
         mapfile.load(path)
@@ -194,7 +195,7 @@ def test_load_refuses_unknown_codes(tmp_path: Path) -> None:
     for code in (4, 255):
         data = np.full((1, 8, 8), 2, dtype=np.uint8)
         data[0, 5, 3] = code
-        with rasterio.open(path, "r+") as dst:
+        with rasterio.open(path, "r+", IGNORE_COG_LAYOUT_BREAK="YES") as dst:
             dst.write(data)
         with pytest.raises(DataError, match=rf"unknown class codes \[{code}\]"):
             mapfile.load(path)
@@ -243,6 +244,64 @@ def test_companion_layers_round_trip_file_and_bytes(tiny_osm: TinyOsm, tmp_path:
     # a map without layers is still one plain COG blob
     plain = mapbuild.build_from_file(tiny_osm.json_plain, gsd_m=0.25)
     assert mapfile.to_bytes(plain)[:2] in (b"II", b"MM")
+
+
+def test_layers_are_decoded_band_by_band_on_first_use(tiny_osm: TinyOsm, tmp_path: Path) -> None:
+    cmap = _with_layers(mapbuild.build_from_file(tiny_osm.json_plain, gsd_m=0.25))
+    path = mapfile.save(cmap, tmp_path / "tiny.tif")
+    with rasterio.open(mapfile.layers_path(path)) as src:
+        assert src.interleaving == rasterio.enums.Interleaving.band  # a band is read alone
+    back = mapfile.load(path)
+    assert not any(isinstance(layer.data, np.ndarray) for layer in back.layers.values())
+    size = cmap.layers["population"].values.nbytes
+    assert back.layers["population"].nbytes == size  # counted before it is decoded
+    obstacles = back.layers["obstacles"].values
+    assert np.array_equal(obstacles, cmap.layers["obstacles"].values)
+    assert back.layers["obstacles"].values is obstacles  # decoded once
+    assert not isinstance(back.layers["population"].data, np.ndarray)  # still not decoded
+    assert np.array_equal(back.layers["population"].values, cmap.layers["population"].values)
+    assert back.layers["population"].nbytes == size
+
+
+def _rewrite_layers(path: Path, bands: np.ndarray, **options: object) -> None:
+    """Write ``path``'s layers file again with ``bands`` and GTiff ``options``, and name its
+    new hash in the class map (as a file of another version, or a damaged one, would be)."""
+    side = mapfile.layers_path(path)
+    with rasterio.open(side) as src:
+        profile, tags, names = src.profile, src.tags(), src.descriptions
+    profile.update(options)
+    with rasterio.open(side, "w", **profile) as dst:
+        dst.write(bands)
+        dst.update_tags(**tags)
+        for i, name in enumerate(names):
+            dst.set_band_description(i + 1, name)
+    with rasterio.open(path, "r+", IGNORE_COG_LAYOUT_BREAK="YES") as dst:
+        dst.update_tags(SAFEROUTE_LAYERS_SHA256=hashlib.sha256(side.read_bytes()).hexdigest())
+
+
+def test_pixel_interleaved_layers_files_still_load(tiny_osm: TinyOsm, tmp_path: Path) -> None:
+    """Maps saved before the layers were band-interleaved (DEFLATE, floating-point predictor,
+    bands interleaved by pixel) load with the same values, all decoded at once."""
+    cmap = _with_layers(mapbuild.build_from_file(tiny_osm.json_plain, gsd_m=0.25))
+    path = mapfile.save(cmap, tmp_path / "old.tif")
+    stack = np.stack([cmap.layers[n].values for n in sorted(cmap.layers)])
+    _rewrite_layers(path, stack, interleave="pixel", predictor=3, compress="deflate")
+    back = mapfile.load(path)
+    for name, layer in cmap.layers.items():
+        assert isinstance(back.layers[name].data, np.ndarray)
+        assert np.array_equal(back.layers[name].values, layer.values)
+
+
+def test_a_layer_decoded_to_nan_is_refused_by_name(tiny_osm: TinyOsm, tmp_path: Path) -> None:
+    cmap = _with_layers(mapbuild.build_from_file(tiny_osm.json_plain, gsd_m=0.25))
+    path = mapfile.save(cmap, tmp_path / "nan.tif")
+    stack = np.stack([cmap.layers[n].values for n in sorted(cmap.layers)])
+    stack[1, 3, 4] = np.nan  # "population", second in band order
+    _rewrite_layers(path, stack)
+    back = mapfile.load(path)  # the header is checked; the bands on first use
+    assert np.array_equal(back.layers["obstacles"].values, cmap.layers["obstacles"].values)
+    with pytest.raises(DataError, match="nan.layers.tif.*'population' holds NaN"):
+        _ = back.layers["population"].values
 
 
 def test_a_missing_or_foreign_layers_file_is_refused(tiny_osm: TinyOsm, tmp_path: Path) -> None:

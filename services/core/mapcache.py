@@ -57,8 +57,9 @@ class _Entry:
 
 
 def decoded_bytes(cmap: ClassMap) -> int:
-    """What a decoded class map holds in memory [bytes]: its classes and companion layers."""
-    return int(cmap.classes.nbytes + sum(layer.values.nbytes for layer in cmap.layers.values()))
+    """What a decoded class map holds in memory [bytes]: its classes and companion layers
+    (those not decoded yet counted at their decoded size)."""
+    return int(cmap.classes.nbytes + sum(layer.nbytes for layer in cmap.layers.values()))
 
 
 class MapCache:

@@ -40,7 +40,7 @@ from dataclasses import asdict, replace
 from datetime import datetime
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
 
 from tqdm import tqdm
 
@@ -1224,5 +1224,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
 
+def run() -> NoReturn:
+    """The ``saferoute`` command: :func:`main`, then the process ends without the interpreter's
+    teardown (numba's compiled code and LLVM's objects freed one by one: ~0.25 s of a one-shot
+    command). Every file is closed by then; the standard streams are flushed here."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run()

@@ -16,8 +16,10 @@ class codes, DEFLATE, 512 px internal tiles, nearest-neighbour overviews, GDAL n
 **Companion layers** (:class:`Layer`: obstacle heights, population, ...) are float32 rasters on
 the same grid. GeoTIFF holds one data type per file, so they live beside the class map in
 ``<stem>.layers.tif`` (:func:`layers_path`): a float32 COG, one band per layer, each band's
-description its name, format tag :data:`LAYERS_FORMAT_TAG`. The class map names the layers and
-the sidecar's sha256, so a map is loaded with exactly the layers it was saved with, or refused.
+description its name, format tag :data:`LAYERS_FORMAT_TAG`, the bands interleaved by band so
+that one is decoded alone: :func:`load` checks the file and each band is decoded on its first
+use (:attr:`Layer.values`). The class map names the layers and the sidecar's sha256, so a map
+is loaded with exactly the layers it was saved with, or refused.
 :func:`to_bytes` gives one blob either way: the class COG alone, or a zip of both files.
 """
 
@@ -30,6 +32,7 @@ import json
 import math
 import os
 import tempfile
+import threading
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +43,7 @@ import numpy.typing as npt
 import rasterio
 from affine import Affine
 from pyproj import CRS
+from rasterio.enums import Interleaving
 from rasterio.errors import RasterioError
 from rasterio.io import MemoryFile
 
@@ -66,13 +70,81 @@ class Layer:
     Names in use: ``obstacles`` (top of the tallest obstacle above ground [m], 0 where there is
     none), ``population`` and its profile parts [people/km^2]. Values are finite; what a
     missing value means is the layer's own rule, written in ``meta``.
+
+    A layer :func:`load` reads is decoded on first use of :attr:`values` (a route on a map
+    with population decodes its obstacles first, the population only for the receipt).
     """
 
-    values: npt.NDArray[np.float32]
+    data: npt.NDArray[np.float32] | _Band
+    """The values, or where to decode them from (see :attr:`values`)."""
     unit: str
     """Unit of the values, e.g. ``"m"`` or ``"people/km2"``."""
     meta: dict[str, Any] = field(default_factory=dict)
     """Provenance and the rules used (source, defaults applied), JSON values only."""
+
+    @property
+    def values(self) -> npt.NDArray[np.float32]:
+        """The values, decoded once (by one thread when several ask at once)."""
+        data = self.data
+        if isinstance(data, _Band):
+            with data.lock:
+                data = self.data
+                if isinstance(data, _Band):
+                    data = data.decode()
+                    object.__setattr__(self, "data", data)
+        return data
+
+    @property
+    def nbytes(self) -> int:
+        """Size of the decoded values [B] (without decoding them)."""
+        data = self.data
+        return data.nbytes if isinstance(data, np.ndarray) else data.nbytes
+
+
+@dataclass(frozen=True)
+class _Band:
+    """One band of a layers file held in memory (its bytes, checked against the class map's
+    hash when the map was read), decoded on demand."""
+
+    file: bytes
+    index: int
+    """Band number in the file (from 1)."""
+    name: str
+    shape: tuple[int, int]
+    where: str
+    """The file's name, for errors."""
+    lock: threading.Lock = field(default_factory=threading.Lock, compare=False, repr=False)
+
+    @property
+    def nbytes(self) -> int:
+        return self.shape[0] * self.shape[1] * np.dtype(np.float32).itemsize
+
+    def decode(self) -> npt.NDArray[np.float32]:
+        try:
+            with MemoryFile(self.file) as mem, mem.open(num_threads=_DECODE_THREADS) as src:
+                values = np.ascontiguousarray(src.read(self.index), dtype=np.float32)
+        except RasterioError as exc:
+            raise DataError(f"cannot read layer {self.name!r} of {self.where}: {exc}") from None
+        try:
+            check_layer(self.name, values, self.shape)
+        except ValueError as exc:
+            raise DataError(f"{self.where}: {exc}") from None
+        return values
+
+
+def check_layer(name: str, values: npt.NDArray[Any], shape: tuple[int, int]) -> None:
+    """Raise ValueError unless ``values`` is a layer ``name`` on a grid of ``shape``: float32,
+    that shape, finite values."""
+    if not name.isidentifier():
+        raise ValueError(f"layer names are identifiers (a-z, 0-9, _), got {name!r}")
+    if values.dtype != np.float32 or values.shape != shape:
+        raise ValueError(
+            f"layer {name!r} must be float32 of shape {shape}, got {values.dtype} {values.shape}"
+        )
+    # NaN makes the minimum NaN, an infinity the minimum or the maximum: two passes without a
+    # map-sized temporary (isfinite(v).all() makes one per layer)
+    if values.size and not (np.isfinite(values.min()) and np.isfinite(values.max())):
+        raise ValueError(f"layer {name!r} holds NaN or infinite values")
 
 
 @dataclass
@@ -94,18 +166,11 @@ class ClassMap:
                 f"got {self.classes.dtype} {self.classes.shape}"
             )
         for name, layer in self.layers.items():
-            if not name.isidentifier():
-                raise ValueError(f"layer names are identifiers (a-z, 0-9, _), got {name!r}")
-            v = layer.values
-            if v.dtype != np.float32 or v.shape != self.grid.shape:
-                raise ValueError(
-                    f"layer {name!r} must be float32 of shape {self.grid.shape}, "
-                    f"got {v.dtype} {v.shape}"
-                )
-            # NaN makes the minimum NaN, an infinity the minimum or the maximum: two passes
-            # without a map-sized temporary (isfinite(v).all() makes one per layer)
-            if v.size and not (np.isfinite(v.min()) and np.isfinite(v.max())):
-                raise ValueError(f"layer {name!r} holds NaN or infinite values")
+            if isinstance(layer.data, _Band):  # checked when decoded
+                if not name.isidentifier() or layer.data.shape != self.grid.shape:
+                    raise ValueError(f"layer {name!r} is not on this map's grid")
+            else:
+                check_layer(name, layer.data, self.grid.shape)
 
     def weight_array(self) -> npt.NDArray[np.float64]:
         """Per-pixel weights [dimensionless]."""
@@ -189,8 +254,10 @@ def _write_cog(
     """``bands`` ``(count, height, width)`` on ``grid`` as a COG, atomically (temp + rename).
 
     uint8: one band is a class raster (DEFLATE, nodata 0, nearest overviews), three are RGB
-    (JPEG, bilinear overviews). float32: companion layers (DEFLATE with the floating-point
-    predictor, no nodata, nearest overviews), each band described by its name.
+    (JPEG, bilinear overviews). float32: companion layers (DEFLATE, band-interleaved so that a
+    band is decoded alone, no predictor: the layers are mostly runs of equal values, which
+    DEFLATE packs as well without it and decodes ~4x faster; no nodata, nearest overviews),
+    each band described by its name.
     """
     layers = bands.dtype == np.float32
     rgb = not layers and bands.shape[0] == 3
@@ -213,12 +280,12 @@ def _write_cog(
         "blockxsize": BLOCK_PX,
         "blockysize": BLOCK_PX,
         "compress": "JPEG" if rgb else "DEFLATE",
-        "interleave": "pixel",
+        # the layers band by band: a band is read alone (the obstacles for a route, the
+        # population for its receipt)
+        "interleave": "band" if layers else "pixel",
     }
     if rgb:
         cog.update({"photometric": "YCbCr", "quality": 90})
-    if layers:
-        cog["predictor"] = 3
     tmp: Path | None = None
     try:
         fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -295,30 +362,38 @@ def _load_layers(tags: dict[str, str], grid: Grid, path: Path) -> dict[str, Laye
             f"{path} has companion layers {sorted(spec)} but {side.name} is missing beside it; "
             "copy both files together"
         )
-    if _sha256(side) != tags.get("SAFEROUTE_LAYERS_SHA256"):
+    try:
+        file = side.read_bytes()  # held: the bands are decoded from these checked bytes
+    except OSError as exc:
+        raise DataError(f"cannot read layers file {side}: {exc}") from None
+    if hashlib.sha256(file).hexdigest() != tags.get("SAFEROUTE_LAYERS_SHA256"):
         raise DataError(
             f"{side} is not the layers file {path.name} was saved with (sha256 differs); "
             "copy both files together or rebuild the map"
         )
     names = list(spec)
     try:
-        with rasterio.open(side, num_threads=_DECODE_THREADS) as src:
+        with MemoryFile(file) as mem, mem.open(num_threads=_DECODE_THREADS) as src:
             if src.tags().get("SAFEROUTE_FORMAT") != LAYERS_FORMAT_TAG or src.count != len(names):
                 raise DataError(f"{side}: not the saferoute layers file of {path.name}")
             if list(src.descriptions) != names or src.dtypes[0] != "float32":
                 raise DataError(f"{side}: bands {src.descriptions} do not match {names}")
             if _grid(src, tags.get("SAFEROUTE_CRS_WKT"), side) != grid:
                 raise DataError(f"{side}: its grid differs from {path.name}'s")
-            data = src.read()
+            # files written before the layers were band-interleaved: a band's tiles hold
+            # every band, so all are decoded at once, now
+            now = src.interleaving == Interleaving.pixel and len(names) > 1
+            every = src.read() if now else None
     except RasterioError as exc:
         raise DataError(f"cannot read layers file {side}: {exc}") from None
+    data: list[npt.NDArray[np.float32] | _Band] = [
+        np.ascontiguousarray(every[i], dtype=np.float32)
+        if every is not None
+        else _Band(file, i + 1, n, grid.shape, str(side))
+        for i, n in enumerate(names)
+    ]
     try:
-        return {
-            n: Layer(
-                np.ascontiguousarray(data[i], dtype=np.float32), spec[n]["unit"], spec[n]["meta"]
-            )
-            for i, n in enumerate(names)
-        }
+        return {n: Layer(data[i], spec[n]["unit"], spec[n]["meta"]) for i, n in enumerate(names)}
     except (KeyError, TypeError):
         raise DataError(f"{path}: the SAFEROUTE_LAYERS tag is malformed") from None
 
