@@ -5,11 +5,14 @@
 FROM python:3.11-slim
 
 ARG EXTRAS=service,all
+# OPENBLAS_NUM_THREADS: the services' heavy work is numba's and GDAL's; OpenBLAS's idle threads
+# would only spin beside it (saferoute._numba)
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    NUMBA_CACHE_DIR=/tmp/numba-cache
+    NUMBA_CACHE_DIR=/tmp/numba-cache \
+    OPENBLAS_NUM_THREADS=1
 
 WORKDIR /app
 COPY pyproject.toml ./

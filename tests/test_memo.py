@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import gc
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -34,3 +36,32 @@ def test_a_dead_source_never_hands_its_result_to_a_new_array() -> None:
     gc.collect()
     hits = [memo.derived((np.zeros(8),), ("x",), lambda: "fresh") for _ in range(50)]
     assert set(hits) == {"fresh"}
+
+
+def test_a_result_being_computed_is_waited_for_not_computed_again() -> None:
+    """Two threads asking at once (a rule's prepare on its thread and the rule itself): one
+    computes, the other gets that very result; a failed computation lets the next one run."""
+    a = np.zeros((4, 4))
+    started, release = threading.Event(), threading.Event()
+    calls: list[int] = []
+
+    def slow() -> np.ndarray:
+        calls.append(1)
+        started.set()
+        assert release.wait(10.0)
+        return np.ones(3)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        first = pool.submit(memo.derived, (a,), ("slow",), slow)
+        assert started.wait(10.0)
+        second = pool.submit(memo.derived, (a,), ("slow",), slow)
+        release.set()
+        assert first.result(10.0) is second.result(10.0)
+    assert len(calls) == 1
+
+    def fails() -> np.ndarray:
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        memo.derived((a,), ("fails",), fails)
+    assert memo.derived((a,), ("fails",), lambda: np.zeros(2)).shape == (2,)

@@ -17,6 +17,7 @@ words the operator can act on.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Protocol
@@ -76,19 +77,30 @@ def apply_all(
 ) -> npt.NDArray[np.float64]:
     """``weights`` with every constraint applied in turn.
 
+    A constraint may also have a ``prepare(cmap, flight) -> None``: what its report will need
+    and the weights do not (the ground risk's population per cell), computed on a thread of
+    its own meanwhile, done when this returns. Such work runs mostly without the GIL (GDAL's
+    decoding, numpy's sums), so it takes the core that the rules leave idle: on a fresh
+    process most of their time is spent waiting for numba's start-up.
+
     Raises
     ------
     ValueError
         A constraint lowered a weight or changed the shape (a bug in that constraint).
     """
-    w = weights
-    for c in constraints:
-        out = c.apply(cmap, w, flight)
-        if out.shape != w.shape:
-            raise ValueError(f"constraint {c.key!r} changed the weight map's shape")
-        if out is not w and bool(np.any(out < w)):
-            raise ValueError(f"constraint {c.key!r} lowered weights; rules may only raise them")
-        w = out
+    prepares = [p for p in (getattr(c, "prepare", None) for c in constraints) if p is not None]
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        ahead = [pool.submit(prepare, cmap, flight) for prepare in prepares]
+        w = weights
+        for c in constraints:
+            out = c.apply(cmap, w, flight)
+            if out.shape != w.shape:
+                raise ValueError(f"constraint {c.key!r} changed the weight map's shape")
+            if out is not w and bool(np.any(out < w)):
+                raise ValueError(f"constraint {c.key!r} lowered weights; rules may only raise them")
+            w = out
+        for done in ahead:
+            done.result()
     return w
 
 

@@ -57,16 +57,16 @@ class Assessment:
     @classmethod
     def of(cls, cmap: ClassMap, cell_m: float) -> Assessment:
         """The map's assessment grid, kept per map (:func:`saferoute.memo.derived`)."""
-        sources = (cmap.classes, *population.layer_parts(cmap).values())
+        sources = (cmap.classes, *population.layers_of(cmap).values())
         return memo.derived(sources, ("assessment", cell_m), lambda: cls._of(cmap, cell_m))
 
     @classmethod
     def _of(cls, cmap: ClassMap, cell_m: float) -> Assessment:
         k = max(1, int(round(cell_m / cmap.grid.gsd_m)))
         mapped = _block_sum(cmap.classes != NODATA, k)
-        parts = {
-            name: _block_sum(v, k) / np.maximum(mapped, 1.0)
-            for name, v in population.layer_parts(cmap).items()
+        parts = {  # a layer not decoded yet is decoded for its sums and not kept
+            name: _block_sum(layer.read(), k) / np.maximum(mapped, 1.0)
+            for name, layer in population.layers_of(cmap).items()
         }
         return cls(k, parts)
 
@@ -298,6 +298,11 @@ class GroundRisk:
         reach_px = self.reach_m(flight) / cmap.grid.gsd_m
         out: npt.NDArray[np.bool_] = distance.distance_px(bad_px) <= reach_px
         return out
+
+    def prepare(self, cmap: ClassMap, flight: Flight) -> None:
+        """The map's assessment grid, which the report needs (see
+        :func:`saferoute.constraints.apply_all`)."""
+        Assessment.of(cmap, self.cell_m)
 
     def apply(
         self, cmap: ClassMap, weights: npt.NDArray[np.float64], flight: Flight

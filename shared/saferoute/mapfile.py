@@ -94,6 +94,13 @@ class Layer:
                     object.__setattr__(self, "data", data)
         return data
 
+    def read(self) -> npt.NDArray[np.float32]:
+        """The values for one pass: :attr:`values` once decoded, else decoded for this call
+        only and not kept (a reader that needs the layer once, e.g. for its sums per cell,
+        and should not hold it in memory afterwards)."""
+        data = self.data
+        return data.decode() if isinstance(data, _Band) else data
+
     @property
     def nbytes(self) -> int:
         """Size of the decoded values [B] (without decoding them)."""

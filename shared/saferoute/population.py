@@ -251,7 +251,8 @@ def has_population(cmap: ClassMap) -> bool:
     return RASTER_LAYER in cmap.layers or all(layer_name(c) in cmap.layers for c in COMPONENTS)
 
 
-def _layers(cmap: ClassMap) -> dict[str, Layer]:
+def layers_of(cmap: ClassMap) -> dict[str, Layer]:
+    """The population layers by component (or ``population`` for a raster), not decoded."""
     if RASTER_LAYER in cmap.layers:
         return {RASTER_LAYER: cmap.layers[RASTER_LAYER]}
     names = {c: layer_name(c) for c in COMPONENTS}
@@ -265,7 +266,7 @@ def _layers(cmap: ClassMap) -> dict[str, Layer]:
 
 def local_time(cmap: ClassMap, when: datetime) -> datetime:
     """``when`` (aware) in the map's time zone."""
-    tz = next(iter(_layers(cmap).values())).meta.get("timezone", "UTC")
+    tz = next(iter(layers_of(cmap).values())).meta.get("timezone", "UTC")
     return when.astimezone(ZoneInfo(str(tz)))
 
 
@@ -283,7 +284,7 @@ def factors_at(cmap: ClassMap, day: DayType, hour: int) -> dict[str, float]:
             f"a day type of {', '.join(DAY_TYPES)} and an hour 0-23 are needed, got "
             f"{day!r} {hour!r}"
         )
-    layers = _layers(cmap)
+    layers = layers_of(cmap)
     if RASTER_LAYER in layers:
         return {RASTER_LAYER: 1.0}
     return {c: PROFILES[c][day][hour] for c in layers}
@@ -292,7 +293,7 @@ def factors_at(cmap: ClassMap, day: DayType, hour: int) -> dict[str, float]:
 def is_hourly(cmap: ClassMap) -> bool:
     """Whether the map's population changes with the hour (the OSM estimate does, a raster
     does not)."""
-    return RASTER_LAYER not in _layers(cmap)
+    return RASTER_LAYER not in layers_of(cmap)
 
 
 def combine(
@@ -319,12 +320,12 @@ def density_at(cmap: ClassMap, day: DayType, hour: int) -> npt.NDArray[np.float6
 
 def layer_parts(cmap: ClassMap) -> dict[str, npt.NDArray[np.float32]]:
     """The population layers by component (or ``population`` for a raster)."""
-    return {k: v.values for k, v in _layers(cmap).items()}
+    return {k: v.values for k, v in layers_of(cmap).items()}
 
 
 def source(cmap: ClassMap) -> dict[str, Any]:
     """Where the map's population comes from (for receipts)."""
-    layers = _layers(cmap)
+    layers = layers_of(cmap)
     meta = next(iter(layers.values())).meta
     keys = ("source", "timezone", "method", "map_share_covered")
     out: dict[str, Any] = {k: meta[k] for k in keys if k in meta}
