@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
@@ -12,7 +13,7 @@ import pytest
 from test_planner import reference_cost
 
 from saferoute import timing
-from saferoute.constraints import Flight
+from saferoute.constraints import Flight, apply_all
 from saferoute.errors import InputError, NoRouteError
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.lines import densify
@@ -125,3 +126,31 @@ def test_departure_is_kept_in_utc_and_naive_times_are_refused(city: ClassMap) ->
         timing.parse_departure("2026-06-01T08:30:00")
     with pytest.raises(InputError, match="ISO 8601"):
         timing.parse_departure("tomorrow")
+
+
+@dataclass(frozen=True)
+class Prepared(Box):
+    """A box whose report needs something made ahead (as the ground risk's grid is)."""
+
+    made: list[str] = field(default_factory=list, compare=False)
+    fail: bool = False
+
+    def prepare(self, cmap: ClassMap, flight: Flight) -> None:
+        if self.fail:
+            raise InputError("cannot prepare the box")
+        self.made.append(threading.current_thread().name)
+
+
+def test_a_rule_prepares_on_a_thread_of_its_own_before_the_weights_are_done(
+    city: ClassMap,
+) -> None:
+    s = city.grid.pixel_of(START)
+    rule = Prepared((s[0] + 30, s[0] + 40), (0, 30))
+    flight = Flight(START, GOAL, 50.0, 10.0, datetime(2026, 6, 1, 8, tzinfo=UTC))
+    w = apply_all([rule], city, city.weight_array(), flight)
+    assert rule.made and rule.made[0] != threading.current_thread().name  # done, elsewhere
+    assert np.isinf(w[rule.mask(w.shape)]).all()
+    route = plan_route(city, START, GOAL, constraints=[rule])
+    assert route.receipt.to_dict()["box"] == {"pixels_inside": 0} and len(rule.made) == 2
+    with pytest.raises(InputError, match="cannot prepare the box"):  # its error is the plan's
+        plan_route(city, START, GOAL, constraints=[Prepared((0, 1), (0, 1), fail=True)])

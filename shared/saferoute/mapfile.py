@@ -263,7 +263,7 @@ def _write_cog(
     uint8: one band is a class raster (DEFLATE, nodata 0, nearest overviews), three are RGB
     (JPEG, bilinear overviews). float32: companion layers (DEFLATE, band-interleaved so that a
     band is decoded alone, no predictor: the layers are mostly runs of equal values, which
-    DEFLATE packs as well without it and decodes ~4x faster; no nodata, nearest overviews),
+    DEFLATE packs as well without it and decodes 2.4x faster; no nodata, nearest overviews),
     each band described by its name.
     """
     layers = bands.dtype == np.float32
