@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 import hashlib
+import io
 import json
+import pickle
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -302,6 +306,22 @@ def test_a_layer_decoded_to_nan_is_refused_by_name(tiny_osm: TinyOsm, tmp_path: 
     assert np.array_equal(back.layers["obstacles"].values, cmap.layers["obstacles"].values)
     with pytest.raises(DataError, match="nan.layers.tif.*'population' holds NaN"):
         _ = back.layers["population"].values
+    # from a blob, the error names the bytes, not a temporary file
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("map.tif", path.read_bytes())
+        z.writestr("map.layers.tif", mapfile.layers_path(path).read_bytes())
+    blob = mapfile.from_bytes(buf.getvalue())
+    with pytest.raises(DataError, match=r"^<bytes>: layer 'population' holds NaN"):
+        _ = blob.layers["population"].values
+
+
+def test_a_map_with_layers_not_decoded_yet_pickles(tiny_osm: TinyOsm, tmp_path: Path) -> None:
+    cmap = _with_layers(mapbuild.build_from_file(tiny_osm.json_plain, gsd_m=0.25))
+    back = mapfile.load(mapfile.save(cmap, tmp_path / "p.tif"))
+    for copied in (pickle.loads(pickle.dumps(back)), copy.deepcopy(back)):
+        assert not isinstance(copied.layers["population"].data, np.ndarray)
+        assert np.array_equal(copied.layers["population"].values, cmap.layers["population"].values)
 
 
 def test_a_missing_or_foreign_layers_file_is_refused(tiny_osm: TinyOsm, tmp_path: Path) -> None:

@@ -65,3 +65,6 @@ def test_a_result_being_computed_is_waited_for_not_computed_again() -> None:
     with pytest.raises(RuntimeError, match="boom"):
         memo.derived((a,), ("fails",), fails)
     assert memo.derived((a,), ("fails",), lambda: np.zeros(2)).shape == (2,)
+    for _ in range(3):  # hits leave nothing behind
+        memo.derived((a,), ("fails",), lambda: np.zeros(2))
+    assert not memo._computing

@@ -89,7 +89,8 @@ def apply_all(
         A constraint lowered a weight or changed the shape (a bug in that constraint).
     """
     prepares = [p for p in (getattr(c, "prepare", None) for c in constraints) if p is not None]
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    pool = ThreadPoolExecutor(max_workers=1)
+    try:
         ahead = [pool.submit(prepare, cmap, flight) for prepare in prepares]
         w = weights
         for c in constraints:
@@ -101,6 +102,8 @@ def apply_all(
             w = out
         for done in ahead:
             done.result()
+    finally:  # a rule's error is not held up by a prepare still running (it ends on its own)
+        pool.shutdown(wait=False, cancel_futures=True)
     return w
 
 

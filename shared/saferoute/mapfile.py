@@ -126,6 +126,10 @@ class _Band:
     def nbytes(self) -> int:
         return self.shape[0] * self.shape[1] * np.dtype(np.float32).itemsize
 
+    def __reduce__(self) -> tuple[type[_Band], tuple[bytes, int, str, tuple[int, int], str]]:
+        """Pickled and copied without its lock (a new one comes with the copy)."""
+        return (_Band, (self.file, self.index, self.name, self.shape, self.where))
+
     def decode(self) -> npt.NDArray[np.float32]:
         try:
             with MemoryFile(self.file) as mem, mem.open(num_threads=_DECODE_THREADS) as src:
@@ -336,7 +340,12 @@ def load(path: str | Path) -> ClassMap:
     DataError
         The file is unreadable or not a saferoute class map.
     """
-    path = Path(path)
+    return _read(Path(path), None)
+
+
+def _read(path: Path, shown: str | None) -> ClassMap:
+    """:func:`load`; ``shown``: what errors of layers decoded later call the file (its path
+    when None)."""
     try:
         with rasterio.open(path, num_threads=_DECODE_THREADS) as src:
             tags = src.tags()
@@ -357,11 +366,13 @@ def load(path: str | Path) -> ClassMap:
     _check_classes(tags, classes, path)
     weights = Weights.from_dict(_json_tag(tags, "SAFEROUTE_WEIGHTS", path))
     meta = _json_tag(tags, "SAFEROUTE_META", path)
-    layers = _load_layers(tags, grid, path) if "SAFEROUTE_LAYERS" in tags else {}
+    layers = _load_layers(tags, grid, path, shown) if "SAFEROUTE_LAYERS" in tags else {}
     return ClassMap(np.ascontiguousarray(classes, dtype=np.uint8), grid, weights, meta, layers)
 
 
-def _load_layers(tags: dict[str, str], grid: Grid, path: Path) -> dict[str, Layer]:
+def _load_layers(
+    tags: dict[str, str], grid: Grid, path: Path, shown: str | None
+) -> dict[str, Layer]:
     spec = _json_tag(tags, "SAFEROUTE_LAYERS", path)
     side = layers_path(path)
     if not side.is_file():
@@ -396,7 +407,7 @@ def _load_layers(tags: dict[str, str], grid: Grid, path: Path) -> dict[str, Laye
     data: list[npt.NDArray[np.float32] | _Band] = [
         np.ascontiguousarray(every[i], dtype=np.float32)
         if every is not None
-        else _Band(file, i + 1, n, grid.shape, str(side))
+        else _Band(file, i + 1, n, grid.shape, str(side) if shown is None else shown)
         for i, n in enumerate(names)
     ]
     try:
@@ -455,7 +466,7 @@ def from_bytes(data: bytes) -> ClassMap:
         if layers is not None:
             layers_path(path).write_bytes(layers)
         try:
-            return load(path)
+            return _read(path, "<bytes>")
         except DataError as exc:
             # the temporary file is ours, not the caller's: name the bytes instead
             raise DataError(str(exc).replace(str(path), "<bytes>")) from None

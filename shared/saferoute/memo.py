@@ -28,8 +28,8 @@ _entries: OrderedDict[tuple[Hashable, ...], tuple[tuple[weakref.ref[Any], ...], 
     OrderedDict()
 )
 _lock = threading.Lock()
-_computing: dict[tuple[Hashable, ...], threading.RLock] = {}
-"""A lock per result being computed (dropped when it is done)."""
+_computing: dict[tuple[Hashable, ...], threading.Event] = {}
+"""The results being computed, each with the event set when it is done (then dropped)."""
 
 
 def derived(sources: tuple[Any, ...], key: tuple[Hashable, ...], compute: Callable[[], T]) -> T:
@@ -37,27 +37,31 @@ def derived(sources: tuple[Any, ...], key: tuple[Hashable, ...], compute: Callab
     (compared by identity: the arrays the result is computed from) and ``key``. A call made
     while another thread computes the same result waits for it instead of computing it too."""
     k = (*(id(s) for s in sources), *key)
-    with _lock:
-        computing = _computing.setdefault(k, threading.RLock())
-    with computing:
+    while True:
         with _lock:
             hit = _entries.get(k)
             if hit is not None and all(r() is s for r, s in zip(hit[0], sources, strict=True)):
                 _entries.move_to_end(k)
                 return hit[1]  # type: ignore[no-any-return]
-        try:
-            value = compute()
-            if isinstance(value, np.ndarray):
-                value.setflags(write=False)
-            with _lock:
-                _entries[k] = (tuple(weakref.ref(s) for s in sources), value)
-                _entries.move_to_end(k)
-                while len(_entries) > MAX_ENTRIES:
-                    _entries.popitem(last=False)
-        finally:
-            with _lock:
-                _computing.pop(k, None)
-        return value
+            other = _computing.get(k)
+            if other is None:
+                mine = _computing[k] = threading.Event()
+                break
+        other.wait()  # then look again: it is kept, or it failed and this call computes it
+    try:
+        value = compute()
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+        with _lock:
+            _entries[k] = (tuple(weakref.ref(s) for s in sources), value)
+            _entries.move_to_end(k)
+            while len(_entries) > MAX_ENTRIES:
+                _entries.popitem(last=False)
+    finally:
+        with _lock:
+            del _computing[k]
+        mine.set()
+    return value
 
 
 def clear() -> None:
