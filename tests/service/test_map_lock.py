@@ -92,6 +92,14 @@ def _status(conn: Redis, map_id: str) -> tuple[bytes | None, bytes | None]:
     return status, runs
 
 
+def _released(conn: Redis, lock: str, what: str) -> None:
+    """The build lets its lock go once the map is finished: the record is ended just before
+    the lease is released, so a reader may see the one a moment before the other. A lock
+    left to expire instead would outlive this wait: renewed every third of its TTL, it has
+    at least two thirds of it (2 s) left when the build ends."""
+    _until(what, lambda: conn.get(lock) is None, TTL_S / 3)
+
+
 def test_a_build_killed_mid_way_frees_its_lock_within_the_ttl_and_the_retry_builds(
     quiet_redis: Redis, overpass: OverpassStub, mapper: psutil.Process, tiny_osm: Any
 ) -> None:
@@ -111,7 +119,7 @@ def test_a_build_killed_mid_way_frees_its_lock_within_the_ttl_and_the_retry_buil
     _until("built by the retry", lambda: _status(quiet_redis, map_id)[0] == b"finished")
     assert _status(quiet_redis, map_id)[1] == b"2", "the killed build and its retry"
     assert overpass.asked == 2
-    assert quiet_redis.get(lock) is None, "the retry released its lock"
+    _released(quiet_redis, lock, "the retry released its lock")
 
 
 def test_a_long_build_keeps_its_lock_while_alive_and_releases_it_at_the_end(
@@ -129,4 +137,4 @@ def test_a_long_build_keeps_its_lock_while_alive_and_releases_it_at_the_end(
     overpass.answer.set()
     _until("built", lambda: _status(quiet_redis, map_id)[0] == b"finished")
     assert _status(quiet_redis, map_id)[1] == b"1"
-    assert quiet_redis.get(lock) is None, "released at the end"
+    _released(quiet_redis, lock, "released at the end")
