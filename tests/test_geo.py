@@ -119,3 +119,21 @@ def test_bad_latlon() -> None:
         LatLon.parse("60.1")
     with pytest.raises(InputError, match="latitude"):
         LatLon.parse("91,24")
+
+
+def test_a_window_is_the_same_ground_as_its_pixels() -> None:
+    grid = Grid.for_bbox(BBox(60.1650, 24.9360, 60.1720, 24.9480), 0.5)
+    win = grid.window(37, 81, 20, 30)
+    assert win.shape == (20, 30) and win.gsd_m == grid.gsd_m and win.crs_wkt == grid.crs_wkt
+    for r, c in ((0, 0), (19, 29), (5, 11)):  # pixel centres coincide
+        assert win.pixel_to_xy(np.array(c), np.array(r)) == pytest.approx(
+            grid.pixel_to_xy(np.array(c + 81), np.array(r + 37))
+        )
+    coarse = grid.window(10, 20, 4, 6, step=8)  # 8 x 8 pixels each, from pixel [10, 20]
+    assert coarse.shape == (4, 6) and coarse.gsd_m == 8 * grid.gsd_m
+    corner = grid.window(10, 20, 1, 1)
+    assert (coarse.x0, coarse.y0) == (corner.x0, corner.y0)
+    # its last pixel ends where the 8 x 8 block of fine pixels [34:42, 60:68] ends
+    assert coarse.pixel_to_xy(np.array(5.5), np.array(3.5)) == pytest.approx(
+        grid.pixel_to_xy(np.array(67.5), np.array(41.5))
+    )

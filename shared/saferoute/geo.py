@@ -219,6 +219,13 @@ class Grid:
     def shape(self) -> tuple[int, int]:
         return (self.height, self.width)
 
+    def window(self, r0: int, c0: int, height: int, width: int, step: int = 1) -> Grid:
+        """The grid of ``height`` x ``width`` pixels of ``step`` x ``step`` of this one's,
+        the first one's top-left corner that of pixel ``[r0, c0]`` (``step`` 1: the pixels
+        ``[r0:r0+height, c0:c0+width]`` as a grid of their own)."""
+        g = self.gsd_m
+        return Grid(self.crs_wkt, self.x0 + c0 * g, self.y0 - r0 * g, g * step, width, height)
+
     @property
     def geotransform(self) -> tuple[float, float, float, float, float, float]:
         """GDAL geotransform ``(x0, gsd, 0, y0, 0, -gsd)``."""

@@ -104,8 +104,7 @@ class Layer:
     @property
     def nbytes(self) -> int:
         """Size of the decoded values [B] (without decoding them)."""
-        data = self.data
-        return data.nbytes if isinstance(data, np.ndarray) else data.nbytes
+        return self.data.nbytes
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,6 @@ import numpy.typing as npt
 from saferoute import obstacles
 from saferoute.classes import Weights
 from saferoute.errors import InputError
-from saferoute.geo import Grid
 from saferoute.mapfile import ClassMap, Layer
 
 BLOCKED = 255
@@ -83,7 +82,7 @@ def bake_obstacles(cmap: ClassMap, lateral_m: float) -> ClassMap:
         a, b = max(0, r0 - pad), min(H, r0 + rows + pad)
         strip = ClassMap(
             cmap.classes[a:b],
-            Grid(g.crs_wkt, g.x0, g.y0 - a * g.gsd_m, g.gsd_m, W, b - a),
+            g.window(a, 0, b - a, W),
             cmap.weights,
             layers={"obstacles": Layer(layer.values[a:b], layer.unit)},
         )

@@ -49,12 +49,6 @@ CHUNK_PX = 1024
 Box = tuple[int, int, int, int]
 
 
-def window_grid(grid: Grid, r0: int, c0: int, h: int, w: int) -> Grid:
-    """Rows ``r0:r0+h``, columns ``c0:c0+w`` of ``grid`` as a grid of their own."""
-    g = grid.gsd_m
-    return Grid(grid.crs_wkt, grid.x0 + c0 * g, grid.y0 - r0 * g, g, w, h)
-
-
 @dataclass(frozen=True)
 class ZoneOverlay:
     """The zones of one flight over one tiled map's grid (see the module)."""
@@ -115,7 +109,7 @@ class ZoneOverlay:
         near = self._near(r0, r0 + h, c0, c0 + w)
         if not near:
             return
-        win = window_grid(self.grid, r0, c0, h, w)
+        win = self.grid.window(r0, c0, h, w)
         raised = self.rule.raised_cells(win, near)
         if raised is not None:
             raised &= codes < RAISED
@@ -126,7 +120,7 @@ class ZoneOverlay:
         """Why ``pixel`` (row, col) is blocked by a zone, or None when it is not."""
         r, c = pixel
         near = self._near(r, r + 1, c, c + 1, blocking=True)
-        if not near or not self.rule.blocked_cells(window_grid(self.grid, r, c, 1, 1), near)[0, 0]:
+        if not near or not self.rule.blocked_cells(self.grid.window(r, c, 1, 1), near)[0, 0]:
             return None
         return self.rule.reason(self.grid, near, pixel)
 
@@ -156,7 +150,7 @@ class ZoneOverlay:
         self, r0: int, c0: int, h: int, w: int, k: int, strict: bool
     ) -> npt.NDArray[np.bool_]:
         near = self._near(r0, r0 + h, c0, c0 + w, blocking=True)
-        blocked = self.rule.blocked_cells(window_grid(self.grid, r0, c0, h, w), near)
+        blocked = self.rule.blocked_cells(self.grid.window(r0, c0, h, w), near)
         ch, cw = -(-h // k), -(-w // k)
         pad = np.full((ch * k, cw * k), not strict)  # off the map: neutral for all / any
         pad[:h, :w] = blocked

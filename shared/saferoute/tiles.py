@@ -240,15 +240,7 @@ class TiledMap:
                 if len(cj):
                     tile = self.tile(i, j)
                     out[np.ix_(ri, cj)] = tile[np.ix_(rows[ri] - i * t, cols[cj] - j * t)]
-        g = self.grid
-        grid = Grid(
-            g.crs_wkt,
-            g.x0 + c0 * g.gsd_m,
-            g.y0 - r0 * g.gsd_m,
-            g.gsd_m * step,
-            len(cols),
-            len(rows),
-        )
+        grid = self.grid.window(r0, c0, len(rows), len(cols), step)
         return ClassMap(out, grid, self.weights, dict(self.index.meta)), step
 
     def to_classmap(self) -> ClassMap:
