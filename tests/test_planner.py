@@ -358,3 +358,45 @@ def test_both_ways_at_once_on_larger_maps_match_dijkstra(seed: int, ways: str) -
         else:
             with pytest.raises(NoRouteError):
                 plan(w, a, b, 0.5, lm)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), slack=st.floats(1.0, 1.6))
+def test_a_search_within_reach_is_dijkstra_on_the_ellipse_it_can_reach(
+    seed: int, slack: float
+) -> None:
+    """``reach_m`` confines the search to the pixels a path that long can pass: the octile
+    distances to both ends add up to at most the reach. Its cost is scipy's on the map with
+    every other pixel made impassable, and its path stays in that ellipse."""
+    rng = np.random.default_rng(seed)
+    H, W = rng.integers(12, 40, size=2)
+    w = rng.choice([1.0, 5.0, 20.0, 100.0, np.inf], size=(H, W), p=[0.25, 0.25, 0.2, 0.2, 0.1])
+    s = (int(rng.integers(0, H)), int(rng.integers(0, W)))
+    g = (int(rng.integers(0, H)), int(rng.integers(0, W)))
+    w[s] = w[g] = 5.0
+    gsd = 0.5
+
+    def octile(a: tuple[int, int], rr: np.ndarray, cc: np.ndarray) -> np.ndarray:
+        dy, dx = np.abs(rr - a[0]), np.abs(cc - a[1])
+        return np.maximum(dy, dx) + (math.sqrt(2) - 1) * np.minimum(dy, dx)
+
+    rr, cc = np.mgrid[:H, :W]
+    reach_px = float(octile(s, np.array(g[0]), np.array(g[1]))) * slack
+    inside = octile(s, rr, cc) + octile(g, rr, cc) <= reach_px * (1 + 1e-9)
+    masked = np.where(inside, w, np.inf)
+    ref = reference_cost(masked, s, g, gsd)
+    lm = Landmarks.build(w, gsd)  # built on the whole map: still a bound inside the ellipse
+    for landmarks, both_ways in [(None, False), (lm, False), (lm, True)]:
+        with pytest.MonkeyPatch.context() as mp:
+            if both_ways:
+                mp.setattr(planner, "BOTH_WAYS_NODES", 0)
+            if not math.isfinite(ref):
+                with pytest.raises(NoRouteError):
+                    plan(w, s, g, gsd, landmarks, reach_m=reach_px * gsd)
+                continue
+            res = plan(w, s, g, gsd, landmarks, reach_m=reach_px * gsd)
+        assert res.cost == pytest.approx(ref, rel=1e-9)
+        assert inside[res.path[:, 0], res.path[:, 1]].all()
+    if s != g:  # a reach below the ends' own distance is refused before any search
+        with pytest.raises(NoRouteError, match="shortest possible"):
+            plan(w, s, g, gsd, reach_m=reach_px / slack * gsd * 0.99)

@@ -15,7 +15,7 @@ from saferoute import mapbuild, traffic
 from saferoute.camera import Camera, in_rectangle
 from saferoute.classes import NEUTRAL
 from saferoute.dynamic import Blobs, DynamicParams, place, raise_weights
-from saferoute.errors import InputError
+from saferoute.errors import InputError, NoRouteError
 from saferoute.geo import BBox, Grid, LatLon
 from saferoute.mapfile import ClassMap, save
 from saferoute.metrics import FlightMetrics
@@ -230,6 +230,46 @@ def test_replanner_goes_around_and_rejoins_optimally() -> None:
     )
     b = plan(ww, s, g, 0.5, sub)
     assert abs(a.cost - b.cost) <= 1e-9 * a.cost
+
+
+def test_a_budgeted_replan_far_off_the_path_counts_the_way_back_in_the_budget() -> None:
+    """No point ahead is in the window (the UAV was pushed 125 m off the path): the local path
+    ends at the window's edge, and the leg from there back to the path counts in the budget.
+    Every budget is kept or the replan refused, below the unbudgeted path's length too."""
+    cmap = _flat_map()
+    w = cmap.weight_array()
+    H, W = w.shape
+    glob = np.stack([np.linspace(H - 10, 10, 600), np.full(600, W / 2)], axis=1)
+    rp = Replanner(w, 0.5, cmap.grid.x0, cmap.grid.y0, None, window_m=200.0, gain=50.0)
+    uav = (H / 2, W / 2 - 250.0)
+    ox, oy = cmap.grid.pixel_to_xy(np.array(W / 2 - 150.0), np.array(H / 2 + 95.0))
+    one = np.array([0.0])
+    blobs = place(
+        one + float(ox),
+        one + float(oy),
+        one,
+        one,
+        one + 1.8,
+        (0.0, 0.0),
+        8.0,
+        PATH,
+        2.0,
+        DynamicParams(),
+    )
+
+    def flown_m(path: np.ndarray) -> float:
+        return float(np.hypot(*np.diff(path, axis=0).T).sum()) * 0.5
+
+    free = flown_m(rp.replan(uav, glob, 100, blobs).path)
+    kept = 0
+    for f in (0.97, 0.985, 0.995, 1.0, 1.01):
+        try:
+            res = rp.replan(uav, glob, 100, blobs, max_length_m=free * f)
+        except NoRouteError:
+            continue
+        assert flown_m(res.path) <= free * f + 1e-6
+        kept += 1
+    assert kept >= 3
 
 
 def _standing_pedestrian(cmap: ClassMap, at: LatLon, seconds: float = 400.0) -> Tracks:

@@ -87,6 +87,17 @@ def test_budgeted_path_keeps_the_budget_and_the_bound_brackets_the_optimum(
     d = within_length(w, s, g, 1.0, limit)
     assert d.lower_bound <= opt + 1e-6 <= d.best.cost + 2e-6
     assert d.best.cost <= opt * 1.005 + 1e-9 and d.gap_pct <= 0.5 + 1e-9
+    # a price to try first (a replan's previous one) changes nothing the result promises
+    hinted = within_length(w, s, g, 1.0, limit, max_labels=0, price=float(rng.uniform(0.1, 500)))
+    assert hinted.best.length_m <= limit + 1e-9
+    assert hinted.lower_bound <= opt + 1e-6 <= hinted.best.cost + 2e-6
+    # a stricter test than the length (a replan's, on the path it flies): what it gives
+    # passes it, and the bound is still one for the limit
+    strict = (shortest + limit) / 2
+    k = within_length(w, s, g, 1.0, limit, max_labels=0, keeps=lambda c: c.length_m <= strict)
+    assert k.best.length_m <= strict + 1e-9
+    assert k.lower_bound <= opt + 1e-6
+    assert k.best.cost >= brute_budgeted(w, s, g, strict) - 1e-6
 
 
 @settings(max_examples=15, deadline=None)
@@ -406,7 +417,9 @@ def test_a_second_budget_reuses_the_first_ones_searches_and_stays_bracketed(
     search = PricedSearch(w, s, g, 1.0, None)
     within_length(w, s, g, 1.0, strict * 1.08, max_labels=0, search=search)
     again = within_length(w, s, g, 1.0, strict, max_labels=0, search=search)
-    fresh = within_length(w, s, g, 1.0, strict, max_labels=0)
+    fresh = within_length(
+        w, s, g, 1.0, strict, max_labels=0, search=PricedSearch(w, s, g, 1.0, None)
+    )
     opt = brute_budgeted(w, s, g, strict)
     assert again.best.length_m <= strict + 1e-9
     assert again.lower_bound <= opt + 1e-6 <= again.best.cost + 2e-6

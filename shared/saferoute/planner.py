@@ -115,6 +115,17 @@ def _h(
 
 
 @nb.njit(cache=True, inline="always")
+def _beyond(r: int, c: int, ar: int, ac: int, br: int, bc: int, reach: float) -> bool:
+    """Whether pixel ``(r, c)`` is out of ``reach`` [px] of the ends ``a`` and ``b``: no
+    8-connected path between them that long passes it (the octile distances to both ends add
+    up to more; the pixels within reach make an ellipse round the two)."""
+    dy, dx = abs(r - ar), abs(c - ac)
+    ey, ex = abs(r - br), abs(c - bc)
+    d = max(dx, dy) + 0.41421356237309515 * min(dx, dy)
+    return d + max(ex, ey) + 0.41421356237309515 * min(ex, ey) > reach
+
+
+@nb.njit(cache=True, inline="always")
 def _grown(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
     """``a`` in an array twice as long (queues start small and grow as the frontier does)."""
     b = np.empty(2 * a.shape[0], dtype=a.dtype)
@@ -227,6 +238,7 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     other_parent: npt.NDArray[np.int8],
     share: npt.NDArray[np.float64],
     side: int,
+    reach: float,
 ) -> int:
     """A* from ``(sr, sc)`` to ``(gr, gc)`` on a bucket queue (Dial's), label correcting.
 
@@ -235,7 +247,9 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     expansions. ``g`` and ``parent`` come from a :class:`_Workspace` (at least ``H x W``
     long; ``g`` is initialised here): 9 B per node, nothing else is per node. A goal off the
     map (``gr = -1``) with ``h_scale = 0`` and no landmarks makes it Dijkstra to every pixel.
-    ``lam_step`` and ``pot`` raise the heuristic (:func:`_h`; a length price, a potential).
+    ``lam_step`` and ``pot`` raise the heuristic (:func:`_h`; a length price, a potential);
+    ``reach`` [px] confines the search to the pixels a path that long can pass (:func:`_beyond`;
+    ``inf``: all).
     ``other_g``, ``other_parent`` and ``share`` (empty: one way) make it side ``side`` of the
     search from both ends (:func:`_both_ways`: ``g`` is then set by the caller, and the
     search prunes and stops on what the other side shares).
@@ -423,6 +437,8 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
             ng = gu + step[d] * (wu + wv)
             if not ng < g[v]:
                 continue
+            if reach < np.inf and _beyond(vr, vc, sr, sc, gr, gc, reach):
+                continue  # never labelled: neither side meets the other there
             g[v] = ng
             parent[v] = d
             if v == goal:
@@ -691,6 +707,7 @@ class Landmarks:
                 _NO_STEPS,
                 _NO_POTENTIAL,
                 0,
+                np.inf,
             )
             return float(_store_rounded_down(ws.g, dist, i))
 
@@ -729,24 +746,30 @@ def _potential(  # noqa: PLR0913
     lm_scale: float,
     lam_step: float,
     pot: npt.NDArray[np.float64],
+    reach: float,
+    sr: int,
+    sc: int,
 ) -> npt.NDArray[np.float64]:
     """:attr:`PlanResult.potential` from a finished search's costs ``g`` (``cost``: the goal's).
 
     A pixel with ``g + h < cost`` was expanded, so its ``g`` is exact; any other has a true
     cost of at least ``cost - h`` (else A* would have expanded it). Both kinds are consistent
-    with each other across a step (``h`` is consistent), so the result is too.
+    with each other across a step (``h`` is consistent), so the result is too. Out of
+    ``reach`` (of the search from ``(sr, sc)``) it is 0: no search within it goes there.
     """
     out = np.empty(H * W)
     lm_goal = np.empty(lm.shape[1])
     for i in range(lm_goal.shape[0]):
         lm_goal[i] = lm[gr * W + gc, i]
-    for v in range(H * W):
-        r = v // W
-        h = _h(r, v - r * W, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot)
-        if g[v] + h < cost:
-            out[v] = g[v]
-        else:
-            out[v] = max(0.0, cost - h)
+    for r in range(H):
+        for c in range(W):
+            v = r * W + c
+            if reach < np.inf and _beyond(r, c, sr, sc, gr, gc, reach):
+                out[v] = 0.0
+                continue
+            h = _h(r, c, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot)
+            gv = g[v]
+            out[v] = gv if gv + h < cost else max(0.0, cost - h)
     return out
 
 
@@ -767,6 +790,7 @@ def _both_ways(  # noqa: PLR0913
     lm_eps: float,
     lm_scale: float,
     lam_step: float,
+    reach: float,
 ) -> tuple[float, npt.NDArray[np.int64] | None, int]:
     """The least cost from ``start`` to ``goal``, its path (None if there is none) and the
     expansions: two :func:`_search` at once, one from each end, on two threads.
@@ -844,6 +868,7 @@ def _both_ways(  # noqa: PLR0913
                 other.parent,
                 share,
                 i,
+                reach,
             )
         )
 
@@ -875,6 +900,7 @@ def plan(  # noqa: PLR0913
     length_price: float = 0.0,
     potential: npt.NDArray[np.float64] | None = None,
     keep_potential: bool = False,
+    reach_m: float | None = None,
 ) -> PlanResult:
     """The least-cost 8-connected path from ``start`` to ``goal`` (pixels ``(row, col)``).
 
@@ -887,6 +913,13 @@ def plan(  # noqa: PLR0913
     tighter, still consistent heuristic). ``potential``: per pixel, a consistent lower bound
     of the cost on ``w`` to ``goal`` (an earlier search's :attr:`PlanResult.potential` from
     ``goal``). ``keep_potential``: return the potential of this search from ``start``.
+    ``reach_m``: only paths of at most this length count; the search is confined to the pixels
+    they can pass (an ellipse round the two ends, :func:`_h`).
+
+    Raises
+    ------
+    NoRouteError
+        No passable path joins the two pixels (within ``reach_m``).
     """
     w, w_min, delta, n_buckets = _prepare(weights, gsd_m)
     _check_pixel(w, start, "start")
@@ -906,12 +939,23 @@ def plan(  # noqa: PLR0913
             raise InputError(f"the potential has {pot.size} values, the map {w.size} pixels")
     if not (math.isfinite(length_price) and length_price >= 0):
         raise InputError(f"the length price must be >= 0, got {length_price!r}")
+    reach = np.inf
+    if reach_m is not None:
+        if not reach_m > 0:
+            raise InputError(f"the reach must be a positive number of metres, got {reach_m!r}")
+        reach = reach_m / gsd_m * (1 + 1e-9)  # (rounding: a path exactly that long counts)
+        dy, dx = abs(start[0] - goal[0]), abs(start[1] - goal[1])
+        if max(dy, dx) + (SQRT2 - 1) * min(dy, dx) > reach:
+            raise NoRouteError(
+                f"no path of at most {reach_m:.1f} m joins pixels {start} and {goal}: the"
+                f" shortest possible is {(max(dy, dx) + (SQRT2 - 1) * min(dy, dx)) * gsd_m:.1f} m"
+            )
     t0 = time.perf_counter()
     lam_step = length_price * gsd_m
     h_scale = gsd_m * w_min
     if potential is None and not keep_potential and w.size >= BOTH_WAYS_NODES:
         cost, both, expanded = _both_ways(
-            w, start, goal, gsd_m, h_scale, delta, n_buckets, lm, lm_eps, lm_scale, lam_step
+            w, start, goal, gsd_m, h_scale, delta, n_buckets, lm, lm_eps, lm_scale, lam_step, reach
         )
         if both is None:
             raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}")
@@ -936,6 +980,7 @@ def plan(  # noqa: PLR0913
         _NO_STEPS,
         _NO_POTENTIAL,
         0,
+        reach,
     )
     H, W = w.shape
     cost = float(ws.g[goal[0] * W + goal[1]])
@@ -945,7 +990,21 @@ def plan(  # noqa: PLR0913
     kept = None
     if keep_potential:
         kept = _potential(
-            ws.g, cost, H, W, goal[0], goal[1], h_scale, lm, lm_eps, lm_scale, lam_step, pot
+            ws.g,
+            cost,
+            H,
+            W,
+            goal[0],
+            goal[1],
+            h_scale,
+            lm,
+            lm_eps,
+            lm_scale,
+            lam_step,
+            pot,
+            reach,
+            start[0],
+            start[1],
         )
     return PlanResult(path, cost, int(expanded), time.perf_counter() - t0, kept)
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +28,7 @@ from saferoute.errors import NoRouteError
 from saferoute.lines import densify, simplify
 from saferoute.planner import Landmarks, PlanResult, plan
 from saferoute.route import SIMPLIFY_TOLERANCE
-from saferoute.tradeoff import PricedSearch, within_length
+from saferoute.tradeoff import Candidate, within_length
 
 FloatArray = npt.NDArray[np.float64]
 OCTILE_SLACK = math.sqrt(4.0 - 2.0 * math.sqrt(2.0))
@@ -78,6 +77,8 @@ class Replanner:
             self._lm3 = landmarks.dist.reshape(*weights.shape, landmarks.dist.shape[1])
         # the landmark rows of a window are copied here, not into a new array per replan
         self._lm_buf = np.empty(0, dtype=np.float32)
+        self._price: float | None = None
+        """The length price of the last replan a budget bound: the next one tries it first."""
 
     def window(self, row: float, col: float) -> tuple[int, int, int, int]:
         H, W = self.weights.shape
@@ -172,46 +173,48 @@ class Replanner:
             res = plan(w, s, g, self.gsd_m, lm)
             local = shaped(res)
         else:
-            rest = global_path[j:]
-            rest_m = float(np.hypot(*np.diff(rest, axis=0).T).sum()) * self.gsd_m
-            local_max = max_length_m - rest_m - 2 * self.gsd_m  # the ends move by < 1 px each
-            if local_max <= math.hypot(s[0] - g[0], s[1] - g[1]) * self.gsd_m:
+            # the path flown: the UAV, the local path from its pixel to the re-join pixel
+            # (clipped to the window when no point ahead is in it), then the global path on
+            # (or, at the goal, the goal itself in place of its pixel)
+            end = np.array([g[0] + r0, g[1] + c0], dtype=np.float64)
+            after = global_path[j + 1 :] if j + 1 < len(global_path) else global_path[-1:]
+            rest_m = _length(np.vstack([end, after])) * self.gsd_m
+            local_max = max_length_m - rest_m  # for the simplified path, from the UAV
+            lead_m = math.hypot(uav_local[0] - s[0], uav_local[1] - s[1]) * self.gsd_m
+            if local_max <= math.hypot(uav_local[0] - g[0], uav_local[1] - g[1]) * self.gsd_m:
                 # not even the straight line fits: refused without a search
                 raise NoRouteError("no length left in the detour budget for a local path")
 
-            # both bounds below search between the same ends: the second reuses the first's
-            search = PricedSearch(w, s, g, self.gsd_m, lm)
+            flown: dict[float, FloatArray] = {}  # simplified paths, by length price
 
-            def within(limit_m: float) -> PlanResult:
-                return within_length(
-                    w,
-                    s,
-                    g,
-                    self.gsd_m,
-                    limit_m,
-                    lm,
-                    gap=REPLAN_GAP,
-                    max_searches=REPLAN_SEARCHES,
-                    max_labels=0,
-                    search=search,
-                ).best.result
+            def keeps(c: Candidate) -> bool:
+                # the route flown is the simplified path, up to 8.2 % shorter than the pixel
+                # path (the octile / Euclidean ratio at 22.5 degrees), never longer
+                if c.length_m + lead_m <= local_max:
+                    return True
+                if c.length_m > local_max * OCTILE_SLACK:
+                    return False
+                if c.lam not in flown:
+                    flown[c.lam] = shaped(c.result)
+                return _length(flown[c.lam]) * self.gsd_m <= local_max
 
-            # the route flown is the simplified path, up to 8.2 % shorter than the pixel path
-            # (the octile / Euclidean ratio at 22.5 degrees): bound the pixel path that much
-            # more loosely, keep it when its simplified form fits, else the strict bound
-            try:
-                res = within(local_max * OCTILE_SLACK)
-                local = shaped(res)
-                fits = _length(local) * self.gsd_m <= local_max
-            except NoRouteError:
-                fits = False
-            if not fits:
-                kept = _fitting(search, local_max / self.gsd_m, shaped)
-                if kept is not None:
-                    res, local = kept
-                else:
-                    res = within(local_max)
-                    local = shaped(res)
+            best = within_length(
+                w,
+                s,
+                g,
+                self.gsd_m,
+                local_max * OCTILE_SLACK,
+                lm,
+                gap=REPLAN_GAP,
+                max_searches=REPLAN_SEARCHES,
+                max_labels=0,
+                price=self._price,
+                keeps=keeps,
+            ).best
+            local = flown[best.lam] if best.lam in flown else shaped(best.result)
+            res = best.result
+            if best.lam > 0:
+                self._price = best.lam  # consecutive replans' budgets bind at similar prices
         local = local + np.array([r0, c0], dtype=np.float64)
         # points every pixel, so that checks against the path ahead see every leg's middle
         local = densify(local)
@@ -219,26 +222,6 @@ class Replanner:
             local[-1] = global_path[-1]  # the goal itself, not its pixel centre
         path = np.vstack([local, global_path[j + 1 :]])
         return Replan(path, local, j, time.perf_counter() - t0, res.expanded)
-
-
-def _fitting(
-    search: PricedSearch, limit_px: float, shaped: Callable[[PlanResult], FloatArray]
-) -> tuple[PlanResult, FloatArray] | None:
-    """A path already found whose simplified form is at most ``limit_px`` long and costs at
-    most ``REPLAN_GAP`` more than the bound those paths prove for that limit (all that a
-    search within it would promise), or None: the least risky such path, without a search."""
-    found = sorted(search.found.values(), key=lambda c: c.cost)
-    if not found:
-        return None
-    limit_m = limit_px * search.gsd_m
-    bound = max(c.cost + c.lam * (c.length_m - limit_m) for c in found)
-    for c in found:
-        if c.cost > (1 + REPLAN_GAP) * bound:
-            break
-        local = shaped(c.result)
-        if _length(local) <= limit_px:
-            return c.result, local
-    return None
 
 
 def _length(path: FloatArray) -> float:

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -65,15 +67,24 @@ class Candidate:
     length_m: float
 
 
+POTENTIAL_NODES = 1 << 20
+"""Maps from this many pixels (1 Mpx) reuse the first search's potential
+(:class:`PricedSearch`). On a 27 Mpx city map it cut the later searches' expansions 2.5-8.5x;
+in 0.16 Mpx replanning windows computing it for every pixel cost more than it saved (budgeted
+replans in replays: p95 25 ms without it, 38 ms with it, same risk)."""
+
+
 class PricedSearch:
     """Exact searches on ``w + lam`` between two pixels, each price searched once.
 
-    The first search at ``lam = 0`` keeps its potential (costs from the start, exact where it
-    settled them); every later search runs from the goal back to the start with that
-    potential plus ``lam`` x the distance as its heuristic, a far tighter bound than the
-    landmarks alone (the path is reversed; costs are symmetric). Every result is kept
+    On maps of :data:`POTENTIAL_NODES` pixels and more, the first search at ``lam = 0`` keeps
+    its potential (costs from the start, exact where it settled them); every later search
+    runs from the goal back to the start with that potential plus ``lam`` x the distance as
+    its heuristic, a far tighter bound than the landmarks alone (the path is reversed; costs
+    are symmetric). Every result is kept
     (:attr:`found`), so that budgets tried one after another between the same two pixels
-    (:func:`within_length` with ``search``) share their searches."""
+    (:func:`within_length` with ``search``) share their searches. ``reach_m``: only paths of
+    at most this length are searched (:func:`saferoute.planner.plan`), none by default."""
 
     def __init__(
         self,
@@ -82,8 +93,10 @@ class PricedSearch:
         goal: Pixel,
         gsd_m: float,
         landmarks: Landmarks | None,
+        reach_m: float | None = None,
     ) -> None:
         self.w, self.start, self.goal, self.gsd_m, self.landmarks = w, start, goal, gsd_m, landmarks
+        self.reach_m = reach_m
         self.potential: FloatArray | None = None
         self.found: dict[float, Candidate] = {}
         """The candidates found so far, by length price."""
@@ -91,31 +104,76 @@ class PricedSearch:
         """Searches made (a price asked again is not searched again)."""
 
     def __call__(self, lam: float) -> Candidate:
-        known = self.found.get(lam)
-        if known is not None:
-            return known
-        w, gsd = self.w, self.gsd_m
-        if lam == 0:
-            r = plan(w, self.start, self.goal, gsd, self.landmarks, keep_potential=True)
+        return self.many([lam])[0]
+
+    def many(self, lams: list[float], pool: ThreadPoolExecutor | None = None) -> list[Candidate]:
+        """The candidates for these prices; those not yet searched are searched at once on
+        ``pool`` and this thread (the search releases the GIL), or one after another. A
+        search sees the potential as it was when its round began, so the results do not
+        depend on which thread ends first."""
+        new = [lam for lam in dict.fromkeys(lams) if lam not in self.found]
+        if pool is None or len(new) < 2:
+            for lam in new:
+                self._keep(lam, self._search(lam, self.potential))
+        else:
+            pot = self.potential
+            later = [pool.submit(self._search, lam, pot) for lam in new[1:]]
+            first = self._search(new[0], pot)
+            for lam, r in zip(new, [first] + [f.result() for f in later], strict=True):
+                self._keep(lam, r)
+        return [self.found[lam] for lam in lams]
+
+    def _keep(self, lam: float, r: PlanResult) -> None:
+        if lam == 0 and r.potential is not None:
             self.potential = r.potential
             r = replace(r, potential=None)
-        elif self.potential is None:
-            r = plan(w + lam, self.start, self.goal, gsd, self.landmarks, length_price=lam)
-        else:
-            back = plan(
-                w + lam,
-                self.goal,
+        w, gsd = self.w, self.gsd_m
+        self.found[lam] = Candidate(r, lam, path_cost(w, r.path, gsd), path_length_m(r.path, gsd))
+        self.searches += 1
+
+    def _search(self, lam: float, potential: FloatArray | None) -> PlanResult:
+        w, gsd = self.w, self.gsd_m
+        if lam == 0:
+            return plan(
+                w,
                 self.start,
+                self.goal,
+                gsd,
+                self.landmarks,
+                keep_potential=self.w.size >= POTENTIAL_NODES,
+                reach_m=self.reach_m,
+            )
+        if potential is None:
+            return plan(
+                w + lam,
+                self.start,
+                self.goal,
                 gsd,
                 self.landmarks,
                 length_price=lam,
-                potential=self.potential,
+                reach_m=self.reach_m,
             )
-            r = replace(back, path=back.path[::-1].copy())
-        c = Candidate(r, lam, path_cost(w, r.path, gsd), path_length_m(r.path, gsd))
-        self.found[lam] = c
-        self.searches += 1
-        return c
+        back = plan(
+            w + lam,
+            self.goal,
+            self.start,
+            gsd,
+            self.landmarks,
+            length_price=lam,
+            potential=potential,
+            reach_m=self.reach_m,
+        )
+        return replace(back, path=back.path[::-1].copy())
+
+
+@contextmanager
+def _helpers(threads: int) -> Iterator[ThreadPoolExecutor | None]:
+    """Threads beside this one for :meth:`PricedSearch.many` (None: this thread alone)."""
+    if threads < 2:
+        yield None
+        return
+    with ThreadPoolExecutor(max_workers=threads - 1) as pool:
+        yield pool
 
 
 def _length_price(w: FloatArray) -> float:
@@ -161,6 +219,8 @@ def within_length(  # noqa: PLR0913
     max_searches: int = MAX_SEARCHES,
     max_labels: int | None = None,
     search: PricedSearch | None = None,
+    price: float | None = None,
+    keeps: Callable[[Candidate], bool] | None = None,
 ) -> Budgeted:
     """The least-risk path from ``start`` to ``goal`` whose length is at most ``limit_m``.
 
@@ -168,7 +228,12 @@ def within_length(  # noqa: PLR0913
     ``max_searches`` searches), then, if more is left, the gap-closing search of
     :mod:`saferoute.bidirectional` down to ``gap`` (0: exact) with up to ``max_labels`` labels
     (0: none). ``search``: the searches of an earlier budget between the same two pixels
-    on the same ``w``, reused (their paths bound and bracket this budget too).
+    on the same ``w``, reused (their paths bound and bracket this budget too). ``price``: a
+    length price to try first when the least-risk path is too long (the one that bound a
+    similar budget: a replan's previous one), instead of growing from the mean weight.
+    ``keeps``: whether a path keeps the budget (by default, its length is at most ``limit_m``);
+    a stricter test (a replan's, on the simplified path it would fly) picks the paths that
+    pass it, while the bound stays the one for ``limit_m``.
 
     Raises
     ------
@@ -178,78 +243,24 @@ def within_length(  # noqa: PLR0913
     if not (math.isfinite(limit_m) and limit_m > 0):
         raise InputError(f"the length limit must be a positive number of metres, got {limit_m}")
     if search is None:
-        solve = PricedSearch(w, start, goal, gsd_m, landmarks)
+        # no path within the budget leaves the ellipse it can reach: the searches stay in it
+        solve = PricedSearch(w, start, goal, gsd_m, landmarks, reach_m=limit_m)
     elif search.w is w and search.start == start and search.goal == goal:
+        if search.reach_m is not None and search.reach_m < limit_m:
+            raise InputError(
+                f"the search given reaches {search.reach_m:.0f} m, less than the budget's"
+                f" {limit_m:.0f} m"
+            )
         solve = search
     else:
         raise InputError("the search given is for another map or other ends")
+    if keeps is None:
+
+        def keeps(c: Candidate) -> bool:
+            return c.length_m <= limit_m
+
     before = solve.searches
-    c0 = solve(0.0)
-    if c0.length_m <= limit_m:
-        return Budgeted(c0, limit_m, c0.cost, max(1, solve.searches - before))
-    # what earlier budgets found between the same ends bounds and brackets this one too
-    known = list(solve.found.values())
-    bound, bound_lam = max((c.cost + c.lam * (c.length_m - limit_m), c.lam) for c in known)
-    fits = [c for c in known if c.length_m <= limit_m]
-    best: Candidate | None = min(fits, key=lambda c: c.cost) if fits else None
-    lo, hi = 0.0, max(c0.cost / c0.length_m, 1e-12)  # the min-risk path's mean weight
-    c_long, c_short = c0, best
-    if best is not None:
-        c_short = min(fits, key=lambda c: c.lam)
-        c_long = max(
-            (c for c in known if c.length_m > limit_m and c.lam < c_short.lam),
-            key=lambda c: c.lam,
-        )
-        lo, hi = c_long.lam, c_short.lam
-    top = _length_price(w)
-    grown = 0
-    while best is None:
-        c = solve(hi)
-        grown += 1
-        if c.cost + c.lam * (c.length_m - limit_m) > bound:
-            bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
-        if c.length_m <= limit_m:
-            best = c_short = c
-        elif hi >= top:
-            raise NoRouteError(
-                f"no route is short enough: the shortest passable path is {c.length_m:.0f} m, "
-                f"the budget allows {limit_m:.0f} m"
-            )
-        else:
-            # x4 twice, then straight to the shortest path (an infeasible budget costs 4
-            # searches, not a dozen)
-            lo, hi, c_long = hi, (hi * 4.0 if grown < 2 else top), c
-    # the bracket: the last too-long path (price lo) and the last fitting one (price hi);
-    # the next price is where their two lines C + lam L cross, the best bound the two allow
-    # (Handler and Zang): a search there either finds a point below both lines, which
-    # narrows the bracket, or proves that the bound is the Lagrangian dual's optimum
-    long_c, short_c = c_long, c_short
-    assert short_c is not None
-    steps = 0  # prices tried (a price already searched for another budget costs nothing)
-    while (
-        solve.searches - before < max_searches
-        and steps < 2 * max_searches
-        and best.cost - bound > gap * bound
-        and hi - lo > 1e-9 * hi
-    ):
-        mid = (short_c.cost - long_c.cost) / (long_c.length_m - short_c.length_m)
-        if not lo < mid < hi:
-            # the lines cross at a price already searched (a tie, up to rounding): the
-            # bound there is the best the two allow, the dual optimum
-            break
-        c = solve(mid)
-        steps += 1
-        if c.cost + c.lam * (c.length_m - limit_m) > bound:
-            bound, bound_lam = c.cost + c.lam * (c.length_m - limit_m), c.lam
-        line = short_c.cost + mid * short_c.length_m
-        if c.cost + mid * c.length_m >= line * (1 - 1e-12):
-            break  # nothing below the crossing: the bound is the dual optimum
-        if c.length_m <= limit_m:
-            hi, short_c = c.lam, c
-            if c.cost < best.cost:
-                best = c
-        else:
-            lo, long_c = c.lam, c
+    best, bound, bound_lam = _bisect(solve, limit_m, keeps, price, gap, max_searches)
     labels = 0
     if max_labels is None:
         max_labels = bidirectional.MAX_LABELS
@@ -262,10 +273,116 @@ def within_length(  # noqa: PLR0913
         bound = max(bound, cl.lower_bound)
         if cl.path is not None:
             r = PlanResult(cl.path, cl.cost, cl.labels, time.perf_counter() - t0)
-            best = Candidate(
+            closed = Candidate(
                 r, best.lam, path_cost(w, cl.path, gsd_m), path_length_m(cl.path, gsd_m)
             )
-    return Budgeted(best, limit_m, min(bound, best.cost), solve.searches - before, labels)
+            if keeps(closed):
+                best = closed
+    return Budgeted(best, limit_m, min(bound, best.cost), max(1, solve.searches - before), labels)
+
+
+def _bisect(  # noqa: PLR0912, PLR0913, PLR0915
+    solve: PricedSearch,
+    limit_m: float,
+    keeps: Callable[[Candidate], bool],
+    price: float | None,
+    gap: float,
+    max_searches: int,
+) -> tuple[Candidate, float, float]:
+    """:func:`within_length`'s Lagrangian bisection: the best path that keeps the budget, the
+    bound and the price that gave it."""
+    w, start, goal, gsd_m = solve.w, solve.start, solve.goal, solve.gsd_m
+    before = solve.searches
+    top = _length_price(w)
+
+    def too_long() -> NoRouteError:
+        # the shortest passable path, out of reach too, to name its length
+        shortest = PricedSearch(w, start, goal, gsd_m, solve.landmarks)(top)
+        return NoRouteError(
+            f"no route is short enough: the shortest passable path is {shortest.length_m:.0f} m,"
+            f" the budget allows {limit_m:.0f} m"
+        )
+
+    def lower(c: Candidate) -> float:  # weak duality: no path within the limit costs less
+        return c.cost + c.lam * (c.length_m - limit_m)
+
+    try:
+        c0 = solve(0.0)
+    except NoRouteError:
+        if solve.reach_m is None:
+            raise
+        raise too_long() from None
+    if keeps(c0):
+        return c0, c0.cost, 0.0
+    # what earlier budgets found between the same ends bounds and brackets this one too
+    known = list(solve.found.values())
+    bound, bound_lam = max((lower(c), c.lam) for c in known)
+    fits = [c for c in known if keeps(c)]
+    best: Candidate | None = min(fits, key=lambda c: c.cost) if fits else None
+    c_short = min(fits, key=lambda c: c.lam) if fits else None
+    # the bracket's long end: the dearest too-long path below the cheapest fitting one
+    c_long = max(
+        (c for c in known if not keeps(c) and (c_short is None or c.lam < c_short.lam)),
+        key=lambda c: c.lam,
+    )
+    lo = c_long.lam
+    if c_short is not None:
+        hi = c_short.lam
+    elif price is not None and price > lo:
+        hi = price
+    else:  # the min-risk path's mean weight, or 4x the dearest price known to be too low
+        hi = 4.0 * lo if lo > 0 else max(c0.cost / c0.length_m, 1e-12)
+    # x4 once, then straight to the shortest path (an infeasible budget costs 4 searches,
+    # not a dozen)
+    ladder = sorted({min(hi, top), min(4.0 * hi, top), top})
+    while best is None:
+        if not ladder:
+            raise too_long()
+        try:
+            c = solve(ladder.pop(0))
+        except NoRouteError:  # (only out of reach: the least-risk path is within it)
+            raise too_long() from None
+        if lower(c) > bound:
+            bound, bound_lam = lower(c), c.lam
+        if keeps(c):
+            best = c_short = c
+        else:
+            c_long = c
+    # the bracket: the last too-long path (price lo) and the last fitting one (price hi);
+    # the next price is where their two lines C + lam L cross, the best bound the two allow
+    # (Handler and Zang): a search there either finds a point below both lines, which
+    # narrows the bracket, or proves that the bound is the Lagrangian dual's optimum
+    long_c, short_c = c_long, c_short
+    assert short_c is not None
+    lo, hi = long_c.lam, short_c.lam
+    steps = 0  # prices tried (a price already searched for another budget costs nothing)
+    while (
+        solve.searches - before < max_searches
+        and steps < 2 * max_searches
+        and best.cost - bound > gap * bound
+        and hi - lo > 1e-9 * hi
+    ):
+        if long_c.length_m <= short_c.length_m:
+            break  # (a stricter ``keeps`` than the length) no crossing to search at
+        mid = (short_c.cost - long_c.cost) / (long_c.length_m - short_c.length_m)
+        if not lo < mid < hi:
+            # the lines cross at a price already searched (a tie, up to rounding): the
+            # bound there is the best the two allow, the dual optimum
+            break
+        c = solve(mid)
+        steps += 1
+        if lower(c) > bound:
+            bound, bound_lam = lower(c), c.lam
+        line = short_c.cost + mid * short_c.length_m
+        if c.cost + mid * c.length_m >= line * (1 - 1e-12):
+            break  # nothing below the crossing: the bound is the dual optimum
+        if keeps(c):
+            hi, short_c = c.lam, c
+            if c.cost < best.cost:
+                best = c
+        else:
+            lo, long_c = c.lam, c
+    return best, bound, bound_lam
 
 
 def supported_front(
@@ -287,10 +404,10 @@ def supported_front(
     if not (isinstance(k, int) and 1 <= k <= 10):
         raise InputError(f"alternatives must be a whole number from 1 to 10, got {k!r}")
     solve = PricedSearch(w, start, goal, gsd_m, landmarks)
-    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        if k == 1:
-            return [solve(0.0)]
-        a, b = pool.map(solve, [0.0, _length_price(w)])
+    if k == 1:
+        return [solve(0.0)]
+    with _helpers(threads) as pool:
+        a, b = solve.many([0.0, _length_price(w)], pool)
         if b.length_m >= a.length_m or b.cost <= a.cost:
             return [a]  # one path is both the shortest and the least risky
         points = [a, b]
@@ -300,7 +417,7 @@ def supported_front(
             batch = segments[: min(threads, k - len(points))]
             segments = segments[len(batch) :]
             lams = [(q.cost - p.cost) / (p.length_m - q.length_m) for p, q in batch]
-            for (p, q), lam, c in zip(batch, lams, pool.map(solve, lams), strict=True):
+            for (p, q), lam, c in zip(batch, lams, solve.many(lams, pool), strict=True):
                 here = c.cost + lam * c.length_m
                 line = p.cost + lam * p.length_m
                 if here < line * (1 - 1e-9) and p.length_m > c.length_m > q.length_m:
