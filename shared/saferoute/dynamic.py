@@ -290,6 +290,9 @@ def _raise(
         # along a row, q(dx) = a dx^2 + b dx + c0: only the columns where q < 18 (a rotated,
         # elongated ellipse fills a small part of its bounding box), one pixel of slack
         a = uy[i] * uy[i] * ia + ux[i] * ux[i] * il
+        # exp(-q/2) along the row by two running products, not an exp per pixel: q is
+        # quadratic in dx, so the ratio of neighbours' factors changes by exp(-a gsd^2) a step
+        k = math.exp(-a * gsd * gsd)
         for r in range(r_lo, r_hi):
             dy = (rows[i] - r) * gsd  # metres north
             b = 2.0 * dy * ux[i] * uy[i] * (il - ia)
@@ -300,13 +303,22 @@ def _raise(
             root = math.sqrt(disc)
             lo = cols[i] + (-b - root) / (2.0 * a) / gsd
             hi = cols[i] + (-b + root) / (2.0 * a) / gsd
-            for c in range(max(c_lo, int(math.floor(lo)) - 1), min(c_hi, int(math.ceil(hi)) + 2)):
+            c_start = max(c_lo, int(math.floor(lo)) - 1)
+            c_end = min(c_hi, int(math.ceil(hi)) + 2)
+            if c_start >= c_end:
+                continue
+            dx = (c_start - cols[i]) * gsd
+            e = math.exp(-0.5 * (a * dx * dx + b * dx + c0))  # exp(-q/2) at c_start
+            ratio = math.exp(-0.5 * (a * (2.0 * dx * gsd + gsd * gsd) + b * gsd))
+            for c in range(c_start, c_end):
                 dx = (c - cols[i]) * gsd  # metres east
                 along = dx * ux[i] + dy * uy[i]
                 across = dx * uy[i] - dy * ux[i]
                 q = across * across * ia + along * along * il
                 if q < 18.0:  # beyond, phi < 1.2e-4: the factor is 1 to 0.6 %
-                    out[r, c] *= 1.0 + gain * math.exp(-0.5 * q)
+                    out[r, c] *= 1.0 + gain * e
+                e *= ratio
+                ratio *= k
 
 
 def raise_weights(
