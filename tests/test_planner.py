@@ -296,9 +296,9 @@ def test_both_ways_matches_dijkstra_on_odd_maps(seed: int, ways: str) -> None:
                     plan(w, a, b, 0.3, landmarks)
                 continue
             assert_optimal(w, a, b, 0.3, landmarks)
-            # a length price lam: the same search on w + lam, its bounds raised by lam x octile
+            # a length price lam: the search on w + lam, its bounds raised by lam x octile
             lam = 7.0
-            priced = plan(w + lam, a, b, 0.3, landmarks, length_price=lam)
+            priced = plan(w, a, b, 0.3, landmarks, length_price=lam)
             assert abs(priced.cost - reference_cost(w + lam, a, b, 0.3)) <= 1e-9 * max(ref, 1)
 
 

@@ -339,7 +339,7 @@ def test_potential_and_length_price_keep_the_search_exact(seed: int, lam: float)
         return
     assert first.potential is not None
     plain = plan(w + lam, g, s, 0.5)
-    tight = plan(w + lam, g, s, 0.5, length_price=lam, potential=first.potential)
+    tight = plan(w, g, s, 0.5, length_price=lam, potential=first.potential)
     assert tight.cost == pytest.approx(plain.cost, rel=1e-12)
     # the potential never makes the search wider, up to ties: nodes on f = the optimum are
     # expanded or not by the queue's order, and the label-correcting bucket queue may expand a

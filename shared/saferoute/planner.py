@@ -89,9 +89,9 @@ def _h(
 ) -> float:
     """The heuristic at pixel ``(r, c)``: the largest of its lower bounds.
 
-    ``lam_step`` is the length price per pixel (``lam x gsd``) included in the weights: the
-    landmark bound and the potential ``pot`` (both on the weights without it) are raised by
-    ``lam_step x`` the octile distance, each sum a consistent bound on ``w + lam``."""
+    ``lam_step`` is the length price per pixel (``lam x gsd``) the search adds to the weights:
+    the landmark bound and the potential ``pot`` (both on the weights without it) are raised
+    by ``lam_step x`` the octile distance, each sum a consistent bound on ``w + lam``."""
     dy = abs(r - gr)
     dx = abs(c - gc)
     octile = max(dx, dy) + 0.41421356237309515 * min(dx, dy)
@@ -247,7 +247,8 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     expansions. ``g`` and ``parent`` come from a :class:`_Workspace` (at least ``H x W``
     long; ``g`` is initialised here): 9 B per node, nothing else is per node. A goal off the
     map (``gr = -1``) with ``h_scale = 0`` and no landmarks makes it Dijkstra to every pixel.
-    ``lam_step`` and ``pot`` raise the heuristic (:func:`_h`; a length price, a potential);
+    ``lam_step`` adds a length price to every step (``lam_step`` per pixel of its length) and
+    raises the heuristic with it (:func:`_h`), ``pot`` raises it with a potential;
     ``reach`` [px] confines the search to the pixels a path that long can pass (:func:`_beyond`;
     ``inf``: all).
     ``other_g``, ``other_parent`` and ``share`` (empty: one way) make it side ``side`` of the
@@ -282,9 +283,11 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     wf = w.reshape(H * W)  # a view (w is C-contiguous): neighbours by offset
     off = np.empty(8, dtype=np.int64)
     step = np.empty(8)
+    priced = np.empty(8)
     for d in range(8):
         off[d] = _DR[d] * W + _DC[d]
         step[d] = _LEN[d] * gsd * 0.5  # the same product as ln[d] * gsd * 0.5 * (wu + wv)
+        priced[d] = _LEN[d] * lam_step  # the length price on the step
     head = np.full(n_buckets, -1, dtype=np.int32)
     tail = np.full(n_buckets, -1, dtype=np.int32)
     en = np.empty(1 << 12, dtype=np.int32)  # entries: node, next entry
@@ -434,7 +437,7 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
             wv = wf[v]
             if not wv < np.inf:
                 continue
-            ng = gu + step[d] * (wu + wv)
+            ng = gu + step[d] * (wu + wv) + priced[d]
             if not ng < g[v]:
                 continue
             if reach < np.inf and _beyond(vr, vc, sr, sc, gr, gc, reach):
@@ -578,9 +581,14 @@ def _check_pixel(weights: npt.NDArray[np.float64], p: tuple[int, int], what: str
 
 
 def _prepare(
-    weights: npt.NDArray[np.float64], gsd_m: float
+    weights: npt.NDArray[np.float64],
+    gsd_m: float,
+    lam: float = 0.0,
+    known_range: tuple[float, float] | None = None,
 ) -> tuple[npt.NDArray[np.float64], float, float, int]:
-    """Checked weights, their smallest, and the queue's bucket width and ring size.
+    """Checked weights, their smallest (plus the length price ``lam`` the search adds to
+    every weight), and the queue's bucket width and ring size. ``known_range``: the weights'
+    :func:`weight_range`, already checked.
 
     Buckets are exactly as wide as the cheapest step, never wider: widened to fit a huge
     weight range into the ring, first in, first out re-expanded 20-500x as many nodes in
@@ -593,17 +601,25 @@ def _prepare(
         raise InputError(f"weights must be a non-empty 2-D array, got shape {w.shape}")
     if not (math.isfinite(gsd_m) and gsd_m > 0):
         raise InputError(f"gsd must be a positive number of metres, got {gsd_m!r}")
-    w_min, w_max, ok = _weight_range(w)
+    w_min, w_max = weight_range(w) if known_range is None else known_range
+    w_min, w_max = w_min + lam, w_max + lam
+    delta = gsd_m * w_min
+    rise = 2.0 * SQRT2 * gsd_m * w_max
+    n_buckets = int(min(rise / delta + 3.0, _MAX_BUCKETS))
+    return w, w_min, delta, (n_buckets + 63) // 64 * 64
+
+
+def weight_range(weights: npt.NDArray[np.float64]) -> tuple[float, float]:
+    """The smallest and largest finite weight, checked: every weight positive or ``inf``,
+    not all ``inf`` (else :class:`InputError`)."""
+    w_min, w_max, ok = _weight_range(np.ascontiguousarray(weights, dtype=np.float64))
     if not ok or not w_min < np.inf:
         raise InputError(
             "weights must be positive numbers or inf (impassable); found zero, negative or NaN"
             if not ok
             else "weights must not be all inf (impassable): no pixel can be flown over"
         )
-    delta = gsd_m * w_min
-    rise = 2.0 * SQRT2 * gsd_m * w_max
-    n_buckets = int(min(rise / delta + 3.0, _MAX_BUCKETS))
-    return w, w_min, delta, (n_buckets + 63) // 64 * 64
+    return w_min, w_max
 
 
 _NO_LANDMARKS = np.zeros((1, 0), dtype=np.float32)
@@ -901,6 +917,7 @@ def plan(  # noqa: PLR0913
     potential: npt.NDArray[np.float64] | None = None,
     keep_potential: bool = False,
     reach_m: float | None = None,
+    known_range: tuple[float, float] | None = None,
 ) -> PlanResult:
     """The least-cost 8-connected path from ``start`` to ``goal`` (pixels ``(row, col)``).
 
@@ -908,20 +925,25 @@ def plan(  # noqa: PLR0913
     so costs are in metres x weight. ``landmarks`` built for this map (or for a map whose weights
     are nowhere heavier) make the search expand far fewer nodes; the result is the same.
 
-    ``length_price`` ``lam``: the weights are some ``w + lam`` and ``landmarks`` and
-    ``potential`` are bounds on ``w``; each is raised by ``lam`` x the octile distance (a
-    tighter, still consistent heuristic). ``potential``: per pixel, a consistent lower bound
+    ``length_price`` ``lam``: the search is on ``weights + lam`` (every step costs ``lam`` x
+    its length more; the costs returned include it); ``landmarks`` and ``potential`` are
+    bounds on ``weights``, each raised by ``lam`` x the octile distance (a tighter, still
+    consistent heuristic). ``potential``: per pixel, a consistent lower bound
     of the cost on ``w`` to ``goal`` (an earlier search's :attr:`PlanResult.potential` from
     ``goal``). ``keep_potential``: return the potential of this search from ``start``.
     ``reach_m``: only paths of at most this length count; the search is confined to the pixels
-    they can pass (an ellipse round the two ends, :func:`_h`).
+    they can pass (an ellipse round the two ends, :func:`_beyond`). ``known_range``: the
+    weights' :func:`weight_range`, when the caller has it (the same map searched at many
+    prices): the weights are not scanned again.
 
     Raises
     ------
     NoRouteError
         No passable path joins the two pixels (within ``reach_m``).
     """
-    w, w_min, delta, n_buckets = _prepare(weights, gsd_m)
+    if not (math.isfinite(length_price) and length_price >= 0):
+        raise InputError(f"the length price must be >= 0, got {length_price!r}")
+    w, w_min, delta, n_buckets = _prepare(weights, gsd_m, length_price, known_range)
     _check_pixel(w, start, "start")
     _check_pixel(w, goal, "goal")
     lm, lm_eps, lm_scale = _NO_LANDMARKS, 0.0, 1.0
@@ -937,8 +959,6 @@ def plan(  # noqa: PLR0913
         pot = np.ascontiguousarray(potential, dtype=np.float64)
         if pot.shape != (w.size,):
             raise InputError(f"the potential has {pot.size} values, the map {w.size} pixels")
-    if not (math.isfinite(length_price) and length_price >= 0):
-        raise InputError(f"the length price must be >= 0, got {length_price!r}")
     reach = np.inf
     if reach_m is not None:
         if not reach_m > 0:

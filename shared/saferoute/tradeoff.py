@@ -35,7 +35,7 @@ import numpy.typing as npt
 
 from saferoute import bidirectional
 from saferoute.errors import InputError, NoRouteError
-from saferoute.planner import SQRT2, Landmarks, PlanResult, path_cost, plan
+from saferoute.planner import SQRT2, Landmarks, PlanResult, path_cost, plan, weight_range
 
 FloatArray = npt.NDArray[np.float64]
 Pixel = tuple[int, int]
@@ -97,6 +97,7 @@ class PricedSearch:
     ) -> None:
         self.w, self.start, self.goal, self.gsd_m, self.landmarks = w, start, goal, gsd_m, landmarks
         self.reach_m = reach_m
+        self.range = weight_range(w)  # checked once for every price
         self.potential: FloatArray | None = None
         self.found: dict[float, Candidate] = {}
         """The candidates found so far, by length price."""
@@ -132,36 +133,40 @@ class PricedSearch:
         self.searches += 1
 
     def _search(self, lam: float, potential: FloatArray | None) -> PlanResult:
-        w, gsd = self.w, self.gsd_m
+        w, gsd, reach, known = self.w, self.gsd_m, self.reach_m, self.range
         if lam == 0:
+            keep = w.size >= POTENTIAL_NODES
             return plan(
                 w,
                 self.start,
                 self.goal,
                 gsd,
                 self.landmarks,
-                keep_potential=self.w.size >= POTENTIAL_NODES,
-                reach_m=self.reach_m,
+                keep_potential=keep,
+                reach_m=reach,
+                known_range=known,
             )
         if potential is None:
             return plan(
-                w + lam,
+                w,
                 self.start,
                 self.goal,
                 gsd,
                 self.landmarks,
                 length_price=lam,
-                reach_m=self.reach_m,
+                reach_m=reach,
+                known_range=known,
             )
         back = plan(
-            w + lam,
+            w,
             self.goal,
             self.start,
             gsd,
             self.landmarks,
             length_price=lam,
             potential=potential,
-            reach_m=self.reach_m,
+            reach_m=reach,
+            known_range=known,
         )
         return replace(back, path=back.path[::-1].copy())
 
