@@ -87,6 +87,13 @@ def test_budgeted_path_keeps_the_budget_and_the_bound_brackets_the_optimum(
     d = within_length(w, s, g, 1.0, limit)
     assert d.lower_bound <= opt + 1e-6 <= d.best.cost + 2e-6
     assert d.best.cost <= opt * 1.005 + 1e-9 and d.gap_pct <= 0.5 + 1e-9
+    # the budget binds when the least-risk path of all is too long, and only then may it not
+    # (a search within reach of the limit tells from the keys it left out)
+    free = plan(w, s, g, 1.0)
+    if path_length_m(free.path, 1.0) > limit + 1e-9:
+        assert lagr.binding
+    if not lagr.binding:
+        assert lagr.best.cost == pytest.approx(free.cost, rel=1e-9)
     # a price to try first (a replan's previous one) changes nothing the result promises
     hinted = within_length(w, s, g, 1.0, limit, max_labels=0, price=float(rng.uniform(0.1, 500)))
     assert hinted.best.length_m <= limit + 1e-9
@@ -426,3 +433,19 @@ def test_a_second_budget_reuses_the_first_ones_searches_and_stays_bracketed(
     assert again.searches <= fresh.searches
     with pytest.raises(InputError, match="another map or other ends"):
         within_length(w, s, (10, 13), 1.0, strict, search=search)
+
+
+def test_a_budget_that_only_the_reach_keeps_still_binds() -> None:
+    """The least-risk path of all (cost 581) takes a cheap corridor far off the straight line,
+    out of reach of a 60 m budget; the least-risk path within reach fits at price 0: the
+    budget changed the route all the same."""
+    w = np.full((61, 61), 10.0)
+    s, g = (30, 5), (30, 55)
+    w[:, 28:33] = 1000.0  # a risky band across the straight line
+    w[0:4, :] = 1.0  # the cheap corridor
+    w[24:27, 28:33] = 30.0  # a gap in the band near the line
+    free = plan(w, s, g, 1.0)
+    assert path_length_m(free.path, 1.0) > 60.0
+    b = within_length(w, s, g, 1.0, 60.0, max_labels=0)
+    assert b.best.lam == 0 and b.best.length_m <= 60.0 and b.best.cost > free.cost
+    assert b.binding

@@ -291,7 +291,9 @@ def _raise(
         # elongated ellipse fills a small part of its bounding box), one pixel of slack
         a = uy[i] * uy[i] * ia + ux[i] * ux[i] * il
         # exp(-q/2) along the row by two running products, not an exp per pixel: q is
-        # quadratic in dx, so the ratio of neighbours' factors changes by exp(-a gsd^2) a step
+        # quadratic in dx, so the ratio of neighbours' factors changes by exp(-a gsd^2) a
+        # step; both restart from q itself every 32 columns (rounding would build up over
+        # thousands of columns to 1e-11)
         k = math.exp(-a * gsd * gsd)
         for r in range(r_lo, r_hi):
             dy = (rows[i] - r) * gsd  # metres north
@@ -305,16 +307,17 @@ def _raise(
             hi = cols[i] + (-b + root) / (2.0 * a) / gsd
             c_start = max(c_lo, int(math.floor(lo)) - 1)
             c_end = min(c_hi, int(math.ceil(hi)) + 2)
-            if c_start >= c_end:
-                continue
-            dx = (c_start - cols[i]) * gsd
-            e = math.exp(-0.5 * (a * dx * dx + b * dx + c0))  # exp(-q/2) at c_start
-            ratio = math.exp(-0.5 * (a * (2.0 * dx * gsd + gsd * gsd) + b * gsd))
+            e = ratio = 0.0
             for c in range(c_start, c_end):
                 dx = (c - cols[i]) * gsd  # metres east
                 along = dx * ux[i] + dy * uy[i]
                 across = dx * uy[i] - dy * ux[i]
                 q = across * across * ia + along * along * il
+                if (c - c_start) % 32 == 0:
+                    nxt_along, nxt_across = along + gsd * ux[i], across + gsd * uy[i]
+                    q_next = nxt_across * nxt_across * ia + nxt_along * nxt_along * il
+                    e = math.exp(-0.5 * q)
+                    ratio = math.exp(-0.5 * (q_next - q))
                 if q < 18.0:  # beyond, phi < 1.2e-4: the factor is 1 to 0.6 %
                     out[r, c] *= 1.0 + gain * e
                 e *= ratio

@@ -65,11 +65,17 @@ class PlanResult:
     expanded: int
     """Nodes taken off the queue and expanded (re-expansions counted)."""
     seconds: float
+    cut: float = math.inf
+    """With ``plan(..., reach_m=)``, searched one way: the least key (cost from the start +
+    heuristic) of a pixel the reach left out, ``inf`` if none. A path cheaper than this would
+    have passed such a pixel first, so with ``cut >= cost`` no path at all is cheaper: the
+    path is optimal without the reach too. ``-inf``: searched from both ends, not known."""
     potential: npt.NDArray[np.float64] | None = None
     """With ``plan(..., keep_potential=True)``: per pixel (row-major), a lower bound of the cost
     between the start and it, exact where the search settled it, elsewhere ``cost - h`` (a
     pixel the search left had ``g + h >= cost``); consistent, so it is a heuristic towards the
-    start for later searches on these weights or heavier ones."""
+    start for later searches on these weights or heavier ones, within the same reach or a
+    smaller one (within a reach it bounds the costs of paths in reach only)."""
 
 
 @nb.njit(cache=True, inline="always")
@@ -239,12 +245,13 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     share: npt.NDArray[np.float64],
     side: int,
     reach: float,
-) -> int:
+) -> tuple[int, float]:
     """A* from ``(sr, sc)`` to ``(gr, gc)`` on a bucket queue (Dial's), label correcting.
 
     Fills ``g`` (costs from the start) and ``parent`` (the step that reached each node, plus
     :data:`_DONE` once the node is expanded at that cost) and returns the number of
-    expansions. ``g`` and ``parent`` come from a :class:`_Workspace` (at least ``H x W``
+    expansions and the least key of a pixel ``reach`` left out (:attr:`PlanResult.cut`).
+    ``g`` and ``parent`` come from a :class:`_Workspace` (at least ``H x W``
     long; ``g`` is initialised here): 9 B per node, nothing else is per node. A goal off the
     map (``gr = -1``) with ``h_scale = 0`` and no landmarks makes it Dijkstra to every pixel.
     ``lam_step`` adds a length price to every step (``lam_step`` per pixel of its length) and
@@ -319,6 +326,7 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     listed = 1  # entries in the ring, including those left behind
     cur = 0
     expanded = 0
+    cut = np.inf
     n_words = n_buckets >> 6
     occ = np.zeros(n_words, dtype=np.uint64)
     occ[0] = np.uint64(1)
@@ -441,7 +449,12 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
             if not ng < g[v]:
                 continue
             if reach < np.inf and _beyond(vr, vc, sr, sc, gr, gc, reach):
-                continue  # never labelled: neither side meets the other there
+                # never labelled (neither side meets the other there); its key, for ``cut``
+                k = ng + _h(
+                    vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot
+                )
+                cut = min(cut, k)
+                continue
             g[v] = ng
             parent[v] = d
             if v == goal:
@@ -484,7 +497,7 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
             listed += 1
     if bidir:
         store_relaxed(share, mine, np.inf)  # done: the other side prunes all it has left
-    return expanded
+    return expanded, cut
 
 
 @nb.njit(cache=True)
@@ -885,7 +898,7 @@ def _both_ways(  # noqa: PLR0913
                 share,
                 i,
                 reach,
-            )
+            )[0]
         )
 
     with ThreadPoolExecutor(max_workers=1) as pool:
@@ -970,6 +983,7 @@ def plan(  # noqa: PLR0913
                 f"no path of at most {reach_m:.1f} m joins pixels {start} and {goal}: the"
                 f" shortest possible is {(max(dy, dx) + (SQRT2 - 1) * min(dy, dx)) * gsd_m:.1f} m"
             )
+    within = "" if reach_m is None else f" within reach of {reach_m:.1f} m"
     t0 = time.perf_counter()
     lam_step = length_price * gsd_m
     h_scale = gsd_m * w_min
@@ -978,10 +992,11 @@ def plan(  # noqa: PLR0913
             w, start, goal, gsd_m, h_scale, delta, n_buckets, lm, lm_eps, lm_scale, lam_step, reach
         )
         if both is None:
-            raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}")
-        return PlanResult(both, cost, expanded, time.perf_counter() - t0)
+            raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}{within}")
+        cut = -np.inf if reach < np.inf else np.inf
+        return PlanResult(both, cost, expanded, time.perf_counter() - t0, cut)
     ws = _Workspace.get(w.size)
-    expanded = _search(
+    expanded, cut = _search(
         w,
         *start,
         *goal,
@@ -1005,7 +1020,7 @@ def plan(  # noqa: PLR0913
     H, W = w.shape
     cost = float(ws.g[goal[0] * W + goal[1]])
     if not math.isfinite(cost):
-        raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}")
+        raise NoRouteError(f"no passable path from pixel {start} to pixel {goal}{within}")
     path = _trace(ws.parent, W, start[0], start[1], goal[0], goal[1])
     kept = None
     if keep_potential:
@@ -1026,7 +1041,7 @@ def plan(  # noqa: PLR0913
             start[0],
             start[1],
         )
-    return PlanResult(path, cost, int(expanded), time.perf_counter() - t0, kept)
+    return PlanResult(path, cost, int(expanded), time.perf_counter() - t0, float(cut), kept)
 
 
 def path_cost(

@@ -208,8 +208,11 @@ class Budgeted:
 
     @property
     def binding(self) -> bool:
-        """Whether the budget changed the route (the least-risk path was too long)."""
-        return self.best.lam > 0
+        """Whether the budget changed the route (the least-risk path was too long): a length
+        price was needed, or the least-risk path within reach of the limit may not be the
+        least-risk path of all (:attr:`PlanResult.cut`)."""
+        r = self.best.result
+        return self.best.lam > 0 or r.cut < r.cost
 
 
 def within_length(  # noqa: PLR0913
@@ -303,6 +306,11 @@ def _bisect(  # noqa: PLR0912, PLR0913, PLR0915
     def too_long() -> NoRouteError:
         # the shortest passable path, out of reach too, to name its length
         shortest = PricedSearch(w, start, goal, gsd_m, solve.landmarks)(top)
+        if shortest.length_m <= limit_m:  # (a stricter ``keeps`` than the length)
+            return NoRouteError(
+                f"no route keeps the budget: even the shortest passable path"
+                f" ({shortest.length_m:.0f} m) fails its test"
+            )
         return NoRouteError(
             f"no route is short enough: the shortest passable path is {shortest.length_m:.0f} m,"
             f" the budget allows {limit_m:.0f} m"
@@ -419,7 +427,7 @@ def supported_front(
         segments = [(a, b)]
         while len(points) < k and segments:
             segments.sort(key=lambda ab: ab[1].cost - ab[0].cost, reverse=True)
-            batch = segments[: min(threads, k - len(points))]
+            batch = segments[: max(1, min(threads, k - len(points)))]
             segments = segments[len(batch) :]
             lams = [(q.cost - p.cost) / (p.length_m - q.length_m) for p, q in batch]
             for (p, q), lam, c in zip(batch, lams, solve.many(lams, pool), strict=True):
