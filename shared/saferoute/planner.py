@@ -120,6 +120,25 @@ def _h(
     return h
 
 
+@nb.njit(cache=True)
+def _key(  # noqa: PLR0913
+    r: int,
+    c: int,
+    gr: int,
+    gc: int,
+    h_scale: float,
+    lm: npt.NDArray[np.float32],
+    lm_goal: npt.NDArray[np.float64],
+    node: int,
+    lm_eps: float,
+    lm_scale: float,
+    lam_step: float,
+    pot: npt.NDArray[np.float64],
+) -> float:
+    """:func:`_h`, called rather than inlined (on the rare path of a pixel out of reach)."""
+    return _h(r, c, gr, gc, h_scale, lm, lm_goal, node, lm_eps, lm_scale, lam_step, pot)
+
+
 @nb.njit(cache=True, inline="always")
 def _beyond(r: int, c: int, ar: int, ac: int, br: int, bc: int, reach: float) -> bool:
     """Whether pixel ``(r, c)`` is out of ``reach`` [px] of the ends ``a`` and ``b``: no
@@ -290,11 +309,11 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
     wf = w.reshape(H * W)  # a view (w is C-contiguous): neighbours by offset
     off = np.empty(8, dtype=np.int64)
     step = np.empty(8)
-    priced = np.empty(8)
     for d in range(8):
         off[d] = _DR[d] * W + _DC[d]
         step[d] = _LEN[d] * gsd * 0.5  # the same product as ln[d] * gsd * 0.5 * (wu + wv)
-        priced[d] = _LEN[d] * lam_step  # the length price on the step
+    lam2 = 2.0 * lam_step / gsd  # the length price on both ends of a step (0: exactly wu + wv)
+    confined = reach < np.inf
     head = np.full(n_buckets, -1, dtype=np.int32)
     tail = np.full(n_buckets, -1, dtype=np.int32)
     en = np.empty(1 << 12, dtype=np.int32)  # entries: node, next entry
@@ -445,15 +464,19 @@ def _search(  # noqa: PLR0913, PLR0912, PLR0915
             wv = wf[v]
             if not wv < np.inf:
                 continue
-            ng = gu + step[d] * (wu + wv) + priced[d]
+            ng = gu + step[d] * (wu + wv + lam2)
             if not ng < g[v]:
                 continue
-            if reach < np.inf and _beyond(vr, vc, sr, sc, gr, gc, reach):
+            if confined and _beyond(vr, vc, sr, sc, gr, gc, reach):
                 # never labelled (neither side meets the other there); its key, for ``cut``
-                k = ng + _h(
-                    vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot
+                # (a call, not inlined: the loop stays as small as without a reach)
+                cut = min(
+                    cut,
+                    ng
+                    + _key(
+                        vr, vc, gr, gc, h_scale, lm, lm_goal, v, lm_eps, lm_scale, lam_step, pot
+                    ),
                 )
-                cut = min(cut, k)
                 continue
             g[v] = ng
             parent[v] = d
