@@ -175,6 +175,11 @@ def _simplify(
     return keep[:k].copy()
 
 
+def polyline_length(path: npt.NDArray[np.float64]) -> float:
+    """Length of a polyline, in its own units (pixels for a path of ``(row, col)`` points)."""
+    return float(np.hypot(*np.diff(path, axis=0).T).sum()) if len(path) > 1 else 0.0
+
+
 def densify(path: npt.NDArray[np.float64], step: float = 1.0) -> npt.NDArray[np.float64]:
     """Points every ``step`` pixels along a polyline (its vertices kept)."""
     seg = np.diff(path, axis=0)

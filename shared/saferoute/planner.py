@@ -98,9 +98,7 @@ def _h(
     ``lam_step`` is the length price per pixel (``lam x gsd``) the search adds to the weights:
     the landmark bound and the potential ``pot`` (both on the weights without it) are raised
     by ``lam_step x`` the octile distance, each sum a consistent bound on ``w + lam``."""
-    dy = abs(r - gr)
-    dx = abs(c - gc)
-    octile = max(dx, dy) + 0.41421356237309515 * min(dx, dy)
+    octile = _octile(r, c, gr, gc)
     h = h_scale * octile
     extra = lam_step * octile
     if pot.shape[0] > 0:
@@ -144,10 +142,15 @@ def _beyond(r: int, c: int, ar: int, ac: int, br: int, bc: int, reach: float) ->
     """Whether pixel ``(r, c)`` is out of ``reach`` [px] of the ends ``a`` and ``b``: no
     8-connected path between them that long passes it (the octile distances to both ends add
     up to more; the pixels within reach make an ellipse round the two)."""
-    dy, dx = abs(r - ar), abs(c - ac)
-    ey, ex = abs(r - br), abs(c - bc)
-    d = max(dx, dy) + 0.41421356237309515 * min(dx, dy)
-    return d + max(ex, ey) + 0.41421356237309515 * min(ex, ey) > reach
+    return _octile(r, c, ar, ac) + _octile(r, c, br, bc) > reach
+
+
+@nb.njit(cache=True, inline="always")
+def _octile(r: int, c: int, gr: int, gc: int) -> float:
+    """The length [px] of the shortest 8-connected path between two pixels, obstacles aside."""
+    dy = abs(r - gr)
+    dx = abs(c - gc)
+    return max(dx, dy) + 0.41421356237309515 * min(dx, dy)
 
 
 @nb.njit(cache=True, inline="always")
@@ -1000,11 +1003,11 @@ def plan(  # noqa: PLR0913
         if not reach_m > 0:
             raise InputError(f"the reach must be a positive number of metres, got {reach_m!r}")
         reach = reach_m / gsd_m * (1 + 1e-9)  # (rounding: a path exactly that long counts)
-        dy, dx = abs(start[0] - goal[0]), abs(start[1] - goal[1])
-        if max(dy, dx) + (SQRT2 - 1) * min(dy, dx) > reach:
+        shortest = _octile(*start, *goal)
+        if shortest > reach:
             raise NoRouteError(
                 f"no path of at most {reach_m:.1f} m joins pixels {start} and {goal}: the"
-                f" shortest possible is {(max(dy, dx) + (SQRT2 - 1) * min(dy, dx)) * gsd_m:.1f} m"
+                f" shortest possible is {shortest * gsd_m:.1f} m"
             )
     within = "" if reach_m is None else f" within reach of {reach_m:.1f} m"
     t0 = time.perf_counter()

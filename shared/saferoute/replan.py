@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from saferoute.dynamic import Blobs, raise_weights
 from saferoute.errors import NoRouteError
-from saferoute.lines import densify, simplify
+from saferoute.lines import densify, polyline_length, simplify
 from saferoute.planner import Landmarks, PlanResult, plan
 from saferoute.route import SIMPLIFY_TOLERANCE
 from saferoute.tradeoff import Candidate, within_length
@@ -178,7 +178,7 @@ class Replanner:
             # (or, at the goal, the goal itself in place of its pixel)
             end = np.array([g[0] + r0, g[1] + c0], dtype=np.float64)
             after = global_path[j + 1 :] if j + 1 < len(global_path) else global_path[-1:]
-            rest_m = _length(np.vstack([end, after])) * self.gsd_m
+            rest_m = polyline_length(np.vstack([end, after])) * self.gsd_m
             local_max = max_length_m - rest_m  # for the simplified path, from the UAV
             lead_m = math.hypot(uav_local[0] - s[0], uav_local[1] - s[1]) * self.gsd_m
             if local_max <= math.hypot(uav_local[0] - g[0], uav_local[1] - g[1]) * self.gsd_m:
@@ -196,7 +196,7 @@ class Replanner:
                     return False
                 if c.lam not in flown:
                     flown[c.lam] = shaped(c.result)
-                return _length(flown[c.lam]) * self.gsd_m <= local_max
+                return polyline_length(flown[c.lam]) * self.gsd_m <= local_max
 
             best = within_length(
                 w,
@@ -222,7 +222,3 @@ class Replanner:
             local[-1] = global_path[-1]  # the goal itself, not its pixel centre
         path = np.vstack([local, global_path[j + 1 :]])
         return Replan(path, local, j, time.perf_counter() - t0, res.expanded)
-
-
-def _length(path: FloatArray) -> float:
-    return float(np.hypot(*np.diff(path, axis=0).T).sum()) if len(path) > 1 else 0.0

@@ -23,7 +23,7 @@ from saferoute.camera import Camera, in_rectangle
 from saferoute.dynamic import Blobs, DynamicParams, Engagement, place, predicted_approach
 from saferoute.errors import InputError, NoRouteError
 from saferoute.geo import LatLon
-from saferoute.lines import densify
+from saferoute.lines import densify, polyline_length
 from saferoute.mapfile import ClassMap
 from saferoute.metrics import FlightMetrics
 from saferoute.mission import check_altitude, check_speed
@@ -124,10 +124,6 @@ def _advance(
     return seg, pos, moved
 
 
-def _length_px(path: FloatArray) -> float:
-    return float(np.hypot(*np.diff(path, axis=0).T).sum()) if len(path) > 1 else 0.0
-
-
 def dynamic_route(
     cmap: ClassMap, route: Route, cfg: ReplayConfig, landmarks: Landmarks | None = None
 ) -> tuple[Route, float | None]:
@@ -139,7 +135,7 @@ def dynamic_route(
     """
     wp = route.waypoint_pixels
     straight_px = max(float(np.hypot(*(wp[-1] - wp[0]))), 1e-9)
-    static_pct = 100 * (_length_px(wp) / straight_px - 1)
+    static_pct = 100 * (polyline_length(wp) / straight_px - 1)
     budget_pct = cfg.default_budget_pct(static_pct)
     if budget_pct is None or static_pct <= budget_pct:
         return route, budget_pct
@@ -297,7 +293,7 @@ def run_replay(  # noqa: PLR0913, PLR0915
                 )
                 predicted += int(blobs.collision.sum())
                 progress_i = int(gidx[nxt_i])
-                remaining_px = _length_px(np.vstack([pos[None, :], path[seg + 1 :]]))
+                remaining_px = polyline_length(np.vstack([pos[None, :], path[seg + 1 :]]))
                 allowance_m = None if budget_m is None else budget_m - metrics.path_length_m
                 try:
                     rp = replanner.replan(
@@ -313,7 +309,7 @@ def run_replay(  # noqa: PLR0913, PLR0915
                 if rp is not None:
                     metrics.replans += 1
                     metrics.replan_times_s.append(rp.seconds)
-                    metrics.replan_detours_m.append((_length_px(rp.path) - remaining_px) * gsd)
+                    metrics.replan_detours_m.append((polyline_length(rp.path) - remaining_px) * gsd)
                     local = rp.local
                     path = rp.path
                     gidx = np.concatenate(

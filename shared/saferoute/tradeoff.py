@@ -134,19 +134,7 @@ class PricedSearch:
 
     def _search(self, lam: float, potential: FloatArray | None) -> PlanResult:
         w, gsd, reach, known = self.w, self.gsd_m, self.reach_m, self.range
-        if lam == 0:
-            keep = w.size >= POTENTIAL_NODES
-            return plan(
-                w,
-                self.start,
-                self.goal,
-                gsd,
-                self.landmarks,
-                keep_potential=keep,
-                reach_m=reach,
-                known_range=known,
-            )
-        if potential is None:
+        if lam == 0 or potential is None:
             return plan(
                 w,
                 self.start,
@@ -154,6 +142,7 @@ class PricedSearch:
                 gsd,
                 self.landmarks,
                 length_price=lam,
+                keep_potential=lam == 0 and w.size >= POTENTIAL_NODES,
                 reach_m=reach,
                 known_range=known,
             )
